@@ -1,0 +1,18 @@
+//! relnav-core: the numerical heart of relnav, with no I/O and no Python.
+//!
+//! Everything here works on fixed-size nalgebra types and does not allocate in its hot
+//! paths, so that the same code runs in the estimator process, behind the Python bindings,
+//! under `cargo test` and, later, on an embedded target.
+#![deny(missing_docs)]
+
+/// Quaternion products, rotation matrices, rotation vectors, MRPs/GRPs, Euler angles.
+pub mod attitude;
+/// The 6-DOF rigid-body model, its state layout and its error-state Jacobian.
+pub mod dynamics;
+/// Typed errors of the core.
+pub mod error;
+/// Fixed-step RK4 propagation.
+pub mod propagate;
+
+pub use dynamics::{Inputs, RigidBody, RigidState, StateVector, ERROR_DIM, STATE_DIM};
+pub use error::ModelError;

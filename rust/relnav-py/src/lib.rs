@@ -1,0 +1,20 @@
+//! relnav-py: thin pyo3 bindings of relnav-core, built as `relnav._relnav`.
+//!
+//! Bindings only convert and delegate: no numerics live here. Errors cross into Python in
+//! one place (`error.rs`).
+
+/// numpy ↔ nalgebra conversions.
+mod convert;
+/// The one Rust → Python error conversion.
+mod error;
+/// `propagate`.
+mod propagate;
+
+use pyo3::prelude::*;
+
+#[pymodule]
+fn _relnav(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_function(wrap_pyfunction!(propagate::propagate, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,13 @@
+"""relnav: relative navigation testbed for a tumbling spacecraft.
+
+MuJoCo provides the truth, a camera model turns it into pose measurements, and the Rust
+filters (MEKF and USQUE-UKF in ``relnav-core``) estimate the target's state, either
+in-process through these bindings or in the Zenoh estimator process.
+
+State layout everywhere: ``x = [r(3), v(3), q(4: w, x, y, z), omega(3)]``, see
+``docs/conventions.md``.
+"""
+
+from relnav._relnav import __version__, propagate
+
+__all__ = ["__version__", "propagate"]
