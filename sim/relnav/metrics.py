@@ -1,0 +1,131 @@
+"""Error metrics and filter-consistency statistics.
+
+Conventions (``docs/conventions.md``): states are ``[r, v, q(w,x,y,z), omega]`` (13), errors
+are ``[dr, dv, dtheta, domega]`` (12) with ``q_true = q_est ⊗ exp(dtheta)``.
+
+Statistics used, each with its reference distribution:
+
+* **NEES** ``ε = e^T P^-1 e`` of a consistent filter is χ²(n), n = 12. Averaged over N
+  independent runs, ``N · mean(ε) ~ χ²(N n)``; the two-sided 95 % band of the average is
+  ``[χ²_{0.025}(N n) / N, χ²_{0.975}(N n) / N]``.
+* **NIS** ``ν^T S^-1 ν`` is χ²(m), m = 6 for a position + attitude measurement; its average
+  over N runs has the same kind of band with ``N m`` degrees of freedom.
+* **Paired difference** of per-trial RMS errors (MEKF − UKF) on the same truth and
+  measurements: mean ± t_{0.975}(N−1) · sd / √N.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+STATE_NAMES = ("rx", "ry", "rz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz")
+ERROR_NAMES = ("rx", "ry", "rz", "vx", "vy", "vz", "thx", "thy", "thz", "wx", "wy", "wz")
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of (..., 4) scalar-first arrays."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def rotvec_from_quat(q: np.ndarray) -> np.ndarray:
+    """Shortest rotation vector (rad) of (..., 4) unit quaternions (q and -q alike)."""
+    q = np.where(q[..., :1] < 0, -q, q)
+    v = q[..., 1:]
+    vn = np.linalg.norm(v, axis=-1, keepdims=True)
+    w = q[..., :1]
+    angle = 2.0 * np.arctan2(vn, w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        factor = np.where(vn > 1e-12, angle / np.where(vn > 0, vn, 1.0), 2.0 / w)
+    return v * factor
+
+
+def align_sign(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``q`` or ``-q`` row by row, whichever is on the side of ``ref``."""
+    s = np.sign(np.sum(q * ref, axis=-1, keepdims=True))
+    return q * np.where(s == 0, 1.0, s)
+
+
+def error_state(x_est: np.ndarray, x_true: np.ndarray) -> np.ndarray:
+    """12-element errors ``x_true ⊟ x_est`` of (..., 13) arrays: dtheta with q_true = q_est ⊗ exp(dtheta)."""
+    e = np.empty(x_est.shape[:-1] + (12,))
+    e[..., 0:6] = x_true[..., 0:6] - x_est[..., 0:6]
+    e[..., 6:9] = rotvec_from_quat(quat_mul(quat_conj(x_est[..., 6:10]), x_true[..., 6:10]))
+    e[..., 9:12] = x_true[..., 10:13] - x_est[..., 10:13]
+    return e
+
+
+def state_difference(x_est: np.ndarray, x_true: np.ndarray) -> np.ndarray:
+    """13-element differences ``x_est - x_true`` with the quaternion sign aligned to truth
+    (the paper's per-state errors, fig. 15: states 1..13)."""
+    d = x_est - x_true
+    d[..., 6:10] = align_sign(x_est[..., 6:10], x_true[..., 6:10]) - x_true[..., 6:10]
+    return d
+
+
+def nees(err12: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """``e^T P^-1 e`` for (..., 12) errors and (..., 12, 12) covariances (NaN where undefined)."""
+    sol = np.linalg.solve(cov, err12[..., None])[..., 0]
+    return np.einsum("...i,...i->...", err12, sol)
+
+
+def chi2_band(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided band of the N-run average of a χ²(dof) statistic."""
+    a = (1.0 - confidence) / 2.0
+    return (
+        float(stats.chi2.ppf(a, dof * runs) / runs),
+        float(stats.chi2.ppf(1.0 - a, dof * runs) / runs),
+    )
+
+
+def rms(values: np.ndarray, axis: int | tuple[int, ...]) -> np.ndarray:
+    """Root mean square over ``axis``, ignoring NaN."""
+    return np.sqrt(np.nanmean(np.square(values), axis=axis))
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """Mean of ``a - b`` over paired trials with a t confidence interval."""
+
+    mean: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    n: int
+
+    def significant(self) -> np.ndarray:
+        """Where the interval excludes zero."""
+        return (self.low > 0) | (self.high < 0)
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray, confidence: float = 0.95) -> PairedDifference:
+    """Paired comparison of per-trial values ``a`` and ``b`` of shape (trials, ...)."""
+    d = np.asarray(a, float) - np.asarray(b, float)
+    n = d.shape[0]
+    mean = d.mean(axis=0)
+    half = stats.t.ppf(0.5 + confidence / 2.0, n - 1) * d.std(axis=0, ddof=1) / np.sqrt(n)
+    return PairedDifference(mean, mean - half, mean + half, n)
+
+
+def mean_confidence(values: np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over axis 0 and its t confidence interval."""
+    v = np.asarray(values, float)
+    n = v.shape[0]
+    m = v.mean(axis=0)
+    half = stats.t.ppf(0.5 + confidence / 2.0, n - 1) * v.std(axis=0, ddof=1) / np.sqrt(n)
+    return m, m - half, m + half
