@@ -1,0 +1,304 @@
+//! Round trips, layout, and one test per malformed-input class.
+
+mod common;
+
+use common::*;
+use relnav_wire::*;
+
+fn put_f64(bytes: &mut [u8], offset: usize, v: f64) {
+    bytes[offset..offset + 8].copy_from_slice(&v.to_le_bytes());
+}
+
+fn offset_of(kind: Kind, field: &str) -> usize {
+    field_offsets(kind).iter().find(|f| f.0 == field).unwrap_or_else(|| panic!("no field {field}")).1
+}
+
+#[test]
+fn every_kind_round_trips_bit_for_bit() {
+    for m in all_messages() {
+        let bytes = m.encode();
+        assert_eq!(bytes.len(), m.kind().message_len(), "{:?} length", m.kind());
+        let back = decode(&bytes).unwrap_or_else(|e| panic!("{:?} failed to decode: {e}", m.kind()));
+        assert_eq!(back, m);
+        // Floats travel as their bit patterns (-0.0 and subnormals included).
+        assert_eq!(back.encode(), bytes, "{:?} re-encodes to the same bytes", m.kind());
+    }
+    let Message::CameraPose(p) = decode(&pose().encode()).unwrap() else { panic!("kind") };
+    assert!(p.r_m[1].is_sign_negative() && p.r_m[1] == 0.0, "-0.0 survives");
+    assert_eq!(p.r_m[2].to_bits(), 2.5e-310_f64.to_bits(), "subnormal survives");
+}
+
+#[test]
+fn layout_table_is_contiguous_and_matches_the_encoder() {
+    for kind in Kind::ALL {
+        let fields = field_offsets(kind);
+        let mut at = HEADER_LEN;
+        for (name, off, len) in fields {
+            assert_eq!(*off, at, "{kind:?}.{name} should start at {at}, table says {off}");
+            at += len;
+        }
+        assert_eq!(at, kind.message_len(), "{kind:?}: table covers {at} bytes of {}", kind.message_len());
+    }
+    assert_eq!(Kind::CameraPose.message_len(), 448);
+    assert_eq!(Kind::Estimate.message_len(), 1368);
+    assert_eq!(Kind::Configure.message_len(), 1552);
+    assert_eq!(Kind::EndOfRun.message_len(), 64);
+    assert_eq!(Kind::Status.message_len(), 240);
+}
+
+/// Writing NaN or ±inf into any float field is refused, and the error names that field.
+#[test]
+fn non_finite_numbers_name_their_field() {
+    let float_fields: &[(Kind, &str, usize)] = &[
+        (Kind::CameraPose, "t_s", 1),
+        (Kind::CameraPose, "r_m", 3),
+        (Kind::CameraPose, "q_obs_from_body", 4),
+        (Kind::CameraPose, "cov_6x6", 36),
+        (Kind::CameraPose, "force_body_n", 3),
+        (Kind::CameraPose, "torque_body_nm", 3),
+        (Kind::Estimate, "t_s", 1),
+        (Kind::Estimate, "state", 13),
+        (Kind::Estimate, "cov_12x12", 144),
+        (Kind::Estimate, "nis", 1),
+        (Kind::Configure, "mass_kg", 1),
+        (Kind::Configure, "inertia_kg_m2", 9),
+        (Kind::Configure, "force_psd_n2_s", 9),
+        (Kind::Configure, "torque_psd_n2m2_s", 9),
+        (Kind::Configure, "gate_probability", 1),
+        (Kind::Configure, "max_substep_s", 1),
+        (Kind::Configure, "x0", 13),
+        (Kind::Configure, "p0_12x12", 144),
+    ];
+    for &(kind, field, n) in float_fields {
+        let good = all_messages().into_iter().find(|m| m.kind() == kind).unwrap().encode();
+        for index in [0, n - 1] {
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                let mut b = good.clone();
+                put_f64(&mut b, offset_of(kind, field) + 8 * index, bad);
+                match decode(&b) {
+                    Err(WireError::NonFinite { field: f, index: i, value }) => {
+                        assert_eq!((f, i), (field, index), "{kind:?}: wrong field named");
+                        assert!(value.is_nan() == bad.is_nan(), "value reported");
+                        let msg = WireError::NonFinite { field: f, index: i, value }.to_string();
+                        assert!(msg.contains(field), "message names the field: {msg}");
+                    }
+                    other => panic!("{kind:?}.{field}[{index}] = {bad}: expected NonFinite, got {other:?}"),
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn truncation_at_every_length_is_typed() {
+    for m in all_messages() {
+        let b = m.encode();
+        for len in 0..b.len() {
+            match decode(&b[..len]) {
+                Err(WireError::Truncated { needed, got }) => {
+                    assert_eq!(got, len);
+                    assert!(needed > len, "needed {needed} should exceed {len}");
+                }
+                other => panic!("{:?} cut to {len} bytes: expected Truncated, got {other:?}", m.kind()),
+            }
+        }
+    }
+}
+
+#[test]
+fn wrong_lengths_and_headers_are_typed() {
+    let good = pose().encode();
+    // One byte too many.
+    let mut long = good.clone();
+    long.push(0);
+    assert_eq!(
+        decode(&long),
+        Err(WireError::WrongLength { kind: "camera_pose", expected: 448, got: 449 })
+    );
+    // The header declares another body length.
+    let mut declared = good.clone();
+    declared[4..8].copy_from_slice(&441u32.to_le_bytes());
+    assert_eq!(decode(&declared), Err(WireError::WrongLength { kind: "camera_pose", expected: 440, got: 441 }));
+    // A body of the right size for another kind: the header says pose, the bytes say status.
+    let mut as_status = status().encode();
+    as_status[3] = Kind::CameraPose.code();
+    assert!(matches!(decode(&as_status), Err(WireError::WrongLength { .. })));
+    // Version, magic, kind.
+    let mut v2 = good.clone();
+    v2[2] = 2;
+    assert_eq!(decode(&v2), Err(WireError::UnsupportedVersion { found: 2, supported: 1 }));
+    let mut magic = good.clone();
+    magic[0] = b'X';
+    assert!(matches!(decode(&magic), Err(WireError::BadMagic { found: [b'X', b'N'] })));
+    let mut kind = good.clone();
+    kind[3] = 99;
+    assert_eq!(decode(&kind), Err(WireError::UnknownKind { found: 99 }));
+    // Asking for a pose and getting an estimate.
+    assert_eq!(
+        CameraPose::decode(&estimate().encode()),
+        Err(WireError::UnexpectedKind { expected: "camera_pose", got: "estimate" })
+    );
+}
+
+#[test]
+fn quaternions_must_be_nonzero_and_unit() {
+    let off = offset_of(Kind::CameraPose, "q_obs_from_body");
+    let mut zero = pose().encode();
+    for i in 0..4 {
+        put_f64(&mut zero, off + 8 * i, 0.0);
+    }
+    assert_eq!(decode(&zero), Err(WireError::ZeroQuaternion { field: "q_obs_from_body" }));
+    let mut long = pose().encode();
+    let p = pose();
+    put_f64(&mut long, off, p.q_obs_from_body[0] * 1.001);
+    match decode(&long) {
+        Err(WireError::QuaternionNotUnit { field: "q_obs_from_body", norm }) => {
+            assert!((norm - 1.0).abs() > 1e-6 && (norm - 1.0).abs() < 1e-3, "norm {norm}")
+        }
+        other => panic!("expected QuaternionNotUnit, got {other:?}"),
+    }
+    // Within 1e-6 of unit is accepted (a float32 camera pipeline can land there).
+    let mut near = pose().encode();
+    put_f64(&mut near, off, p.q_obs_from_body[0] * (1.0 + 1e-8));
+    assert!(decode(&near).is_ok());
+    // The state quaternion of an estimate and the x0 of a configuration are checked too.
+    let mut est = estimate().encode();
+    put_f64(&mut est, offset_of(Kind::Estimate, "state") + 6 * 8, 3.0);
+    assert!(matches!(decode(&est), Err(WireError::QuaternionNotUnit { field: "state", .. })));
+}
+
+#[test]
+fn covariances_must_be_symmetric_positive_definite() {
+    let off = offset_of(Kind::CameraPose, "cov_6x6");
+    let mut asym = pose().encode();
+    put_f64(&mut asym, off + 8 * (2 * 6 + 4), 5e-5);
+    assert!(matches!(
+        decode(&asym),
+        Err(WireError::NotSymmetric { field: "cov_6x6", row: 2, col: 4, .. })
+    ));
+    let mut neg = pose().encode();
+    put_f64(&mut neg, off + 8 * (3 * 6 + 3), -1e-4);
+    assert!(matches!(decode(&neg), Err(WireError::NotPositiveDefinite { field: "cov_6x6", pivot: 3, .. })));
+    // Indefinite although every diagonal element is positive.
+    let mut indef = pose().encode();
+    put_f64(&mut indef, off + 8 * 1, 1e-3);
+    put_f64(&mut indef, off + 8 * 6, 1e-3);
+    assert!(matches!(decode(&indef), Err(WireError::NotPositiveDefinite { field: "cov_6x6", pivot: 1, .. })));
+    // Configure: inertia and P0.
+    let mut c = configure().encode();
+    put_f64(&mut c, offset_of(Kind::Configure, "inertia_kg_m2"), -0.023);
+    assert!(matches!(decode(&c), Err(WireError::NotPositiveDefinite { field: "inertia_kg_m2", .. })));
+    let mut c = configure().encode();
+    put_f64(&mut c, offset_of(Kind::Configure, "p0_12x12") + 8 * 13, 0.0);
+    assert!(matches!(decode(&c), Err(WireError::NotPositiveDefinite { field: "p0_12x12", pivot: 1, .. })));
+}
+
+#[test]
+fn configuration_ranges_and_enums() {
+    let base = configure();
+    let cases: Vec<(Configure, &str)> = vec![
+        (Configure { mass_kg: 0.0, ..base }, "mass_kg"),
+        (Configure { max_substep_s: -0.01, ..base }, "max_substep_s"),
+        (Configure { gate_probability: 1.0, ..base }, "gate_probability"),
+        (Configure { gate_probability: -0.5, ..base }, "gate_probability"),
+    ];
+    for (c, field) in cases {
+        match decode(&c.encode()) {
+            Err(WireError::OutOfRange { field: f, .. }) => assert_eq!(f, field),
+            other => panic!("{field}: expected OutOfRange, got {other:?}"),
+        }
+    }
+    let mut psd = base;
+    psd.torque_psd_n2m2_s[4] = -1e-10;
+    assert!(matches!(decode(&psd.encode()), Err(WireError::NotPositiveDefinite { field: "torque_psd_n2m2_s", .. })));
+    // A zero PSD (no process noise) is allowed.
+    assert!(decode(&Configure { force_psd_n2_s: [0.0; 9], ..base }.encode()).is_ok());
+    let mut b = base.encode();
+    b[offset_of(Kind::Configure, "filters")] = 0;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "filters", value: 0 })));
+    let mut b = base.encode();
+    b[offset_of(Kind::Configure, "init")] = 7;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "init", value: 7 })));
+    let mut b = base.encode();
+    b[offset_of(Kind::Configure, "reserved") + 2] = 1;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "reserved", value: 1 })));
+    let mut b = estimate().encode();
+    b[offset_of(Kind::Estimate, "filter")] = 3;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "filter", value: 3 })));
+    let mut b = end_of_run().encode();
+    b[offset_of(Kind::EndOfRun, "flags")] = 2;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "flags", value: 2 })));
+}
+
+#[test]
+fn target_ids_are_key_safe() {
+    assert!(TargetId::new("spheres_01-a").is_ok());
+    assert!(TargetId::new(&"x".repeat(31)).is_ok());
+    for bad in ["", "a/b", "a*", "$x", "é", &"x".repeat(32)] {
+        assert!(matches!(TargetId::new(bad), Err(WireError::BadTarget { .. })), "{bad:?} should be refused");
+    }
+    let off = offset_of(Kind::CameraPose, "target");
+    let mut b = pose().encode();
+    b[off] = 40;
+    assert_eq!(decode(&b), Err(WireError::BadTarget { reason: "length byte above 31" }));
+    let mut b = pose().encode();
+    b[off + 1 + 20] = b'x';
+    assert_eq!(decode(&b), Err(WireError::BadTarget { reason: "non-zero padding" }));
+    let mut b = pose().encode();
+    b[off + 1] = b'/';
+    assert!(matches!(decode(&b), Err(WireError::BadTarget { .. })));
+    let mut b = pose().encode();
+    b[off] = 0;
+    for x in &mut b[off + 1..off + 32] {
+        *x = 0;
+    }
+    assert_eq!(decode(&b), Err(WireError::BadTarget { reason: "empty" }));
+}
+
+#[test]
+fn stream_validator_orders_time_and_counts_gaps() {
+    let mut v = StreamValidator::new();
+    let p = |seq: u64, t_s: f64| CameraPose { seq, t_s, ..pose() };
+    assert_eq!(v.accept(&p(0, 0.0)), Ok(StreamStep { lost: 0 }));
+    assert_eq!(v.accept(&p(1, 0.01)), Ok(StreamStep { lost: 0 }));
+    assert_eq!(v.accept(&p(4, 0.04)), Ok(StreamStep { lost: 2 }));
+    // Time going backwards, or standing still, with a fresh sequence number.
+    assert_eq!(v.accept(&p(5, 0.03)), Err(WireError::TimeWentBackwards { t_s: 0.03, last_t_s: 0.04 }));
+    assert_eq!(v.accept(&p(5, 0.04)), Err(WireError::TimeWentBackwards { t_s: 0.04, last_t_s: 0.04 }));
+    // Duplicate and reordered sequence numbers.
+    assert_eq!(v.accept(&p(4, 0.05)), Err(WireError::SequenceNotIncreasing { seq: 4, last_seq: 4 }));
+    assert_eq!(v.accept(&p(2, 0.05)), Err(WireError::SequenceNotIncreasing { seq: 2, last_seq: 4 }));
+    // Refused poses left the stream where it was.
+    assert_eq!(v.last(), Some((4, 0.04)));
+    assert_eq!(v.accept(&p(5, 0.05)), Ok(StreamStep { lost: 0 }));
+    // A stream whose first pose is not seq 0 has lost the ones before it.
+    assert_eq!(StreamValidator::new().accept(&p(3, 1.0)), Ok(StreamStep { lost: 3 }));
+    let msg = WireError::TimeWentBackwards { t_s: 0.03, last_t_s: 0.04 }.to_string();
+    assert!(msg.contains("0.03") && msg.contains("0.04"), "message names both times: {msg}");
+}
+
+#[test]
+fn reason_codes_are_distinct_and_named() {
+    let samples = [
+        WireError::Truncated { needed: 8, got: 0 },
+        WireError::BadMagic { found: [0, 0] },
+        WireError::UnsupportedVersion { found: 0, supported: 1 },
+        WireError::UnknownKind { found: 0 },
+        WireError::WrongLength { kind: "x", expected: 1, got: 2 },
+        WireError::UnexpectedKind { expected: "a", got: "b" },
+        WireError::BadTarget { reason: "empty" },
+        WireError::NonFinite { field: "f", index: 0, value: f64::NAN },
+        WireError::ZeroQuaternion { field: "q" },
+        WireError::QuaternionNotUnit { field: "q", norm: 2.0 },
+        WireError::NotSymmetric { field: "c", row: 0, col: 1, asymmetry: 1.0 },
+        WireError::NotPositiveDefinite { field: "c", pivot: 0, value: -1.0 },
+        WireError::OutOfRange { field: "m", allowed: "> 0", value: 0.0 },
+        WireError::TimeWentBackwards { t_s: 0.0, last_t_s: 1.0 },
+    ];
+    let mut seen = std::collections::HashSet::new();
+    for e in samples {
+        assert!(e.code() > 0 && e.code() < REASON_NOT_CONFIGURED, "{e:?} code {}", e.code());
+        assert!(seen.insert(e.code()), "{e:?} shares code {}", e.code());
+        assert_eq!(e.reason(), REASON_NAMES[e.code()]);
+    }
+}
