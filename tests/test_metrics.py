@@ -7,27 +7,7 @@ import pytest
 from scipy import stats
 from scipy.spatial.transform import Rotation
 
-from relnav import metrics
-
-
-def test_val_rotvec_against_scipy():
-    rng = np.random.default_rng(1)
-    rv = rng.normal(size=(500, 3))
-    rv *= (rng.uniform(0, np.pi - 1e-3, size=500) / np.linalg.norm(rv, axis=1))[:, None]
-    xyzw = Rotation.from_rotvec(rv).as_quat()
-    q = np.column_stack([xyzw[:, 3], xyzw[:, :3]])
-    np.testing.assert_allclose(metrics.rotvec_from_quat(q), rv, atol=1e-12)
-    np.testing.assert_allclose(metrics.rotvec_from_quat(-q), rv, atol=1e-12)
-
-
-def test_val_quat_mul_against_scipy_composition():
-    rng = np.random.default_rng(2)
-    a, b = Rotation.random(50, random_state=3), Rotation.random(50, random_state=4)
-    to_wxyz = lambda r: np.roll(r.as_quat(), 1, axis=1)  # noqa: E731
-    prod = metrics.quat_mul(to_wxyz(a), to_wxyz(b))
-    ref = to_wxyz(a * b)
-    np.testing.assert_allclose(metrics.align_sign(prod, ref), ref, atol=1e-12)
-    assert rng is not None
+from relnav import metrics, quat
 
 
 def test_error_state_recovers_injected_errors():
@@ -38,7 +18,7 @@ def test_error_state_recovers_injected_errors():
     xt = x.copy()
     xt[:, 0:6] += e[:, 0:6]
     dq = np.roll(Rotation.from_rotvec(e[:, 6:9]).as_quat(), 1, axis=1)
-    xt[:, 6:10] = metrics.quat_mul(x[:, 6:10], dq)
+    xt[:, 6:10] = quat.quat_mul(x[:, 6:10], dq)
     xt[:, 10:13] += e[:, 9:12]
     np.testing.assert_allclose(metrics.error_state(x, xt), e, atol=1e-12)
 

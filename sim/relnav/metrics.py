@@ -21,45 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
+from relnav.quat import align_sign, quat_conj, quat_mul, rotvec_from_quat
+
 STATE_NAMES = ("rx", "ry", "rz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz")
 ERROR_NAMES = ("rx", "ry", "rz", "vx", "vy", "vz", "thx", "thy", "thz", "wx", "wy", "wz")
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (..., 4) scalar-first arrays."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
-
-
-def rotvec_from_quat(q: np.ndarray) -> np.ndarray:
-    """Shortest rotation vector (rad) of (..., 4) unit quaternions (q and -q alike)."""
-    q = np.where(q[..., :1] < 0, -q, q)
-    v = q[..., 1:]
-    vn = np.linalg.norm(v, axis=-1, keepdims=True)
-    w = q[..., :1]
-    angle = 2.0 * np.arctan2(vn, w)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        factor = np.where(vn > 1e-12, angle / np.where(vn > 0, vn, 1.0), 2.0 / w)
-    return v * factor
-
-
-def align_sign(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """``q`` or ``-q`` row by row, whichever is on the side of ``ref``."""
-    s = np.sign(np.sum(q * ref, axis=-1, keepdims=True))
-    return q * np.where(s == 0, 1.0, s)
 
 
 def error_state(x_est: np.ndarray, x_true: np.ndarray) -> np.ndarray:
