@@ -11,8 +11,17 @@ pub mod attitude;
 pub mod dynamics;
 /// Typed errors of the core.
 pub mod error;
+/// The filter interface and time driver, measurements, gating, NEES, covariance health, noise discretisation.
+pub mod filter;
+/// The multiplicative extended Kalman filter (MRP-type attitude error).
+pub mod mekf;
 /// Fixed-step RK4 propagation.
 pub mod propagate;
+/// The multiplicative unscented Kalman filter (USQUE).
+pub mod ukf;
 
-pub use dynamics::{Inputs, RigidBody, RigidState, StateVector, ERROR_DIM, STATE_DIM};
+pub use dynamics::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector, ERROR_DIM, STATE_DIM};
 pub use error::ModelError;
+pub use filter::{AnyFilter, Filter, FilterConfig, FilterError, FilterKind, Measurement, UpdateReport};
+pub use mekf::Mekf;
+pub use ukf::Ukf;

@@ -1,0 +1,1416 @@
+//! What both filters share: the [`Filter`] interface and its time driver, measurements,
+//! configuration, errors, chi-square gating, NEES, the covariance health check, the
+//! process-noise discretisation and the linear measurement update.
+//!
+//! # Conventions at this interface (see `docs/conventions.md`)
+//!
+//! * State `x = [r, v, q, ω]` ([`RigidState`]); error state `δx = [δr, δv, δθ, δω]` with the
+//!   attitude error a body-frame rotation vector, `q_true = q_est ⊗ exp(δθ)`. Every
+//!   covariance that enters or leaves (P0, P, the measurement R on `[r (m), δθ (rad)]`) is in
+//!   those units. Inside, both filters carry the attitude error as generalized Rodrigues
+//!   parameters `g = 4 q_v / (1 + q_w)` (four times the MRP, USQUE's `a = 1, f = 4`); its
+//!   Jacobian with respect to `δθ` is the identity at `δθ = 0`, which is where the error sits
+//!   after every reset, so P needs no conversion at the boundary; the nonlinear maps (the
+//!   residual and the reset) use the exact GRP formulas.
+//! * Process noise (the paper's eqs. 62–64): white force noise of PSD `Wc1` (N²·s, observer
+//!   axes) on `v'`, white torque noise of PSD `Wc2` (N²·m²·s, body axes) on `ω'`, uncorrelated.
+//!
+//! # Time handling: the one code path
+//!
+//! Every caller (the estimator process, the Python bindings, the tests) moves a filter in
+//! time only through [`Filter::predict_to`] / [`Filter::process`], so that the same inputs
+//! give bit-for-bit the same outputs everywhere. The exact sequence of
+//! `process(m, u)` from filter time `t0` is:
+//!
+//! 1. validate `m` (finite, unit quaternion to 1e-6, SPD covariance) and `u` (finite);
+//!    `m.t_s < t0` is [`FilterError::TimeWentBackwards`];
+//! 2. `span = m.t_s - t0`; if `span > 0`, `n = max(1, ceil(span / max_dt_s - 1e-9))`
+//!    substeps; substep `k` (1-based) ends at `t_k = t0 + k · max_dt_s` for `k < n` and at
+//!    `t_n = m.t_s` exactly; each is one [`Filter::step_to`] with `u` held, its length
+//!    `t_k − t_{k−1}` computed inside. So all substeps are `max_dt_s` long except a last,
+//!    shorter one (or one up to `1e-9 · max_dt_s` longer, which absorbs rounding);
+//! 3. the covariance health check on the predicted P;
+//! 4. [`Filter::update`] at `t = m.t_s` (the time must match exactly): NIS, gate,
+//!    Joseph-form update, reset, health check.
+//!
+//! If any step fails the filter is left exactly as it was before the call.
+//! A missed frame is simply not processed: the next `process` predicts across the gap.
+
+use std::fmt;
+use std::str::FromStr;
+
+use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, Vector3};
+use thiserror::Error;
+
+use crate::attitude::{attitude_error, grp_from_quat, quat_conj, quat_from_grp, quat_mul, sign_continuous, Quat};
+use crate::dynamics::{ErrorMatrix, Inputs, RigidBody, RigidState};
+use crate::error::ModelError;
+
+/// Dimension of a pose measurement `[r (3), δθ (3)]`.
+pub const MEAS_DIM: usize = 6;
+/// A 6×6 matrix on the measurement space `[r (m), δθ (rad)]`.
+pub type Matrix6 = SMatrix<f64, MEAS_DIM, MEAS_DIM>;
+/// A 6-vector on the measurement space `[r (m), δθ (rad)]`.
+pub type Vector6 = SVector<f64, MEAS_DIM>;
+/// A 12-element error-state vector `[δr, δv, δθ, δω]`.
+pub type ErrorVector = SVector<f64, 12>;
+
+/// GRP parameters used inside both filters: `g = f q_v / (a + q_w)` with `a = 1, f = 4`.
+pub(crate) const GRP_A: f64 = 1.0;
+/// See [`GRP_A`].
+pub(crate) const GRP_F: f64 = 4.0;
+
+/// Default longest prediction substep (s).
+pub const DEFAULT_MAX_DT_S: f64 = 0.01;
+/// Longest prediction a single call may make, in substeps (guards against a runaway gap).
+pub const MAX_SUBSTEPS: usize = 10_000_000;
+/// Tolerance on the norm of a measured quaternion.
+pub const QUAT_NORM_TOL: f64 = 1e-6;
+/// Relative tolerance on the asymmetry of a covariance given to the filters.
+pub const SYMMETRY_TOL: f64 = 1e-9;
+
+// ---------------------------------------------------------------------------------------
+// Errors
+// ---------------------------------------------------------------------------------------
+
+/// Why a filter call failed. A failed call leaves the filter unchanged.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum FilterError {
+    /// Invalid model input (mass properties, non-finite inputs, bad state).
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// A number that must be finite was NaN or infinite.
+    #[error("{what}[{index}] must be finite, got {value}")]
+    NonFinite {
+        /// Which quantity (e.g. `"measurement r_m"`, `"P after predict"`).
+        what: &'static str,
+        /// Flat (column-major) index of the element.
+        index: usize,
+        /// The value found.
+        value: f64,
+    },
+    /// A covariance that must be symmetric is not.
+    #[error("{what} is not symmetric: largest |A - Aᵀ| element is {asymmetry:.3e}, largest element {scale:.3e}")]
+    NotSymmetric {
+        /// Which matrix.
+        what: &'static str,
+        /// Largest absolute asymmetry.
+        asymmetry: f64,
+        /// Largest absolute element.
+        scale: f64,
+    },
+    /// A covariance that must be positive definite is not (its Cholesky factorisation failed).
+    #[error("{what} is not positive definite: Cholesky factorisation failed (smallest diagonal element {min_diagonal:.3e})")]
+    NotPositiveDefinite {
+        /// Which matrix.
+        what: &'static str,
+        /// Smallest diagonal element, a hint at the offending direction.
+        min_diagonal: f64,
+    },
+    /// A noise intensity must be symmetric positive semi-definite.
+    #[error("{what} must be symmetric positive semi-definite, smallest eigenvalue {min_eigenvalue:.3e}")]
+    NotPositiveSemidefinite {
+        /// Which matrix.
+        what: &'static str,
+        /// Smallest eigenvalue.
+        min_eigenvalue: f64,
+    },
+    /// A measured quaternion must have unit norm.
+    #[error("measurement quaternion must have unit norm (to 1e-6), got norm {norm}")]
+    QuaternionNotUnit {
+        /// Norm found.
+        norm: f64,
+    },
+    /// Time must not go backwards.
+    #[error("time went backwards: the filter is at t = {filter_s} s, asked for t = {requested_s} s")]
+    TimeWentBackwards {
+        /// Filter time (s).
+        filter_s: f64,
+        /// Requested time (s).
+        requested_s: f64,
+    },
+    /// An update must happen at the filter's time.
+    #[error("measurement time t = {measurement_s} s is not the filter time t = {filter_s} s: predict to it first (Filter::process does)")]
+    TimeMismatch {
+        /// Measurement time (s).
+        measurement_s: f64,
+        /// Filter time (s).
+        filter_s: f64,
+    },
+    /// A time or time step that must be finite (and, for a step, positive) is not.
+    #[error("time step must be positive and finite, got dt = {0} s")]
+    BadDt(f64),
+    /// A time stamp must be finite.
+    #[error("time stamp must be finite, got t = {0} s")]
+    BadTime(f64),
+    /// The gate probability must lie strictly between 0 and 1.
+    #[error("gate_probability must be in (0, 1), got {0}")]
+    BadGateProbability(f64),
+    /// The longest substep must be positive and finite.
+    #[error("max_dt_s must be positive and finite, got {0}")]
+    BadMaxDt(f64),
+    /// A prediction across an enormous gap.
+    #[error("predicting over {span_s} s would take {substeps} substeps of max_dt_s = {max_dt_s} s (limit {MAX_SUBSTEPS})")]
+    GapTooLong {
+        /// Requested span (s).
+        span_s: f64,
+        /// Substeps it would take.
+        substeps: f64,
+        /// Configured substep (s).
+        max_dt_s: f64,
+    },
+    /// Unknown filter name.
+    #[error("unknown filter kind {0:?}: expected \"mekf\" or \"ukf\"")]
+    UnknownKind(String),
+}
+
+// ---------------------------------------------------------------------------------------
+// Health checks
+// ---------------------------------------------------------------------------------------
+
+/// First non-finite element (column-major index and value), if any.
+fn first_non_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> Option<(usize, f64)> {
+    m.iter().position(|v| !v.is_finite()).map(|i| (i, m[i]))
+}
+
+/// Reject a matrix with a NaN or infinite element.
+pub fn check_finite<const R: usize, const C: usize>(what: &'static str, m: &SMatrix<f64, R, C>) -> Result<(), FilterError> {
+    match first_non_finite(m) {
+        Some((index, value)) => Err(FilterError::NonFinite { what, index, value }),
+        None => Ok(()),
+    }
+}
+
+/// The covariance health check: finite, symmetric (to [`SYMMETRY_TOL`] relative to the
+/// largest element) and positive definite (a Cholesky factorisation succeeds).
+pub fn check_covariance<const N: usize>(what: &'static str, p: &SMatrix<f64, N, N>) -> Result<(), FilterError> {
+    check_finite(what, p)?;
+    let scale = p.abs().max();
+    let asymmetry = (p - p.transpose()).abs().max();
+    if asymmetry > SYMMETRY_TOL * scale {
+        return Err(FilterError::NotSymmetric { what, asymmetry, scale });
+    }
+    if Cholesky::new(*p).is_none() {
+        return Err(FilterError::NotPositiveDefinite { what, min_diagonal: p.diagonal().min() });
+    }
+    Ok(())
+}
+
+/// Symmetric positive semi-definite check for a 3×3 noise intensity.
+fn check_psd3(what: &'static str, m: &Matrix3<f64>) -> Result<(), FilterError> {
+    check_finite(what, m)?;
+    let scale = m.abs().max();
+    let asymmetry = (m - m.transpose()).abs().max();
+    if asymmetry > SYMMETRY_TOL * scale {
+        return Err(FilterError::NotSymmetric { what, asymmetry, scale });
+    }
+    let min_eigenvalue = m.symmetric_eigenvalues().min();
+    if min_eigenvalue < -1e-12 * scale {
+        return Err(FilterError::NotPositiveSemidefinite { what, min_eigenvalue });
+    }
+    Ok(())
+}
+
+/// `(A + Aᵀ) / 2`.
+#[inline]
+pub fn symmetrize<const N: usize>(a: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
+    (a + a.transpose()) * 0.5
+}
+
+// ---------------------------------------------------------------------------------------
+// Measurements, reports, configuration
+// ---------------------------------------------------------------------------------------
+
+/// A timestamped pose measurement of the target in the observer frame (the paper's eq. 13).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Measurement {
+    /// Image time (s), on the same clock as the filter.
+    pub t_s: f64,
+    /// Measured position of the target, observer axes (m).
+    pub r_m: Vector3<f64>,
+    /// Measured attitude `q_obs_from_body` (unit to 1e-6; either sign).
+    pub q_obs_from_body: Quat,
+    /// Noise covariance on `[r (m), δθ (rad)]`, with `q_meas = q_true ⊗ exp(n_θ)`.
+    pub cov: Matrix6,
+}
+
+impl Measurement {
+    /// A validated measurement (see [`Measurement::validate`]), quaternion renormalised.
+    pub fn new(t_s: f64, r_m: Vector3<f64>, q_obs_from_body: Quat, cov: Matrix6) -> Result<Self, FilterError> {
+        let m = Self { t_s, r_m, q_obs_from_body, cov };
+        m.validate()?;
+        Ok(Self { q_obs_from_body: q_obs_from_body / q_obs_from_body.norm(), ..m })
+    }
+
+    /// Finite time and values, unit quaternion (to [`QUAT_NORM_TOL`]), symmetric positive
+    /// definite covariance.
+    pub fn validate(&self) -> Result<(), FilterError> {
+        if !self.t_s.is_finite() {
+            return Err(FilterError::BadTime(self.t_s));
+        }
+        check_finite("measurement r_m", &self.r_m)?;
+        check_finite("measurement q", &self.q_obs_from_body.coords)?;
+        let norm = self.q_obs_from_body.norm();
+        if (norm - 1.0).abs() > QUAT_NORM_TOL {
+            return Err(FilterError::QuaternionNotUnit { norm });
+        }
+        check_covariance("measurement covariance R", &self.cov)
+    }
+}
+
+/// What one update did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UpdateReport {
+    /// Time of the update (s).
+    pub t_s: f64,
+    /// Normalised innovation squared `νᵀ S⁻¹ ν` (6 degrees of freedom).
+    pub nis: f64,
+    /// Whether the measurement was applied (false: rejected by the gate).
+    pub accepted: bool,
+    /// The gate threshold `χ²₆(p)`, when gating is on.
+    pub gate_threshold: Option<f64>,
+    /// The innovation `ν = [r_meas − r̂ (m), g(q̂* ⊗ q_meas) (rad)]`, attitude as GRP (≈ δθ).
+    pub innovation: Vector6,
+}
+
+/// The two filters.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum FilterKind {
+    /// Multiplicative extended Kalman filter ([`crate::mekf::Mekf`]).
+    Mekf,
+    /// Multiplicative unscented Kalman filter, USQUE ([`crate::ukf::Ukf`]).
+    Ukf,
+}
+
+impl FilterKind {
+    /// `"mekf"` or `"ukf"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Mekf => "mekf",
+            Self::Ukf => "ukf",
+        }
+    }
+}
+
+impl fmt::Display for FilterKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for FilterKind {
+    type Err = FilterError;
+    fn from_str(s: &str) -> Result<Self, FilterError> {
+        match s {
+            "mekf" => Ok(Self::Mekf),
+            "ukf" => Ok(Self::Ukf),
+            other => Err(FilterError::UnknownKind(other.to_string())),
+        }
+    }
+}
+
+/// Everything a filter needs besides its initial state: the model and the noise it assumes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FilterConfig {
+    /// The target's mass properties as the filter believes them.
+    pub body: RigidBody,
+    /// PSD of the white force noise, observer axes (N²·s), the paper's `Wc1` (eq. 62).
+    pub force_psd_n2_s: Matrix3<f64>,
+    /// PSD of the white torque noise, body axes (N²·m²·s), the paper's `Wc2` (eq. 63).
+    pub torque_psd_n2m2_s: Matrix3<f64>,
+    /// Chi-square gate probability for the NIS (6 dof); `None` (the default): no gating.
+    pub gate_probability: Option<f64>,
+    /// Longest prediction substep (s), default [`DEFAULT_MAX_DT_S`].
+    pub max_dt_s: f64,
+}
+
+impl FilterConfig {
+    /// A validated configuration with no gating and `max_dt_s` = [`DEFAULT_MAX_DT_S`].
+    pub fn new(body: RigidBody, force_psd_n2_s: Matrix3<f64>, torque_psd_n2m2_s: Matrix3<f64>) -> Result<Self, FilterError> {
+        let c = Self { body, force_psd_n2_s, torque_psd_n2m2_s, gate_probability: None, max_dt_s: DEFAULT_MAX_DT_S };
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// The same configuration with gating at `p` (or none).
+    pub fn with_gate(self, gate_probability: Option<f64>) -> Result<Self, FilterError> {
+        let c = Self { gate_probability, ..self };
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// The same configuration with another longest substep.
+    pub fn with_max_dt(self, max_dt_s: f64) -> Result<Self, FilterError> {
+        let c = Self { max_dt_s, ..self };
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// PSDs symmetric positive semi-definite, gate probability in (0, 1), `max_dt_s > 0`.
+    pub fn validate(&self) -> Result<(), FilterError> {
+        check_psd3("force_psd_n2_s", &self.force_psd_n2_s)?;
+        check_psd3("torque_psd_n2m2_s", &self.torque_psd_n2m2_s)?;
+        if let Some(p) = self.gate_probability {
+            if !(p > 0.0 && p < 1.0) {
+                return Err(FilterError::BadGateProbability(p));
+            }
+        }
+        if !(self.max_dt_s.is_finite() && self.max_dt_s > 0.0) {
+            return Err(FilterError::BadMaxDt(self.max_dt_s));
+        }
+        Ok(())
+    }
+
+    /// The NIS gate `χ²₆(p)` (None without gating).
+    pub fn gate_threshold(&self) -> Option<f64> {
+        self.gate_probability.map(|p| chi2_quantile(p, MEAS_DIM as f64))
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// The interface
+// ---------------------------------------------------------------------------------------
+
+/// A filter of the 13-state relative pose. See the module doc for the time sequence.
+///
+/// Implementors provide one-step prediction ([`Filter::step_to`]) and the update; callers
+/// use the provided [`Filter::predict_to`], [`Filter::predict`] and [`Filter::process`],
+/// which are the one time-handling code path.
+pub trait Filter: Clone {
+    /// A filter at time `t0_s` with estimate `state` and error covariance `p0` (on
+    /// `[δr, δv, δθ, δω]`, δθ in rad). Validates all three.
+    fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError>;
+
+    /// Which filter this is.
+    fn kind(&self) -> FilterKind;
+
+    /// One prediction step from [`Filter::time_s`] to `t_end_s` (`> time_s`), with `u` held,
+    /// no substeps. Transactional. Most callers want [`Filter::predict_to`].
+    fn step_to(&mut self, t_end_s: f64, u: &Inputs) -> Result<(), FilterError>;
+
+    /// Measurement update at `m.t_s`, which must equal [`Filter::time_s`] exactly.
+    /// With gating on and the NIS above the gate, the measurement is reported and not applied.
+    fn update(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError>;
+
+    /// Current estimate.
+    fn state(&self) -> RigidState;
+
+    /// Current error covariance on `[δr, δv, δθ, δω]` (δθ in rad).
+    fn covariance(&self) -> ErrorMatrix;
+
+    /// Time of the estimate (s).
+    fn time_s(&self) -> f64;
+
+    /// The configuration the filter was built with.
+    fn config(&self) -> &FilterConfig;
+
+    /// Predict to `t_s` in substeps of at most `max_dt_s` (module doc, step 2), then run the
+    /// covariance health check. Returns the number of substeps (0 if `t_s` is the current
+    /// time). On error the filter is unchanged.
+    fn predict_to(&mut self, t_s: f64, u: &Inputs) -> Result<usize, FilterError> {
+        let backup = self.clone();
+        let result = advance(self, t_s, u);
+        if result.is_err() {
+            *self = backup;
+        }
+        result
+    }
+
+    /// Predict by `dt_s > 0` (as [`Filter::predict_to`]`(time_s + dt_s)`).
+    fn predict(&mut self, dt_s: f64, u: &Inputs) -> Result<usize, FilterError> {
+        if !(dt_s.is_finite() && dt_s > 0.0) {
+            return Err(FilterError::BadDt(dt_s));
+        }
+        self.predict_to(self.time_s() + dt_s, u)
+    }
+
+    /// The driver: validate `m`, predict to `m.t_s` with `u` held (the inputs in effect over
+    /// the interval that ends at the measurement), then update. On error the filter is
+    /// unchanged.
+    fn process(&mut self, m: &Measurement, u: &Inputs) -> Result<UpdateReport, FilterError> {
+        m.validate()?;
+        let backup = self.clone();
+        let result = advance(self, m.t_s, u).and_then(|_| self.update(m));
+        if result.is_err() {
+            *self = backup;
+        }
+        result
+    }
+}
+
+/// Step 2 and 3 of the module doc (not transactional; [`Filter::predict_to`] and
+/// [`Filter::process`] wrap it with a backup).
+fn advance<F: Filter>(f: &mut F, t_s: f64, u: &Inputs) -> Result<usize, FilterError> {
+    if !t_s.is_finite() {
+        return Err(FilterError::BadTime(t_s));
+    }
+    u.check_finite()?;
+    let t0 = f.time_s();
+    let span = t_s - t0;
+    if span < 0.0 {
+        return Err(FilterError::TimeWentBackwards { filter_s: t0, requested_s: t_s });
+    }
+    if span == 0.0 {
+        return Ok(0);
+    }
+    let max_dt = f.config().max_dt_s;
+    let n_f = (span / max_dt - 1e-9).ceil().max(1.0);
+    if n_f > MAX_SUBSTEPS as f64 {
+        return Err(FilterError::GapTooLong { span_s: span, substeps: n_f, max_dt_s: max_dt });
+    }
+    let n = n_f as usize;
+    for k in 1..n {
+        f.step_to(t0 + k as f64 * max_dt, u)?;
+    }
+    f.step_to(t_s, u)?;
+    check_covariance("P after predict", &f.covariance())?;
+    Ok(n)
+}
+
+/// The initial estimate from a first measurement: `r`, `q` measured, `v = 0`, `ω = omega0`
+/// (zero if not given).
+pub fn init_from_measurement(m: &Measurement, omega0_b_rad_s: Option<Vector3<f64>>) -> Result<RigidState, FilterError> {
+    m.validate()?;
+    let omega = omega0_b_rad_s.unwrap_or_else(Vector3::zeros);
+    check_finite("omega0_b_rad_s", &omega)?;
+    Ok(RigidState {
+        r_m: m.r_m,
+        v_m_s: Vector3::zeros(),
+        q_obs_from_body: m.q_obs_from_body / m.q_obs_from_body.norm(),
+        omega_b_rad_s: omega,
+    })
+}
+
+/// A filter started at the first measurement (see [`init_from_measurement`]), at `m.t_s`.
+pub fn filter_from_measurement<F: Filter>(
+    config: &FilterConfig,
+    m: &Measurement,
+    p0: &ErrorMatrix,
+    omega0_b_rad_s: Option<Vector3<f64>>,
+) -> Result<F, FilterError> {
+    let s = init_from_measurement(m, omega0_b_rad_s)?;
+    F::new(config, &s, p0, m.t_s)
+}
+
+/// Validate an initial state and covariance (used by the filters' constructors).
+pub(crate) fn check_initial(state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<RigidState, FilterError> {
+    if !t0_s.is_finite() {
+        return Err(FilterError::BadTime(t0_s));
+    }
+    let s = RigidState::validated(&state.to_vector())?;
+    check_covariance("P0", p0)?;
+    Ok(s)
+}
+
+// ---------------------------------------------------------------------------------------
+// Either filter
+// ---------------------------------------------------------------------------------------
+
+/// Either filter, chosen at run time (the estimator and the bindings hold one of these).
+#[derive(Clone, Debug)]
+pub enum AnyFilter {
+    /// A [`crate::mekf::Mekf`].
+    Mekf(crate::mekf::Mekf),
+    /// A [`crate::ukf::Ukf`].
+    Ukf(crate::ukf::Ukf),
+}
+
+impl AnyFilter {
+    /// A filter of `kind` (see [`Filter::new`]).
+    pub fn new_kind(kind: FilterKind, config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
+        Ok(match kind {
+            FilterKind::Mekf => Self::Mekf(crate::mekf::Mekf::new(config, state, p0, t0_s)?),
+            FilterKind::Ukf => Self::Ukf(crate::ukf::Ukf::new(config, state, p0, t0_s)?),
+        })
+    }
+
+    /// A filter of `kind` started at the first measurement (see [`init_from_measurement`]).
+    pub fn from_measurement(
+        kind: FilterKind,
+        config: &FilterConfig,
+        m: &Measurement,
+        p0: &ErrorMatrix,
+        omega0_b_rad_s: Option<Vector3<f64>>,
+    ) -> Result<Self, FilterError> {
+        let s = init_from_measurement(m, omega0_b_rad_s)?;
+        Self::new_kind(kind, config, &s, p0, m.t_s)
+    }
+}
+
+macro_rules! delegate {
+    ($self:ident, $f:ident => $e:expr) => {
+        match $self {
+            AnyFilter::Mekf($f) => $e,
+            AnyFilter::Ukf($f) => $e,
+        }
+    };
+}
+
+impl Filter for AnyFilter {
+    /// An [`AnyFilter`] built through the trait is a MEKF; use [`AnyFilter::new_kind`].
+    fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
+        Self::new_kind(FilterKind::Mekf, config, state, p0, t0_s)
+    }
+    fn kind(&self) -> FilterKind {
+        delegate!(self, f => f.kind())
+    }
+    fn step_to(&mut self, t_end_s: f64, u: &Inputs) -> Result<(), FilterError> {
+        delegate!(self, f => f.step_to(t_end_s, u))
+    }
+    fn update(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
+        delegate!(self, f => f.update(m))
+    }
+    fn state(&self) -> RigidState {
+        delegate!(self, f => f.state())
+    }
+    fn covariance(&self) -> ErrorMatrix {
+        delegate!(self, f => f.covariance())
+    }
+    fn time_s(&self) -> f64 {
+        delegate!(self, f => f.time_s())
+    }
+    fn config(&self) -> &FilterConfig {
+        delegate!(self, f => f.config())
+    }
+    // Delegate the provided methods too, so that the concrete filter's clone is backed up.
+    fn predict_to(&mut self, t_s: f64, u: &Inputs) -> Result<usize, FilterError> {
+        delegate!(self, f => f.predict_to(t_s, u))
+    }
+    fn process(&mut self, m: &Measurement, u: &Inputs) -> Result<UpdateReport, FilterError> {
+        delegate!(self, f => f.process(m, u))
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Consistency statistics
+// ---------------------------------------------------------------------------------------
+
+/// The estimation error `δx = [r − r̂, v − v̂, δθ, ω − ω̂]` of `est` against `truth`, with
+/// `q_true = q̂ ⊗ exp(δθ)`.
+pub fn error_state(est: &RigidState, truth: &RigidState) -> ErrorVector {
+    let mut e = ErrorVector::zeros();
+    e.fixed_rows_mut::<3>(0).copy_from(&(truth.r_m - est.r_m));
+    e.fixed_rows_mut::<3>(3).copy_from(&(truth.v_m_s - est.v_m_s));
+    e.fixed_rows_mut::<3>(6).copy_from(&attitude_error(&est.q_obs_from_body, &truth.q_obs_from_body));
+    e.fixed_rows_mut::<3>(9).copy_from(&(truth.omega_b_rad_s - est.omega_b_rad_s));
+    e
+}
+
+/// Normalised estimation error squared, `NEES = δxᵀ P⁻¹ δx` (12 dof for a consistent
+/// filter: its mean over runs is 12), with `δx` from [`error_state`].
+pub fn nees(est: &RigidState, p: &ErrorMatrix, truth: &RigidState) -> Result<f64, FilterError> {
+    check_finite("P", p)?;
+    let e = error_state(est, truth);
+    check_finite("estimation error", &e)?;
+    let chol = Cholesky::new(*p).ok_or(FilterError::NotPositiveDefinite { what: "P", min_diagonal: p.diagonal().min() })?;
+    Ok(e.dot(&chol.solve(&e)))
+}
+
+// ---------------------------------------------------------------------------------------
+// Chi-square quantile
+// ---------------------------------------------------------------------------------------
+
+/// `ln Γ(x)` for `x > 0` (Lanczos, g = 7, 9 terms; relative error ~1e-15).
+fn ln_gamma(x: f64) -> f64 {
+    const G: f64 = 7.0;
+    const C: [f64; 9] = [
+        0.999_999_999_999_809_9,
+        676.520_368_121_885_1,
+        -1_259.139_216_722_402_8,
+        771.323_428_777_653_1,
+        -176.615_029_162_140_6,
+        12.507_343_278_686_905,
+        -0.138_571_095_265_720_12,
+        9.984_369_578_019_572e-6,
+        1.505_632_735_149_311_6e-7,
+    ];
+    if x < 0.5 {
+        // reflection: Γ(x) Γ(1 − x) = π / sin(πx)
+        return (std::f64::consts::PI / (std::f64::consts::PI * x).sin()).ln() - ln_gamma(1.0 - x);
+    }
+    let x = x - 1.0;
+    let mut a = C[0];
+    let t = x + G + 0.5;
+    for (i, c) in C.iter().enumerate().skip(1) {
+        a += c / (x + i as f64);
+    }
+    0.5 * (2.0 * std::f64::consts::PI).ln() + (x + 0.5) * t.ln() - t + a.ln()
+}
+
+/// Regularised lower incomplete gamma `P(a, x) = γ(a, x) / Γ(a)`, `a > 0`, `x ≥ 0`:
+/// its power series below `x = a + 1`, the Lentz continued fraction for `Q = 1 − P` above.
+fn gamma_p(a: f64, x: f64) -> f64 {
+    if x <= 0.0 {
+        return 0.0;
+    }
+    let log_prefactor = -x + a * x.ln() - ln_gamma(a);
+    if x < a + 1.0 {
+        let mut term = 1.0 / a;
+        let mut sum = term;
+        let mut n = a;
+        for _ in 0..10_000 {
+            n += 1.0;
+            term *= x / n;
+            sum += term;
+            if term.abs() < sum.abs() * 1e-17 {
+                break;
+            }
+        }
+        (sum * log_prefactor.exp()).min(1.0)
+    } else {
+        let tiny = 1e-300;
+        let mut b = x + 1.0 - a;
+        let mut c = 1.0 / tiny;
+        let mut d = 1.0 / b;
+        let mut h = d;
+        for i in 1..10_000 {
+            let an = -(i as f64) * (i as f64 - a);
+            b += 2.0;
+            d = an * d + b;
+            if d.abs() < tiny {
+                d = tiny;
+            }
+            c = b + an / c;
+            if c.abs() < tiny {
+                c = tiny;
+            }
+            d = 1.0 / d;
+            let delta = d * c;
+            h *= delta;
+            if (delta - 1.0).abs() < 1e-16 {
+                break;
+            }
+        }
+        (1.0 - log_prefactor.exp() * h).max(0.0)
+    }
+}
+
+/// Chi-square CDF with `dof` degrees of freedom.
+pub fn chi2_cdf(x: f64, dof: f64) -> f64 {
+    gamma_p(0.5 * dof, 0.5 * x)
+}
+
+/// Chi-square quantile (inverse CDF): the `x` with `P(χ²_dof ≤ x) = p`, for `p ∈ (0, 1)`,
+/// `dof > 0` (NaN otherwise). Wilson–Hilferty start, then bisection-safeguarded Newton to
+/// ~1e-14 relative. Used for the NIS gate (dof 6) and for NEES bands in tests.
+pub fn chi2_quantile(p: f64, dof: f64) -> f64 {
+    if !(p > 0.0 && p < 1.0 && dof > 0.0 && dof.is_finite()) {
+        return f64::NAN;
+    }
+    let k = dof;
+    // Wilson–Hilferty: (x/k)^(1/3) ~ N(1 − 2/(9k), 2/(9k)); z from a rational approximation.
+    let z = normal_quantile(p);
+    let h = 2.0 / (9.0 * k);
+    let mut x = (k * (1.0 - h + z * h.sqrt()).powi(3)).max(1e-8);
+    // bracket
+    let (mut lo, mut hi) = (0.0_f64, x.max(1.0));
+    while chi2_cdf(hi, k) < p {
+        lo = hi;
+        hi *= 2.0;
+    }
+    let ln_norm = 0.5 * k * std::f64::consts::LN_2 + ln_gamma(0.5 * k);
+    for _ in 0..200 {
+        let f = chi2_cdf(x, k) - p;
+        if f > 0.0 {
+            hi = x;
+        } else {
+            lo = x;
+        }
+        let pdf = ((0.5 * k - 1.0) * x.ln() - 0.5 * x - ln_norm).exp();
+        let mut next = x - f / pdf;
+        if !(next > lo && next < hi && next.is_finite()) {
+            next = 0.5 * (lo + hi);
+        }
+        if (next - x).abs() <= 1e-15 * x.abs() {
+            x = next;
+            break;
+        }
+        x = next;
+    }
+    x
+}
+
+/// Standard normal quantile (Acklam's rational approximation, ~1e-9; only a start value).
+fn normal_quantile(p: f64) -> f64 {
+    const A: [f64; 6] = [-3.969683028665376e1, 2.209460984245205e2, -2.759285104469687e2, 1.38357751867269e2, -3.066479806614716e1, 2.506628277459239];
+    const B: [f64; 5] = [-5.447609879822406e1, 1.615858368580409e2, -1.556989798598866e2, 6.680131188771972e1, -1.328068155288572e1];
+    const C: [f64; 6] = [-7.784894002430293e-3, -3.223964580411365e-1, -2.400758277161838, -2.549732539343734, 4.374664141464968, 2.938163982698783];
+    const D: [f64; 4] = [7.784695709041462e-3, 3.224671290700398e-1, 2.445134137142996, 3.754408661907416];
+    let pl = 0.02425;
+    if p < pl {
+        let q = (-2.0 * p.ln()).sqrt();
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5]) / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    } else if p <= 1.0 - pl {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    } else {
+        -normal_quantile(1.0 - p)
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Process noise and its discretisation
+// ---------------------------------------------------------------------------------------
+
+/// The continuous noise intensities as the error dynamics see them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ProcessNoise {
+    /// PSD of the acceleration noise on `δv'`, observer axes: `Wc1 / m²` (m²/s³).
+    pub accel_psd: Matrix3<f64>,
+    /// PSD of the angular-acceleration noise on `δω'`, body axes: `J⁻¹ Wc2 J⁻¹` (rad²/s³).
+    pub ang_accel_psd: Matrix3<f64>,
+}
+
+impl ProcessNoise {
+    /// From the configured force and torque PSDs (eqs. 7, 9, 62–64).
+    pub fn from_config(c: &FilterConfig) -> Self {
+        let m = c.body.mass_kg();
+        let jinv = c.body.inertia_inv();
+        Self {
+            accel_psd: c.force_psd_n2_s / (m * m),
+            ang_accel_psd: symmetrize(&(jinv * c.torque_psd_n2m2_s * jinv.transpose())),
+        }
+    }
+}
+
+/// Order of the truncated series for `Φ = exp(F dt)` and `Qd` (see [`transition_and_noise`]).
+pub const SERIES_ORDER: usize = 4;
+
+/// Twelve rows, three columns: one column block of `F^k`.
+type Cols = SMatrix<f64, 12, 3>;
+
+/// The non-trivial 3×3 blocks of the error-state Jacobian (`dynamics::error_jacobian`):
+///
+/// ```text
+///        δr  δv  δθ  δω
+/// δr' [  0   I   0   0 ]
+/// δv' [  0   0   C   0 ]     C = −R(q)[f_B×]/m
+/// δθ' [  0   0   W   I ]     W = −[ω×]
+/// δω' [  0   0   D   E ]     D = J⁻¹[(Rᵀτ_O)×],  E = J⁻¹([(Jω)×] − [ω×]J)
+/// ```
+#[derive(Clone, Copy, Debug)]
+struct JacobianBlocks {
+    c: Matrix3<f64>,
+    w: Matrix3<f64>,
+    d: Matrix3<f64>,
+    e: Matrix3<f64>,
+}
+
+impl JacobianBlocks {
+    fn new(body: &RigidBody, state: &RigidState, u: &Inputs) -> Self {
+        let f = body.error_jacobian(state, u);
+        Self {
+            c: f.fixed_view::<3, 3>(3, 6).into(),
+            w: f.fixed_view::<3, 3>(6, 6).into(),
+            d: f.fixed_view::<3, 3>(9, 6).into(),
+            e: f.fixed_view::<3, 3>(9, 9).into(),
+        }
+    }
+
+    /// `F X` for a 12×3 block `X`, using the sparsity above.
+    #[inline]
+    fn apply(&self, x: &Cols) -> Cols {
+        let xv = x.fixed_rows::<3>(3);
+        let xt = x.fixed_rows::<3>(6);
+        let xw = x.fixed_rows::<3>(9);
+        let mut out = Cols::zeros();
+        out.fixed_rows_mut::<3>(0).copy_from(&xv);
+        out.fixed_rows_mut::<3>(3).copy_from(&(self.c * xt));
+        out.fixed_rows_mut::<3>(6).copy_from(&(self.w * xt + xw));
+        out.fixed_rows_mut::<3>(9).copy_from(&(self.d * xt + self.e * xw));
+        out
+    }
+
+    /// `[X, F X, F² X, …, F^N X]`.
+    #[inline]
+    fn powers(&self, seed: Cols) -> [Cols; SERIES_ORDER + 1] {
+        let mut p = [seed; SERIES_ORDER + 1];
+        for k in 1..=SERIES_ORDER {
+            p[k] = self.apply(&p[k - 1]);
+        }
+        p
+    }
+}
+
+/// `e_g`: the 12×3 selector of error group starting at `row`.
+fn selector(row: usize) -> Cols {
+    let mut s = Cols::zeros();
+    s.fixed_rows_mut::<3>(row).copy_from(&Matrix3::identity());
+    s
+}
+
+/// `1/k!` for `k = 0..=2N+1`.
+const INV_FACT: [f64; 10] = [1.0, 1.0, 0.5, 1.0 / 6.0, 1.0 / 24.0, 1.0 / 120.0, 1.0 / 720.0, 1.0 / 5040.0, 1.0 / 40320.0, 1.0 / 362880.0];
+
+/// The discrete noise of the torque channel, `∫₀^dt Φ(s) B Qω Bᵀ Φ(s)ᵀ ds` with
+/// `Φ(s) B ≈ Σ_{i≤N} s^i/i! Bᵢ`, `Bᵢ = F^i B` (the ω columns), integrated exactly:
+/// `Σ_{i,j≤N} dt^{i+j+1} / (i! j! (i+j+1)) Bᵢ Qω Bⱼᵀ` (all pairs, so that the thrust
+/// coupling into `δr`, which first appears in `B₃`, keeps its leading `dt⁷` term). Plus the force channel, exact:
+/// `[[Qa dt³/3, Qa dt²/2], [Qa dt²/2, Qa dt]]` on `(δr, δv)` (its F-powers vanish beyond 1).
+fn noise_from_powers(b: &[Cols; SERIES_ORDER + 1], noise: &ProcessNoise, dt_s: f64) -> ErrorMatrix {
+    let mut dt_pow = [1.0; 2 * SERIES_ORDER + 2];
+    for k in 1..dt_pow.len() {
+        dt_pow[k] = dt_pow[k - 1] * dt_s;
+    }
+    let mut qd = ErrorMatrix::zeros();
+    for i in 0..=SERIES_ORDER {
+        // G_i = Σ_j c_ij B_j
+        let mut g = Cols::zeros();
+        for j in 0..=SERIES_ORDER {
+            let c = dt_pow[i + j + 1] * INV_FACT[i] * INV_FACT[j] / (i + j + 1) as f64;
+            g += b[j] * c;
+        }
+        qd += (b[i] * noise.ang_accel_psd) * g.transpose();
+    }
+    let qa = &noise.accel_psd;
+    let (dt, dt2, dt3) = (dt_s, dt_s * dt_s, dt_s * dt_s * dt_s);
+    let mut rr = qd.fixed_view_mut::<3, 3>(0, 0);
+    rr += qa * (dt3 / 3.0);
+    let mut rv = qd.fixed_view_mut::<3, 3>(0, 3);
+    rv += qa * (dt2 / 2.0);
+    let mut vr = qd.fixed_view_mut::<3, 3>(3, 0);
+    vr += qa * (dt2 / 2.0);
+    let mut vv = qd.fixed_view_mut::<3, 3>(3, 3);
+    vv += qa * dt;
+    symmetrize(&qd)
+}
+
+/// State transition `Φ ≈ exp(F dt)` and discrete process noise `Qd` of the error state over
+/// one step of `dt_s`, with `F` the Jacobian at `state` and `u` (the paper's eqs. 29–30).
+///
+/// Both come from the column powers `F^k [θ cols]`, `F^k [ω cols]` (k ≤ [`SERIES_ORDER`]),
+/// computed with the block sparsity of `F` (no 12×12 products, no 24×24 exponential).
+/// The `r, v` columns of `Φ` are exact (`F²` vanishes on them). The truncation error is
+/// `(‖F_att‖ dt)⁵/120` in `Φ` and relative `(‖F_att‖ dt)⁴` in `Qd`, with `‖F_att‖` of the
+/// order of the body rate: ~1e-13 at 1 rad/s and dt = 0.01 s (checked against a Van Loan
+/// matrix exponential in the tests).
+pub fn transition_and_noise(body: &RigidBody, state: &RigidState, u: &Inputs, noise: &ProcessNoise, dt_s: f64) -> (ErrorMatrix, ErrorMatrix) {
+    let blocks = JacobianBlocks::new(body, state, u);
+    let a = blocks.powers(selector(6));
+    let b = blocks.powers(selector(9));
+    let mut phi = ErrorMatrix::identity();
+    phi.fixed_view_mut::<3, 3>(0, 3).copy_from(&(Matrix3::identity() * dt_s));
+    let mut col_t = Cols::zeros();
+    let mut col_w = Cols::zeros();
+    let mut c = 1.0;
+    for k in 0..=SERIES_ORDER {
+        col_t += a[k] * c;
+        col_w += b[k] * c;
+        c *= dt_s / (k + 1) as f64;
+    }
+    phi.fixed_columns_mut::<3>(6).copy_from(&col_t);
+    phi.fixed_columns_mut::<3>(9).copy_from(&col_w);
+    (phi, noise_from_powers(&b, noise, dt_s))
+}
+
+/// Discrete process noise `Qd` alone (the UKF's additive noise), as in [`transition_and_noise`].
+pub fn process_noise(body: &RigidBody, state: &RigidState, u: &Inputs, noise: &ProcessNoise, dt_s: f64) -> ErrorMatrix {
+    let blocks = JacobianBlocks::new(body, state, u);
+    noise_from_powers(&blocks.powers(selector(9)), noise, dt_s)
+}
+
+// ---------------------------------------------------------------------------------------
+// The measurement update both filters share
+// ---------------------------------------------------------------------------------------
+
+/// Error-state rows seen by a pose measurement: `H = [I 0 0 0; 0 0 I 0]` (rows `δr`, `δθ`).
+const H_ROWS: [usize; 6] = [0, 1, 2, 6, 7, 8];
+
+/// The innovation `ν = [r_meas − r̂, g(q̂* ⊗ q_meas)]` (the paper's eq. 18, written as a
+/// body-frame error), after flipping `q_meas` to the side of `q̂` (`q_meas · q̂ ≥ 0`).
+pub fn innovation(est: &RigidState, m: &Measurement) -> Vector6 {
+    let q_meas = sign_continuous(&(m.q_obs_from_body / m.q_obs_from_body.norm()), &est.q_obs_from_body);
+    let dq = quat_mul(&quat_conj(&est.q_obs_from_body), &q_meas);
+    let g = grp_from_quat(&dq, GRP_A, GRP_F);
+    let dr = m.r_m - est.r_m;
+    Vector6::new(dr.x, dr.y, dr.z, g.x, g.y, g.z)
+}
+
+/// Result of [`linear_update`].
+pub(crate) struct LinearUpdate {
+    /// The error-state correction `K ν` (zero if rejected).
+    pub dx: ErrorVector,
+    /// Updated covariance (the prior if rejected).
+    pub p: ErrorMatrix,
+    /// `νᵀ S⁻¹ ν`.
+    pub nis: f64,
+    /// Whether applied.
+    pub accepted: bool,
+}
+
+/// The Kalman update with the linear pose measurement (the paper's eqs. 42–44):
+/// `S = H P Hᵀ + R`, `NIS = νᵀ S⁻¹ ν`, gate, `K = P Hᵀ S⁻¹`, `δx = K ν`, and the Joseph form
+/// `P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ` (valid for any gain, and a sum of PSD terms),
+/// evaluated as `A P + (K R − (A P) Hᵀ) Kᵀ` with `A P = P − K (H P)`, `H` never formed;
+/// then symmetrised.
+pub(crate) fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f64>) -> Result<LinearUpdate, FilterError> {
+    // P Hᵀ (12×6) and H P Hᵀ (6×6): column/row selection.
+    let mut pht = SMatrix::<f64, 12, 6>::zeros();
+    for (j, &c) in H_ROWS.iter().enumerate() {
+        pht.set_column(j, &p.column(c));
+    }
+    let mut s = *r;
+    for (i, &ri) in H_ROWS.iter().enumerate() {
+        for j in 0..6 {
+            s[(i, j)] += pht[(ri, j)];
+        }
+    }
+    let s = symmetrize(&s);
+    let chol = Cholesky::new(s).ok_or(FilterError::NotPositiveDefinite { what: "innovation covariance S", min_diagonal: s.diagonal().min() })?;
+    let s_inv_nu = chol.solve(nu);
+    let nis = nu.dot(&s_inv_nu);
+    if !nis.is_finite() {
+        return Err(FilterError::NonFinite { what: "NIS", index: 0, value: nis });
+    }
+    if let Some(g) = gate {
+        if nis > g {
+            return Ok(LinearUpdate { dx: ErrorVector::zeros(), p: *p, nis, accepted: false });
+        }
+    }
+    // K = P Hᵀ S⁻¹  ⇔  S Kᵀ = H P  (S symmetric)
+    let k: SMatrix<f64, 12, 6> = chol.solve(&pht.transpose()).transpose();
+    let dx = k * nu;
+    // A P = P − K (H P), with H P = (P Hᵀ)ᵀ
+    let ap = p - k * pht.transpose();
+    let mut aph = SMatrix::<f64, 12, 6>::zeros();
+    for (j, &c) in H_ROWS.iter().enumerate() {
+        aph.set_column(j, &ap.column(c));
+    }
+    let p_new = ap + (k * r - aph) * k.transpose();
+    Ok(LinearUpdate { dx, p: symmetrize(&p_new), nis, accepted: true })
+}
+
+/// The reset (the paper's eq. 19): add the correction `δx = [δr, δv, a, δω]` to `s`, the
+/// attitude multiplicatively, `q ← q ⊗ δq(a)` with the GRP (`a = 1, f = 4`) error quaternion.
+pub(crate) fn reset(s: &RigidState, dx: &ErrorVector) -> RigidState {
+    let a: Vector3<f64> = dx.fixed_rows::<3>(6).into();
+    let q = quat_mul(&s.q_obs_from_body, &quat_from_grp(&a, GRP_A, GRP_F));
+    RigidState {
+        r_m: s.r_m + dx.fixed_rows::<3>(0),
+        v_m_s: s.v_m_s + dx.fixed_rows::<3>(3),
+        q_obs_from_body: q / q.norm(),
+        omega_b_rad_s: s.omega_b_rad_s + dx.fixed_rows::<3>(9),
+    }
+}
+
+/// Seeded truth and measurement generation for the filter tests (no MuJoCo here: the core
+/// propagator with optional white process noise, and Gaussian pose noise composed as
+/// `q_meas = q_true ⊗ exp(n_θ)`).
+#[cfg(test)]
+pub(crate) mod testkit {
+    use super::*;
+    use crate::attitude::quat_from_rotvec;
+    use crate::propagate::rk4_step;
+    use nalgebra::Quaternion;
+
+    /// SplitMix64 with Box–Muller normals: small, seeded, reproducible.
+    pub struct Rng {
+        state: u64,
+        spare: Option<f64>,
+    }
+
+    impl Rng {
+        pub fn new(seed: u64) -> Self {
+            Self { state: seed ^ 0x9E37_79B9_7F4A_7C15, spare: None }
+        }
+        pub fn next_u64(&mut self) -> u64 {
+            self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        }
+        /// Uniform in (0, 1).
+        pub fn uniform(&mut self) -> f64 {
+            ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        }
+        pub fn normal(&mut self) -> f64 {
+            if let Some(s) = self.spare.take() {
+                return s;
+            }
+            let (u1, u2) = (self.uniform(), self.uniform());
+            let r = (-2.0 * u1.ln()).sqrt();
+            let (s, c) = (2.0 * std::f64::consts::PI * u2).sin_cos();
+            self.spare = Some(r * s);
+            r * c
+        }
+        pub fn normal3(&mut self) -> Vector3<f64> {
+            Vector3::new(self.normal(), self.normal(), self.normal())
+        }
+        /// A draw from N(0, C) given the lower Cholesky factor of C.
+        pub fn gaussian6(&mut self, l: &Matrix6) -> Vector6 {
+            l * Vector6::from_fn(|_, _| self.normal())
+        }
+    }
+
+    pub fn spheres() -> RigidBody {
+        RigidBody::new(4.616, Matrix3::new(0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214)).unwrap()
+    }
+
+    /// The paper's initial state (eqs. 70–74, scalar-first quaternion).
+    pub fn paper_x0() -> RigidState {
+        RigidState {
+            r_m: Vector3::new(1.0, 0.0, 0.0),
+            v_m_s: Vector3::new(-0.1, 0.0, 0.0),
+            q_obs_from_body: Quaternion::new(0.0, 0.0, 0.0, 1.0),
+            omega_b_rad_s: Vector3::new(0.1, -0.02, -0.0001),
+        }
+    }
+
+    /// Truth at `t_k = k dt` (k = 0..=steps): RK4 with inputs `u(k)` plus, per step, a white
+    /// force (observer axes) and torque (body axes) of the given PSDs held over the step
+    /// (variance PSD/dt per axis, the discrete equivalent of the continuous noise).
+    #[allow(clippy::too_many_arguments)]
+    pub fn truth(
+        body: &RigidBody,
+        x0: &RigidState,
+        dt: f64,
+        steps: usize,
+        u: impl Fn(usize) -> Inputs,
+        force_psd: f64,
+        torque_psd: f64,
+        rng: &mut Rng,
+    ) -> Vec<RigidState> {
+        let mut out = Vec::with_capacity(steps + 1);
+        let mut x = x0.to_vector();
+        out.push(*x0);
+        let (sf, st) = ((force_psd / dt).sqrt(), (torque_psd / dt).sqrt());
+        for k in 0..steps {
+            let mut uk = u(k);
+            uk.force_obs_n += rng.normal3() * sf;
+            uk.torque_body_nm += rng.normal3() * st;
+            x = rk4_step(body, &x, &uk, dt);
+            out.push(RigidState::from_vector(&x));
+        }
+        out
+    }
+
+    /// A Gaussian pose measurement of `truth` at `t_s` with covariance `cov`.
+    pub fn measure(truth: &RigidState, t_s: f64, cov: &Matrix6, rng: &mut Rng) -> Measurement {
+        let l = Cholesky::new(*cov).unwrap().l();
+        let n = rng.gaussian6(&l);
+        let q = quat_mul(&truth.q_obs_from_body, &quat_from_rotvec(&Vector3::new(n[3], n[4], n[5])));
+        // random sign: the filters must not care
+        let q = if rng.uniform() < 0.5 { -q } else { q };
+        Measurement::new(t_s, truth.r_m + Vector3::new(n[0], n[1], n[2]), q, *cov).unwrap()
+    }
+
+    /// Diagonal 6×6 covariance from 1-σ position (m) and attitude (rad).
+    pub fn pose_cov(sigma_r_m: f64, sigma_theta_rad: f64) -> Matrix6 {
+        let (a, b) = (sigma_r_m * sigma_r_m, sigma_theta_rad * sigma_theta_rad);
+        Matrix6::from_diagonal(&Vector6::new(a, a, a, b, b, b))
+    }
+
+    /// Diagonal P0 from 1-σ per error group.
+    pub fn p0(sr: f64, sv: f64, st: f64, sw: f64) -> ErrorMatrix {
+        let mut d = ErrorVector::zeros();
+        for i in 0..3 {
+            d[i] = sr * sr;
+            d[3 + i] = sv * sv;
+            d[6 + i] = st * st;
+            d[9 + i] = sw * sw;
+        }
+        ErrorMatrix::from_diagonal(&d)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::attitude::{normalized, quat_from_rotvec};
+    use nalgebra::{Quaternion, SMatrix};
+
+    fn spheres() -> RigidBody {
+        RigidBody::new(4.616, Matrix3::new(0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214)).unwrap()
+    }
+
+    fn sample_state(omega: Vector3<f64>) -> RigidState {
+        RigidState {
+            r_m: Vector3::new(1.0, 0.2, -0.3),
+            v_m_s: Vector3::new(-0.1, 0.02, 0.01),
+            q_obs_from_body: normalized(&Quaternion::new(0.3, -0.2, 0.9, 0.1)),
+            omega_b_rad_s: omega,
+        }
+    }
+
+    /// `exp(M)` by scaling and squaring with a degree-24 Taylor series (test reference only).
+    fn expm<const N: usize>(m: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
+        let norm = m.abs().row_sum().max();
+        let s = if norm > 0.5 { (norm / 0.5).log2().ceil() as i32 } else { 0 };
+        let a = m / 2f64.powi(s);
+        let mut term = SMatrix::<f64, N, N>::identity();
+        let mut sum = term;
+        for k in 1..=24 {
+            term = term * a / k as f64;
+            sum += term;
+        }
+        for _ in 0..s {
+            sum = sum * sum;
+        }
+        sum
+    }
+
+    /// Van Loan (1978): with `M = [[−F, G Qc Gᵀ], [0, Fᵀ]] dt`, `exp(M) = [[·, Φ⁻¹ Qd], [0, Φᵀ]]`.
+    fn van_loan(f: &ErrorMatrix, gqg: &ErrorMatrix, dt: f64) -> (ErrorMatrix, ErrorMatrix) {
+        let mut m = SMatrix::<f64, 24, 24>::zeros();
+        m.fixed_view_mut::<12, 12>(0, 0).copy_from(&(-f * dt));
+        m.fixed_view_mut::<12, 12>(0, 12).copy_from(&(gqg * dt));
+        m.fixed_view_mut::<12, 12>(12, 12).copy_from(&(f.transpose() * dt));
+        let e = expm(&m);
+        let phi: ErrorMatrix = e.fixed_view::<12, 12>(12, 12).transpose();
+        let qd = phi * e.fixed_view::<12, 12>(0, 12);
+        (phi, qd)
+    }
+
+    #[test]
+    fn jacobian_has_the_assumed_sparsity() {
+        let body = spheres();
+        let u = Inputs {
+            force_body_n: Vector3::new(0.112, -0.05, 0.02),
+            torque_body_nm: Vector3::new(0.01, 0.0, -0.004),
+            force_obs_n: Vector3::new(1e-4, 2e-4, -1e-4),
+            torque_obs_nm: Vector3::new(3e-3, -2e-3, 1e-3),
+        };
+        let s = sample_state(Vector3::new(0.4, -0.3, 0.25));
+        let f = body.error_jacobian(&s, &u);
+        let b = JacobianBlocks::new(&body, &s, &u);
+        // Rebuild F from the blocks and the structural identities; it must be F exactly.
+        let mut g = ErrorMatrix::zeros();
+        g.fixed_view_mut::<3, 3>(0, 3).copy_from(&Matrix3::identity());
+        g.fixed_view_mut::<3, 3>(3, 6).copy_from(&b.c);
+        g.fixed_view_mut::<3, 3>(6, 6).copy_from(&b.w);
+        g.fixed_view_mut::<3, 3>(6, 9).copy_from(&Matrix3::identity());
+        g.fixed_view_mut::<3, 3>(9, 6).copy_from(&b.d);
+        g.fixed_view_mut::<3, 3>(9, 9).copy_from(&b.e);
+        assert_eq!(f, g, "error_jacobian has blocks outside the structure transition_and_noise assumes");
+        // and apply() is F X
+        let x = Cols::from_fn(|i, j| (i as f64 * 0.37 + j as f64 * 1.3).sin());
+        assert!((b.apply(&x) - f * x).abs().max() < 1e-15);
+    }
+
+    #[test]
+    fn val_transition_and_noise_match_van_loan() {
+        let body = spheres();
+        let cfg = FilterConfig::new(
+            body,
+            Matrix3::new(4e-6, 1e-7, 0.0, 1e-7, 3e-6, 2e-7, 0.0, 2e-7, 5e-6),
+            Matrix3::new(1e-7, 0.0, 1e-8, 0.0, 2e-7, 0.0, 1e-8, 0.0, 1.5e-7),
+        )
+        .unwrap();
+        let noise = ProcessNoise::from_config(&cfg);
+        let u = Inputs {
+            force_body_n: Vector3::new(0.112, -0.05, 0.02),
+            torque_body_nm: Vector3::new(0.01, 0.0, -0.004),
+            force_obs_n: Vector3::zeros(),
+            torque_obs_nm: Vector3::new(3e-3, -2e-3, 1e-3),
+        };
+        for (omega, dt) in [(Vector3::new(0.1, -0.02, -0.0001), 0.01), (Vector3::new(1.0, -0.6, 0.8), 0.01), (Vector3::new(0.4, -0.3, 0.25), 0.05)] {
+            let s = sample_state(omega);
+            let f = body.error_jacobian(&s, &u);
+            let mut gqg = ErrorMatrix::zeros();
+            gqg.fixed_view_mut::<3, 3>(3, 3).copy_from(&noise.accel_psd);
+            gqg.fixed_view_mut::<3, 3>(9, 9).copy_from(&noise.ang_accel_psd);
+            let (phi_ref, qd_ref) = van_loan(&f, &gqg, dt);
+            let (phi, qd) = transition_and_noise(&body, &s, &u, &noise, dt);
+            let e_phi = (phi - phi_ref).abs().max();
+            // Relative per element block: compare with the scale of each Qd element's group.
+            let mut e_qd: f64 = 0.0;
+            for i in 0..12 {
+                for j in 0..12 {
+                    let scale = (qd_ref[(i, i)] * qd_ref[(j, j)]).sqrt();
+                    e_qd = e_qd.max((qd[(i, j)] - qd_ref[(i, j)]).abs() / scale);
+                }
+            }
+            let wdt = omega.norm() * dt;
+            let tol_phi = 1e-13 + 2.0 * wdt.powi(5); // 1e-13: the reference expm's own rounding
+            let tol_qd = 1e-11 + 2.0 * wdt.powi(4); // 1e-11: rounding of the reference's Φ · (Φ⁻¹ Qd)
+            eprintln!("|ω| dt = {wdt:.2e}: Φ error {e_phi:.2e}, Qd relative error {e_qd:.2e}");
+            assert!(e_phi < tol_phi, "Φ vs Van Loan at |ω| dt = {wdt}: max error {e_phi:.3e} (tol {tol_phi:.1e})");
+            assert!(e_qd < tol_qd, "Qd vs Van Loan at |ω| dt = {wdt}: max relative error {e_qd:.3e} (tol {tol_qd:.1e})");
+            let qd_only = process_noise(&body, &s, &u, &noise, dt);
+            assert_eq!(qd_only, qd, "process_noise and transition_and_noise must agree exactly");
+        }
+    }
+
+    #[test]
+    fn val_chi2_quantiles_against_tables() {
+        // Reference values: scipy.stats.chi2.ppf (also cross-checked in tests/test_filters.py).
+        let cases = [
+            (0.99, 6.0, 16.811_893_829_770_927),
+            (0.999, 6.0, 22.457_744_484_825_323),
+            (0.95, 3.0, 7.814_727_903_251_179),
+            (0.5, 1.0, 0.454_936_423_119_572),
+            (0.025, 1200.0, 1_105.889_881_156_058),
+            (0.975, 1200.0, 1_297.898_276_336_809_9),
+            (0.001, 2.0, 0.002_001_000_667_167_068),
+            (0.025, 600.0, 534.018_550_465_932_7),
+        ];
+        for (p, k, want) in cases {
+            let got = chi2_quantile(p, k);
+            assert!(((got - want) / want).abs() < 1e-10, "chi2_quantile({p}, {k}) = {got}, expected {want}");
+            let back = chi2_cdf(got, k);
+            assert!((back - p).abs() < 1e-12, "cdf(quantile) = {back}, expected {p}");
+        }
+        assert!(chi2_quantile(1.0, 6.0).is_nan() && chi2_quantile(0.5, 0.0).is_nan());
+    }
+
+    #[test]
+    fn measurement_validation_names_the_problem() {
+        let q = quat_from_rotvec(&Vector3::new(0.1, 0.2, 0.3));
+        let r = Matrix6::identity() * 1e-4;
+        assert!(Measurement::new(0.0, Vector3::zeros(), q, r).is_ok());
+        let e = Measurement::new(0.0, Vector3::new(f64::NAN, 0.0, 0.0), q, r).unwrap_err();
+        assert!(matches!(e, FilterError::NonFinite { what: "measurement r_m", index: 0, .. }), "{e}");
+        let e = Measurement::new(0.0, Vector3::zeros(), q * 1.1, r).unwrap_err();
+        assert!(matches!(e, FilterError::QuaternionNotUnit { .. }) && e.to_string().contains("1.1"), "{e}");
+        let mut bad = r;
+        bad[(3, 3)] = -1e-4;
+        let e = Measurement::new(0.0, Vector3::zeros(), q, bad).unwrap_err();
+        assert!(matches!(e, FilterError::NotPositiveDefinite { what: "measurement covariance R", .. }), "{e}");
+        let mut asym = r;
+        asym[(0, 1)] = 1e-5;
+        assert!(matches!(Measurement::new(0.0, Vector3::zeros(), q, asym), Err(FilterError::NotSymmetric { .. })));
+        assert!(matches!(Measurement::new(f64::INFINITY, Vector3::zeros(), q, r), Err(FilterError::BadTime(_))));
+    }
+
+    #[test]
+    fn config_validation() {
+        let body = spheres();
+        let z = Matrix3::zeros();
+        assert!(FilterConfig::new(body, z, z).is_ok(), "zero noise is allowed");
+        let neg = Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, 1.0));
+        assert!(matches!(FilterConfig::new(body, neg, z), Err(FilterError::NotPositiveSemidefinite { what: "force_psd_n2_s", .. })));
+        let c = FilterConfig::new(body, z, z).unwrap();
+        assert!(matches!(c.with_gate(Some(1.0)), Err(FilterError::BadGateProbability(_))));
+        assert!(matches!(c.with_gate(Some(f64::NAN)), Err(FilterError::BadGateProbability(_))));
+        assert!(matches!(c.with_max_dt(0.0), Err(FilterError::BadMaxDt(_))));
+        let g = c.with_gate(Some(0.99)).unwrap().gate_threshold().unwrap();
+        assert!((g - 16.811_893_829_770_93).abs() < 1e-9);
+        assert_eq!("ukf".parse::<FilterKind>().unwrap(), FilterKind::Ukf);
+        assert!(matches!("ekf".parse::<FilterKind>(), Err(FilterError::UnknownKind(_))));
+    }
+
+    #[test]
+    fn linear_update_joseph_equals_textbook_form() {
+        // For the optimal gain, the Joseph form equals (I − K H) P; compare against a direct
+        // dense evaluation with H formed explicitly.
+        let mut p = ErrorMatrix::from_fn(|i, j| ((i * 7 + j * 3) as f64).sin() * 1e-3);
+        p = p * p.transpose() + ErrorMatrix::identity() * 1e-4;
+        let r = Matrix6::from_diagonal(&Vector6::new(1e-4, 2e-4, 1e-4, 3e-4, 1e-4, 2e-4));
+        let nu = Vector6::new(0.01, -0.02, 0.005, 0.01, 0.0, -0.01);
+        let up = linear_update(&p, &nu, &r, None).unwrap();
+        let mut h = SMatrix::<f64, 6, 12>::zeros();
+        for (i, &c) in H_ROWS.iter().enumerate() {
+            h[(i, c)] = 1.0;
+        }
+        let s = h * p * h.transpose() + r;
+        let k = p * h.transpose() * s.try_inverse().unwrap();
+        let a = ErrorMatrix::identity() - k * h;
+        let joseph = a * p * a.transpose() + k * r * k.transpose();
+        assert!((up.p - joseph).abs().max() < 1e-15, "Joseph form mismatch {:.3e}", (up.p - joseph).abs().max());
+        assert!((up.p - a * p).abs().max() < 1e-12, "optimal gain: Joseph = (I − KH)P");
+        assert!((up.dx - k * nu).abs().max() < 1e-15);
+        let nis = nu.dot(&(s.try_inverse().unwrap() * nu));
+        assert!((up.nis - nis).abs() < 1e-9 * nis);
+        // gated out: nothing changes
+        let g = linear_update(&p, &nu, &r, Some(nis * 0.5)).unwrap();
+        assert!(!g.accepted && g.p == p && g.dx == ErrorVector::zeros());
+    }
+
+    #[test]
+    fn innovation_flips_quaternion_sign() {
+        let s = sample_state(Vector3::zeros());
+        let dq = quat_from_rotvec(&Vector3::new(0.01, -0.02, 0.03));
+        let qm = quat_mul(&s.q_obs_from_body, &dq);
+        let m1 = Measurement::new(0.0, s.r_m, qm, Matrix6::identity()).unwrap();
+        let m2 = Measurement::new(0.0, s.r_m, -qm, Matrix6::identity()).unwrap();
+        let a = innovation(&s, &m1);
+        let b = innovation(&s, &m2);
+        assert_eq!(a, b, "q and −q must give the same residual");
+        let th = Vector3::new(a[3], a[4], a[5]);
+        let want = Vector3::new(0.01, -0.02, 0.03);
+        // |g| = 4 tan(|δθ|/4) = |δθ| (1 + |δθ|²/48 + ...)
+        assert!((th - want).norm() < want.norm().powi(3) / 40.0, "GRP(a=1,f=4) ≈ δθ, got {th:?}");
+    }
+
+    #[test]
+    fn nees_of_exact_estimate_is_zero_and_scales() {
+        let s = sample_state(Vector3::new(0.1, 0.0, 0.0));
+        let p = ErrorMatrix::identity() * 0.01;
+        assert!(nees(&s, &p, &s).unwrap() < 1e-25, "NEES of the truth itself should be ~0");
+        let mut t = s;
+        t.r_m.x += 0.1;
+        t.q_obs_from_body = quat_mul(&s.q_obs_from_body, &quat_from_rotvec(&Vector3::new(0.0, 0.2, 0.0)));
+        let n = nees(&s, &p, &t).unwrap();
+        assert!((n - (0.01 + 0.04) / 0.01).abs() < 1e-9, "NEES = {n}");
+        assert!(matches!(nees(&s, &(-p), &t), Err(FilterError::NotPositiveDefinite { .. })));
+    }
+}
+
+/// Scenario tests run on both filters (generic over [`Filter`]).
+#[cfg(test)]
+mod scenario_tests {
+    use super::testkit::*;
+    use super::*;
+    use crate::mekf::Mekf;
+    use crate::ukf::Ukf;
+
+    pub(crate) const FORCE_PSD: f64 = 1e-7;
+    pub(crate) const TORQUE_PSD: f64 = 1e-9;
+
+    pub(crate) fn config() -> FilterConfig {
+        FilterConfig::new(spheres(), Matrix3::identity() * FORCE_PSD, Matrix3::identity() * TORQUE_PSD).unwrap()
+    }
+
+    /// Run `F` over the paper's scenario (20 s, 100 Hz, white noise) from the first
+    /// measurement; returns the per-step estimation errors and the covariance diagonals.
+    fn run_paper<F: Filter>(seed: u64) -> (Vec<ErrorVector>, Vec<ErrorVector>, Vec<RigidState>) {
+        let mut rng = Rng::new(seed);
+        let dt = 0.01;
+        let truth = truth(&spheres(), &paper_x0(), dt, 2000, |_| Inputs::default(), FORCE_PSD, TORQUE_PSD, &mut rng);
+        let r = pose_cov(0.005, 0.0175);
+        let m0 = measure(&truth[0], 0.0, &r, &mut rng);
+        let mut f: F = filter_from_measurement(&config(), &m0, &p0(0.01, 0.2, 0.03, 0.3), None).unwrap();
+        let (mut errs, mut sig, mut est) = (Vec::new(), Vec::new(), Vec::new());
+        for (k, x) in truth.iter().enumerate().skip(1) {
+            let m = measure(x, k as f64 * dt, &r, &mut rng);
+            f.process(&m, &Inputs::default()).unwrap();
+            errs.push(error_state(&f.state(), x));
+            sig.push(f.covariance().diagonal().map(f64::sqrt));
+            est.push(f.state());
+        }
+        (errs, sig, est)
+    }
+
+    fn converges<F: Filter>(name: &str) {
+        let (errs, sig, _) = run_paper::<F>(11);
+        let after = 500; // 5 s
+        let groups = [("r", 0, 0.005), ("v", 3, 0.01), ("θ", 6, 0.0175), ("ω", 9, 0.01)];
+        for (g, i0, bound) in groups {
+            let rms = (errs[after..].iter().map(|e| e.fixed_rows::<3>(i0).norm_squared()).sum::<f64>() / (errs.len() - after) as f64).sqrt();
+            assert!(rms < bound, "{name}: RMS {g} error after 5 s should be below {bound}, got {rms:.3e}");
+        }
+        let mut inside = 0usize;
+        let mut total = 0usize;
+        for (e, s) in errs[after..].iter().zip(&sig[after..]) {
+            for i in 0..12 {
+                total += 1;
+                inside += usize::from(e[i].abs() < 3.0 * s[i]);
+            }
+        }
+        let frac = inside as f64 / total as f64;
+        assert!(frac > 0.98, "{name}: fraction of errors inside ±3σ should be ~0.997, got {frac:.4}");
+    }
+
+    #[test]
+    fn mekf_converges_on_paper_scenario() {
+        converges::<Mekf>("MEKF");
+    }
+
+    #[test]
+    fn ukf_converges_on_paper_scenario() {
+        converges::<Ukf>("UKF");
+    }
+}

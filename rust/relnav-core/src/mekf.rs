@@ -1,0 +1,137 @@
+//! The multiplicative extended Kalman filter (the paper's section 5).
+//!
+//! # Algorithm
+//!
+//! The estimate is the full state `x̂ = [r̂, v̂, q̂, ω̂]`; the filter's uncertainty is the
+//! covariance `P` of a 12-element error state `δx = [δr, δv, a, δω]` whose attitude part
+//! `a` is a three-parameter error about `q̂`: `q_true = q̂ ⊗ δq(a)`. The paper uses the
+//! modified Rodrigues parameters `p = δq_v / (1 + δq_w)` (section 5.1); relnav uses
+//! `a = 4p`, i.e. the generalized Rodrigues parameters with `a = 1, f = 4`, which are MRPs
+//! scaled so that `a ≈ δθ` (the rotation vector) to third order. The scaling is a linear change
+//! of the error coordinates, under which the Kalman filter is invariant; it just makes `P`
+//! come out directly in the interface's `δθ` units (the paper's MRP covariances are `1/16`
+//! of these in the attitude block). The error is reset to zero after every update, which
+//! keeps it far from the MRP singularity at 360°.
+//!
+//! Predict over `dt` (eqs. 29–30), from the estimate at the start of the step:
+//!
+//! ```text
+//! x̂⁻ = RK4(x̂, u, dt)                      full nonlinear dynamics, eqs. 6–9
+//! F   = ∂δx'/∂δx at (x̂, u)                 analytic, full inertia tensor (dynamics::error_jacobian)
+//! Φ   ≈ exp(F dt),  Qd = ∫ Φ G Qc Gᵀ Φᵀ     truncated series on the block structure of F
+//! P⁻  = Φ P Φᵀ + Qd, symmetrised
+//! ```
+//!
+//! Update with a pose measurement `y = [r, q]` (eq. 13) of covariance `R`:
+//!
+//! ```text
+//! q_meas ← −q_meas if q_meas · q̂⁻ < 0                              sign flip
+//! ν  = [r_meas − r̂⁻,  4 MRP(q̂⁻* ⊗ q_meas)]                         eq. 18 (body-frame error)
+//! S  = H P⁻ Hᵀ + R,  H = [I 0 0 0; 0 0 I 0]
+//! NIS = νᵀ S⁻¹ ν  → gate against χ²₆(p) if configured (reject: keep the prediction)
+//! K  = P⁻ Hᵀ S⁻¹                                                    eq. 42
+//! δx = K ν                                                          eq. 43
+//! P⁺ = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ, symmetrised                Joseph form of eq. 44
+//! r̂ += δr,  v̂ += δv,  q̂ ← q̂ ⊗ δq(a),  ω̂ += δω,  a ← 0            reset, eq. 19
+//! ```
+//!
+//! The paper's own update (eq. 44, `(I − KH)P`) lost positive definiteness in its author's
+//! runs; the Joseph form is a sum of PSD terms for any gain. The reset leaves `P` as it is
+//! (its Jacobian is `I − ½[a×]`, a second-order correction that is the usual practice to drop).
+//!
+//! The cost of a 100 Hz step is dominated by `Φ P Φᵀ` and the Joseph update (see
+//! `benches/filters.rs`); `Φ` and `Qd` take a handful of 3×3 products.
+
+use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
+use crate::filter::{
+    check_covariance, check_finite, check_initial, innovation, linear_update, reset, symmetrize, transition_and_noise, Filter, FilterConfig,
+    FilterError, FilterKind, Measurement, ProcessNoise, UpdateReport,
+};
+use crate::propagate::rk4_step;
+
+/// The multiplicative EKF. Build with [`Filter::new`] or [`crate::filter::filter_from_measurement`].
+#[derive(Clone, Debug)]
+pub struct Mekf {
+    config: FilterConfig,
+    noise: ProcessNoise,
+    gate: Option<f64>,
+    state: RigidState,
+    p: ErrorMatrix,
+    t_s: f64,
+}
+
+impl Filter for Mekf {
+    fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
+        config.validate()?;
+        let state = check_initial(state, p0, t0_s)?;
+        Ok(Self {
+            config: *config,
+            noise: ProcessNoise::from_config(config),
+            gate: config.gate_threshold(),
+            state,
+            p: symmetrize(p0),
+            t_s: t0_s,
+        })
+    }
+
+    fn kind(&self) -> FilterKind {
+        FilterKind::Mekf
+    }
+
+    fn step_to(&mut self, t_end_s: f64, u: &Inputs) -> Result<(), FilterError> {
+        let dt = t_end_s - self.t_s;
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(FilterError::BadDt(dt));
+        }
+        let body = &self.config.body;
+        // Φ and Qd at the start of the step (eqs. 29–30)
+        let (phi, qd) = transition_and_noise(body, &self.state, u, &self.noise, dt);
+        // the mean through the full nonlinear dynamics (eqs. 6–9)
+        let x = rk4_step(body, &self.state.to_vector(), u, dt);
+        check_finite("state after predict", &x)?;
+        // P⁻ = Φ P Φᵀ + Qd
+        let p = symmetrize(&(phi * self.p * phi.transpose() + qd));
+        check_finite("P after predict", &p)?;
+        self.state = RigidState::from_vector(&x);
+        self.p = p;
+        self.t_s = t_end_s;
+        Ok(())
+    }
+
+    fn update(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
+        m.validate()?;
+        if m.t_s != self.t_s {
+            return Err(FilterError::TimeMismatch { measurement_s: m.t_s, filter_s: self.t_s });
+        }
+        // sign flip and residual (eq. 18)
+        let nu = innovation(&self.state, m);
+        // eqs. 42–44, Joseph form
+        let up = linear_update(&self.p, &nu, &m.cov, self.gate)?;
+        let report = UpdateReport { t_s: self.t_s, nis: up.nis, accepted: up.accepted, gate_threshold: self.gate, innovation: nu };
+        if !up.accepted {
+            return Ok(report);
+        }
+        let state = reset(&self.state, &up.dx);
+        check_finite("state after update", &state.to_vector())?;
+        check_covariance("P after update", &up.p)?;
+        self.state = state;
+        self.p = up.p;
+        Ok(report)
+    }
+
+    fn state(&self) -> RigidState {
+        self.state
+    }
+
+    fn covariance(&self) -> ErrorMatrix {
+        self.p
+    }
+
+    fn time_s(&self) -> f64 {
+        self.t_s
+    }
+
+    fn config(&self) -> &FilterConfig {
+        &self.config
+    }
+}

@@ -1,0 +1,219 @@
+//! The multiplicative unscented Kalman filter: USQUE (Crassidis & Markley 2003) on the full
+//! 13-state (the paper's section 6).
+//!
+//! # Algorithm
+//!
+//! The estimate is `x̂ = [r̂, v̂, q̂, ω̂]` with covariance `P` of the error state
+//! `δx = [δr, δv, g, δω]`, `g` the generalized Rodrigues parameters (`a = 1, f = 4`,
+//! `g = 4 δq_v / (1 + δq_w) ≈ δθ`) of the error quaternion, `q_true = q̂ ⊗ δq(g)`.
+//! With `n = 12` and `λ` = [`UKF_LAMBDA`], one prediction over `dt`:
+//!
+//! ```text
+//! L      = chol(P),  σ_j = ±√(n+λ) L e_j                              24 directions
+//! χ₀     = x̂;  χ_j = x̂ ⊞ σ_j:  r̂+δr, v̂+δv, q̂ ⊗ δq(g), ω̂+δω        sigma states (25)
+//! χ_i⁻   = RK4(χ_i, u, dt)                                             full nonlinear dynamics, each
+//! g_i    = GRP(q₀⁻* ⊗ q_i⁻)                                            about the propagated centre
+//! x̂⁻     = Σ W_i χ_i⁻ (r, v, ω);  q̂⁻ = q₀⁻ ⊗ δq(Σ W_i g_i)            eq. 50 with a centre point
+//! e_i    = [r_i − r̂⁻, v_i − v̂⁻, GRP(q̂⁻* ⊗ q_i⁻), ω_i − ω̂⁻]          re-expressed about the mean
+//! P⁻     = Σ W_i e_i e_iᵀ + Qd                                         eq. 51
+//! ```
+//!
+//! with weights `W₀ = λ/(n+λ)`, `W_i = 1/(2(n+λ))`. The attitude deviations are re-expressed
+//! about the mean quaternion `q̂⁻` itself (not only about the propagated centre, as the
+//! original USQUE does), so that `P⁻` is the second moment of the error about the estimate
+//! that is reported; the cost is 25 extra quaternion products.
+//!
+//! `Qd` is the same discretised process noise as the MEKF's (`filter::process_noise`),
+//! added after the transform: the noise is additive white acceleration, so it need not be
+//! sampled.
+//!
+//! The update is the MEKF's (`filter::linear_update`, Joseph form): the pose measurement is
+//! `[r, GRP(q̂⁻* ⊗ q)]` in the error coordinates of each sigma point, i.e. linear in them, so
+//! the unscented measurement prediction, innovation covariance and cross covariance equal
+//! `H P⁻ Hᵀ + R` and `P⁻ Hᵀ` exactly, and redrawing sigma points would change nothing (the
+//! paper's section 6 makes the same observation). After the update the attitude error is
+//! folded into `q̂` and reset to zero (eq. 19).
+//!
+//! # Weights for n = 12
+//!
+//! The classic choice `κ = 3 − n` (matching the Gaussian's fourth moment) gives
+//! `λ = −9`, `W₀ = −3`: `P⁻` is then a difference of PSD terms and can lose positive
+//! definiteness, and the scaled transform with a small `α` makes `W₀ ≈ −10⁶` with severe
+//! cancellation. relnav takes `λ = 1`: every weight is positive (`W₀ = 1/13`,
+//! `W_i = 1/26`), so `P⁻` is a sum of PSD terms plus `Qd ≻ 0` and stays positive
+//! definite by construction. The price is sigma points at `√13 ≈ 3.6 σ` instead of
+//! `√3 σ`, i.e. an over-weighted fourth moment; over a 10 ms step the dynamics are mildly
+//! nonlinear, so this costs nothing measurable (the Monte Carlo NEES tests show it).
+//! The attitude spread `3.6 σ_θ` must stay below π (GRPs wrap at 180° of error).
+
+use nalgebra::{Cholesky, SMatrix, Vector3};
+
+use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, Quat};
+use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
+use crate::filter::{
+    check_covariance, check_finite, check_initial, innovation, linear_update, process_noise, reset, symmetrize, Filter, FilterConfig, FilterError,
+    FilterKind, Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F,
+};
+use crate::propagate::rk4_step;
+
+/// Error-state dimension `n`.
+const N: usize = 12;
+/// Number of sigma points `2n + 1`.
+pub const SIGMA_POINTS: usize = 2 * N + 1;
+/// The sigma-point parameter `λ` (see the module doc: all weights positive).
+pub const UKF_LAMBDA: f64 = 1.0;
+
+/// The multiplicative UKF (USQUE). Build with [`Filter::new`] or
+/// [`crate::filter::filter_from_measurement`].
+#[derive(Clone, Debug)]
+pub struct Ukf {
+    config: FilterConfig,
+    noise: ProcessNoise,
+    gate: Option<f64>,
+    state: RigidState,
+    p: ErrorMatrix,
+    t_s: f64,
+}
+
+/// `x ⊞ δx` on the flat state: additive in `r, v, ω`, `q ⊗ δq(g)` in the attitude.
+#[inline]
+fn boxplus(x: &RigidState, dx: &nalgebra::SVectorView<'_, f64, 12>, sign: f64) -> StateVector {
+    let g = Vector3::new(dx[6], dx[7], dx[8]) * sign;
+    let q = quat_mul(&x.q_obs_from_body, &quat_from_grp(&g, GRP_A, GRP_F));
+    let mut out = StateVector::zeros();
+    for i in 0..3 {
+        out[i] = x.r_m[i] + sign * dx[i];
+        out[3 + i] = x.v_m_s[i] + sign * dx[3 + i];
+        out[10 + i] = x.omega_b_rad_s[i] + sign * dx[9 + i];
+    }
+    out[6] = q.w;
+    out[7] = q.i;
+    out[8] = q.j;
+    out[9] = q.k;
+    out
+}
+
+#[inline]
+fn quat_of(x: &StateVector) -> Quat {
+    Quat::new(x[6], x[7], x[8], x[9])
+}
+
+impl Filter for Ukf {
+    fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
+        config.validate()?;
+        let state = check_initial(state, p0, t0_s)?;
+        Ok(Self {
+            config: *config,
+            noise: ProcessNoise::from_config(config),
+            gate: config.gate_threshold(),
+            state,
+            p: symmetrize(p0),
+            t_s: t0_s,
+        })
+    }
+
+    fn kind(&self) -> FilterKind {
+        FilterKind::Ukf
+    }
+
+    fn step_to(&mut self, t_end_s: f64, u: &Inputs) -> Result<(), FilterError> {
+        let dt = t_end_s - self.t_s;
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(FilterError::BadDt(dt));
+        }
+        let body = &self.config.body;
+        let lam = UKF_LAMBDA;
+        let w0 = lam / (N as f64 + lam);
+        let wi = 0.5 / (N as f64 + lam);
+
+        // Sigma directions: ±√(n+λ) columns of chol(P).
+        let chol = Cholesky::new(self.p)
+            .ok_or(FilterError::NotPositiveDefinite { what: "P before sigma points", min_diagonal: self.p.diagonal().min() })?;
+        let sqrt_p = chol.l() * (N as f64 + lam).sqrt();
+
+        // Sigma states, each through the full nonlinear dynamics (RK4).
+        let mut prop = [StateVector::zeros(); SIGMA_POINTS];
+        prop[0] = rk4_step(body, &self.state.to_vector(), u, dt);
+        for j in 0..N {
+            let col = sqrt_p.column(j);
+            prop[1 + j] = rk4_step(body, &boxplus(&self.state, &col, 1.0), u, dt);
+            prop[1 + N + j] = rk4_step(body, &boxplus(&self.state, &col, -1.0), u, dt);
+        }
+
+        // Mean (eq. 50): linear parts by weights, attitude via GRPs about the propagated centre.
+        let q_ref = quat_of(&prop[0]);
+        let q_ref_conj = quat_conj(&q_ref);
+        let mut lin = prop[0] * w0;
+        let mut g_mean = Vector3::zeros();
+        for x in prop.iter().skip(1) {
+            lin += x * wi;
+            g_mean += grp_from_quat(&quat_mul(&q_ref_conj, &quat_of(x)), GRP_A, GRP_F) * wi;
+        }
+        let q_mean = quat_mul(&q_ref, &quat_from_grp(&g_mean, GRP_A, GRP_F));
+        let q_mean = q_mean / q_mean.norm();
+        let q_mean_conj = quat_conj(&q_mean);
+
+        // Deviations about the mean, scaled by √W (eq. 51): P⁻ = E Eᵀ + Qd.
+        let mut e = SMatrix::<f64, N, SIGMA_POINTS>::zeros();
+        for (i, x) in prop.iter().enumerate() {
+            let sw = if i == 0 { w0.sqrt() } else { wi.sqrt() };
+            let g = grp_from_quat(&quat_mul(&q_mean_conj, &quat_of(x)), GRP_A, GRP_F);
+            let mut c = e.column_mut(i);
+            for k in 0..3 {
+                c[k] = (x[k] - lin[k]) * sw;
+                c[3 + k] = (x[3 + k] - lin[3 + k]) * sw;
+                c[6 + k] = g[k] * sw;
+                c[9 + k] = (x[10 + k] - lin[10 + k]) * sw;
+            }
+        }
+        let qd = process_noise(body, &self.state, u, &self.noise, dt);
+        let p = symmetrize(&(e * e.transpose() + qd));
+        check_finite("P after predict", &p)?;
+
+        let mut x = lin;
+        x[6] = q_mean.w;
+        x[7] = q_mean.i;
+        x[8] = q_mean.j;
+        x[9] = q_mean.k;
+        check_finite("state after predict", &x)?;
+        self.state = RigidState::from_vector(&x);
+        self.p = p;
+        self.t_s = t_end_s;
+        Ok(())
+    }
+
+    fn update(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
+        m.validate()?;
+        if m.t_s != self.t_s {
+            return Err(FilterError::TimeMismatch { measurement_s: m.t_s, filter_s: self.t_s });
+        }
+        let nu = innovation(&self.state, m);
+        let up = linear_update(&self.p, &nu, &m.cov, self.gate)?;
+        let report = UpdateReport { t_s: self.t_s, nis: up.nis, accepted: up.accepted, gate_threshold: self.gate, innovation: nu };
+        if !up.accepted {
+            return Ok(report);
+        }
+        let state = reset(&self.state, &up.dx);
+        check_finite("state after update", &state.to_vector())?;
+        check_covariance("P after update", &up.p)?;
+        self.state = state;
+        self.p = up.p;
+        Ok(report)
+    }
+
+    fn state(&self) -> RigidState {
+        self.state
+    }
+
+    fn covariance(&self) -> ErrorMatrix {
+        self.p
+    }
+
+    fn time_s(&self) -> f64 {
+        self.t_s
+    }
+
+    fn config(&self) -> &FilterConfig {
+        &self.config
+    }
+}
