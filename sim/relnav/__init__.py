@@ -9,5 +9,15 @@ State layout everywhere: ``x = [r(3), v(3), q(4: w, x, y, z), omega(3)]``, see
 """
 
 from relnav._relnav import __version__, propagate
+from relnav.scenario import ConfigError, load_scenario
+from relnav.truth import TruthRun, simulate_truth, simulate_truth_batch
 
-__all__ = ["__version__", "propagate"]
+__all__ = [
+    "__version__",
+    "propagate",
+    "ConfigError",
+    "load_scenario",
+    "TruthRun",
+    "simulate_truth",
+    "simulate_truth_batch",
+]

@@ -49,6 +49,21 @@ def cmd_propagate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_mjcf(args: argparse.Namespace) -> int:
+    """Write the scenario's MuJoCo model (MJCF) to a file, for MuJoCo's own viewer."""
+    from relnav.mjcf import build_model, write_mjcf
+
+    sc = load_scenario(args.config, parse_set(args.set))
+    build_model(sc)  # compile first: a model MuJoCo rejects is never written
+    try:
+        out = write_mjcf(sc, Path(args.out))
+    except OSError as e:
+        raise ConfigError(f"--out {args.out}: cannot write: {e.strerror or e}") from None
+    print(f"wrote {out} ({sc.thrusters.geometry.count} thrusters, dt = {sc.timing.dt_s} s)")
+    print(f"view it with: python -m mujoco.viewer --mjcf {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="relnav", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True)
@@ -58,6 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", help="directory to write propagation.csv into")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     sp.set_defaults(func=cmd_propagate)
+
+    sp = sub.add_parser("mjcf", help="write a scenario's MuJoCo model (MJCF) for MuJoCo's viewer")
+    sp.add_argument("config", help="scenario TOML file")
+    sp.add_argument("--out", required=True, help="MJCF file to write (e.g. spheres.xml)")
+    sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    sp.set_defaults(func=cmd_mjcf)
     return p
 
 

@@ -20,6 +20,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from relnav import thrusters as _thr
+
 
 class ConfigError(ValueError):
     """A scenario file or override is invalid. The message names the key and the value."""
@@ -251,6 +253,136 @@ class Timing:
 
 
 @dataclass(frozen=True)
+class Thrusters:
+    """The target's thrusters and what they are commanded to do (``[thrusters]``).
+
+    Geometry: the SPHERES layout of :mod:`relnav.thrusters` unless ``positions_m`` and
+    ``directions`` are given. Commands: explicit ``[[thrusters.firing]]`` pulses and
+    ``[[thrusters.manoeuvre]]`` wrench requests that the mixer turns into pulses; both are
+    resolved at load time into :attr:`pulses`. Default: no firings.
+    """
+
+    geometry: _thr.ThrusterGeometry
+    control_period_s: float
+    firings: tuple[_thr.Firing, ...]
+    manoeuvres: tuple[_thr.Manoeuvre, ...]
+    #: every pulse the valves see: the explicit firings, then the mixer's pulses
+    pulses: tuple[_thr.Firing, ...]
+
+    @staticmethod
+    def read(t: Table, timing: Timing) -> "Thrusters":
+        dt, end = timing.dt_s, timing.duration_s
+        force = t.float("force_n", _thr.SPHERES_FORCE_N, unit="N", positive=True)
+        custom = "positions_m" in t._data or "directions" in t._data
+        if custom:
+            for name in ("moment_arm_m", "nozzle_axial_offset_m"):
+                if name in t._data:
+                    raise t.fail(name, t._data[name], "no value when positions_m and directions are given "
+                                 "(it only shapes the default SPHERES layout)")
+            pos = t.array("positions_m", (-1, 3), unit="m")
+            dirs = t.array("directions", (-1, 3))
+            if pos.shape[0] == 0:
+                raise t.fail("positions_m", pos.tolist(), "at least one thruster position")
+            if dirs.shape != pos.shape:
+                raise t.fail("directions", dirs.tolist(), f"a {pos.shape[0]} x 3 array (one per position)")
+            norms = np.linalg.norm(dirs, axis=1)
+            bad = np.flatnonzero(np.abs(norms - 1.0) > 1e-6)
+            if bad.size:
+                raise t.fail("directions", dirs.tolist(), f"unit vectors (row {int(bad[0])} has norm {norms[bad[0]]:.6g})")
+            geometry = _thr.ThrusterGeometry(pos, dirs / norms[:, None], np.full(pos.shape[0], force))
+        else:
+            arm = t.float("moment_arm_m", _thr.SPHERES_MOMENT_ARM_M, unit="m", positive=True)
+            axial = t.float("nozzle_axial_offset_m", _thr.SPHERES_NOZZLE_AXIAL_OFFSET_M, unit="m", min=0.0)
+            geometry = _thr.spheres_geometry(force, arm, axial)
+        period = t.float("control_period_s", 0.1, unit="s", positive=True)
+        if _thr.step_index(period, dt) is None:
+            raise t.fail("control_period_s", period, f"a whole number of steps of dt_s = {dt} s")
+
+        def interval(ft: Table) -> tuple[float, float]:
+            start = ft.float("start_s", unit="s", min=0.0)
+            duration = ft.float("duration_s", unit="s", positive=True)
+            for name, v in (("start_s", start), ("duration_s", duration)):
+                if _thr.step_index(v, dt) is None:
+                    raise ft.fail(name, v, f"a whole number of steps of dt_s = {dt} s")
+            if start + duration > end * (1 + 1e-12):
+                raise ft.fail("duration_s", duration, f"a firing that ends by the end of the run "
+                              f"(start_s {start} + duration_s must be <= {end} s)")
+            return start, duration
+
+        firings = []
+        for ft in t.tables("firing"):
+            which = ft.array("thrusters", (-1,))
+            ok = which.size > 0 and np.all(which == np.round(which)) and np.all((which >= 0) & (which < geometry.count))
+            if not ok:
+                shown = [int(v) if v == int(v) else v for v in which.tolist()]
+                raise ft.fail("thrusters", shown,
+                              f"a non-empty list of thruster indices 0..{geometry.count - 1}")
+            start, duration = interval(ft)
+            ft.finish()
+            firings.append(_thr.Firing(tuple(int(i) for i in which), start, duration))
+
+        manoeuvres, pulses = [], list(firings)
+        for mt in t.tables("manoeuvre"):
+            start, duration = interval(mt)
+            f_b = mt.array("force_body_n", (3,), [0.0, 0.0, 0.0], unit="N")
+            tau_b = mt.array("torque_body_nm", (3,), [0.0, 0.0, 0.0], unit="N m")
+            mt.finish()
+            m = _thr.Manoeuvre(start, duration, f_b, tau_b)
+            for other_i, other in enumerate(manoeuvres):
+                if start < other.start_s + other.duration_s - 1e-12 and other.start_s < start + duration - 1e-12:
+                    raise mt.fail("start_s", start, f"a manoeuvre that does not overlap "
+                                  f"{t.key('manoeuvre')}[{other_i}] ({other.start_s} s + {other.duration_s} s)")
+            try:
+                pulses.extend(_thr.manoeuvre_pulses(geometry, m, period, dt))
+            except _thr.MixerError as e:
+                raise mt.fail("torque_body_nm" if np.any(tau_b) else "force_body_n",
+                              (tau_b if np.any(tau_b) else f_b).tolist(), f"a wrench the thrusters can produce: {e}") from None
+            manoeuvres.append(m)
+        t.finish()
+        return Thrusters(geometry, period, tuple(firings), tuple(manoeuvres), tuple(pulses))
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """Air drafts (the paper's section 7.1, eqs. 62-64): white force and torque noise of
+    intensities ``Wc1 = diag(force_intensity_n2_s)`` and ``Wc2 = diag(torque_intensity_n2m2_s)``
+    plus an optional steady draft, all in observer axes (``[disturbance]``).
+
+    Held over a step of ``dt`` the white noise has standard deviation ``sqrt(W / dt)`` per
+    axis, which gives the same velocity (rate) increment variance ``W dt / m^2`` per step as the
+    continuous process. Defaults (the paper's values were lost in extraction): a draft force of
+    1e-4 N rms correlated over about 0.5 s has a low-frequency intensity ``2 sigma^2 tau`` =
+    1e-8 N^2 s; acting 0.1 m from the centre it gives 1e-10 N^2 m^2 s of torque.
+    """
+
+    enabled: bool
+    #: diag(Wc1), N^2 s, observer axes
+    force_intensity_n2_s: np.ndarray
+    #: diag(Wc2), N^2 m^2 s, observer axes
+    torque_intensity_n2m2_s: np.ndarray
+    steady_force_obs_n: np.ndarray
+    steady_torque_obs_nm: np.ndarray
+
+    @staticmethod
+    def read(t: Table) -> "Disturbance":
+        enabled = t.bool("enabled", True)
+        wc1 = t.array("force_intensity_n2_s", (3,), [1e-8, 1e-8, 1e-8], unit="N^2 s", nonnegative=True)
+        wc2 = t.array("torque_intensity_n2m2_s", (3,), [1e-10, 1e-10, 1e-10], unit="N^2 m^2 s", nonnegative=True)
+        f0 = t.array("steady_force_obs_n", (3,), [0.0, 0.0, 0.0], unit="N")
+        tau0 = t.array("steady_torque_obs_nm", (3,), [0.0, 0.0, 0.0], unit="N m")
+        t.finish()
+        return Disturbance(enabled, wc1, wc2, f0, tau0)
+
+    @property
+    def active(self) -> bool:
+        """Whether any draft acts at all."""
+        return self.enabled and any(
+            bool(np.any(a)) for a in (self.force_intensity_n2_s, self.torque_intensity_n2m2_s,
+                                      self.steady_force_obs_n, self.steady_torque_obs_nm)
+        )
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario. Built by :func:`load_scenario`."""
 
@@ -260,6 +392,8 @@ class Scenario:
     timing: Timing
     body: Body
     initial: Initial
+    thrusters: Thrusters
+    disturbance: Disturbance
     #: the raw tables after overrides, for provenance (written next to results)
     raw: dict[str, Any] = field(repr=False, compare=False)
 
@@ -334,6 +468,8 @@ def scenario_from_dict(
     head.finish()
     body = Body.read(top.table("body"))
     initial = Initial.read(top.table("initial"))
+    thrusters = Thrusters.read(top.table("thrusters"), timing)
+    disturbance = Disturbance.read(top.table("disturbance"))
     top.finish()
     return Scenario(
         name=name,
@@ -342,5 +478,7 @@ def scenario_from_dict(
         timing=timing,
         body=body,
         initial=initial,
+        thrusters=thrusters,
+        disturbance=disturbance,
         raw=data,
     )
