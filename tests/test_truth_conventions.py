@@ -18,11 +18,17 @@ import pytest
 import relnav
 from relnav import mjcf, thrusters
 from relnav.scenario import scenario_from_dict
-from relnav.truth import draft_wrench_obs, rotation_matrices
+from relnav.quat import rotation_matrix
+from relnav.truth import draft_wrench_obs
 
 J_FULL = [[0.0230, -0.0003, 0.0002], [-0.0003, 0.0242, -0.0001], [0.0002, -0.0001, 0.0214]]
 # an attitude far from identity, so that body and world frames really differ
 Q_TILTED = np.array([0.6, -0.3, 0.64, 0.36]) / np.linalg.norm([0.6, -0.3, 0.64, 0.36])
+
+
+def rotation_matrices(q: np.ndarray) -> np.ndarray:
+    """relnav's R(q) of (n, 4) quaternions, normalised first (midpoint sums are not unit)."""
+    return rotation_matrix(q / np.linalg.norm(q, axis=-1, keepdims=True))
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -15,9 +15,15 @@ import numpy as np
 import pytest
 
 import relnav
-from relnav.truth import TruthRun, rotation_matrices
+from relnav.quat import rotation_matrix
+from relnav.truth import TruthRun
 
 NO_DRAFTS = {"disturbance.enabled": False}
+
+
+def rotation_matrices(q: np.ndarray) -> np.ndarray:
+    """relnav's R(q) of (n, 4) quaternions, normalised first (midpoint sums are not unit)."""
+    return rotation_matrix(q / np.linalg.norm(q, axis=-1, keepdims=True))
 
 
 def attitude_angle(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:

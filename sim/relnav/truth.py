@@ -33,6 +33,7 @@ from typing import Sequence
 import numpy as np
 
 from relnav import mjcf
+from relnav.quat import rotation_matrix
 from relnav.scenario import Scenario
 from relnav.thrusters import schedule_on
 
@@ -104,23 +105,6 @@ def draft_wrench_obs(scenario: Scenario, seed: int) -> tuple[np.ndarray, np.ndar
     return force, torque
 
 
-def rotation_matrices(q: np.ndarray) -> np.ndarray:
-    """``(n, 3, 3)`` body-to-observer rotation matrices of ``(n, 4)`` quaternions ``[w, x, y, z]``."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    r = np.empty(q.shape[:-1] + (3, 3))
-    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    r[..., 0, 1] = 2 * (x * y - w * z)
-    r[..., 0, 2] = 2 * (x * z + w * y)
-    r[..., 1, 0] = 2 * (x * y + w * z)
-    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    r[..., 1, 2] = 2 * (y * z - w * x)
-    r[..., 2, 0] = 2 * (x * z - w * y)
-    r[..., 2, 1] = 2 * (y * z + w * x)
-    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return r
-
-
 class _Plan:
     """Model, initial MuJoCo state and the open-loop controls of a scenario (seed-free part)."""
 
@@ -169,7 +153,8 @@ class _Plan:
         steps, dt = sc.timing.steps, sc.timing.dt_s
         q = x[:, 6:10]
         q_mid = q[:-1] + np.where(np.sum(q[:-1] * q[1:], axis=1, keepdims=True) < 0, -q[1:], q[1:])
-        r_t = np.swapaxes(rotation_matrices(q_mid), -1, -2)  # observer -> body at mid-step
+        q_mid /= np.linalg.norm(q_mid, axis=1, keepdims=True)
+        r_t = np.swapaxes(rotation_matrix(q_mid), -1, -2)  # observer -> body at mid-step
         f_dist_b = np.einsum("kij,kj->ki", r_t, force_obs)
         tau_dist_b = np.einsum("kij,kj->ki", r_t, torque_obs)
         return TruthRun(
