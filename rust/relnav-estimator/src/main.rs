@@ -1,1 +1,44 @@
-fn main() {}
+//! relnav-estimator: the Zenoh estimator process (see `docs/wire.md`, `docs/distributed.md`).
+
+/// Command-line arguments and the Zenoh configuration.
+mod cli;
+/// The I/O-free state machine: payloads in, estimates and statuses out.
+mod engine;
+/// Zenoh session, subscribers, publishers, liveliness, worker thread.
+mod node;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+use tracing_subscriber::EnvFilter;
+
+fn main() -> ExitCode {
+    let args = cli::Args::parse();
+    if let Err(e) = args.validate() {
+        eprintln!("relnav-estimator: error: {e}");
+        return ExitCode::from(2);
+    }
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(&args.log));
+    use std::io::IsTerminal;
+    let ansi = std::io::stderr().is_terminal();
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi).init();
+    // Zenoh needs the multi-thread runtime (a current-thread one panics inside it).
+    let rt = match tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("relnav-estimator: error: cannot start the tokio runtime: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    match rt.block_on(node::serve(args)) {
+        Ok((reason, _)) => {
+            tracing::info!(?reason, "stopped cleanly");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            tracing::error!("{e}");
+            eprintln!("relnav-estimator: error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -3,6 +3,7 @@
 use pyo3::exceptions::PyValueError;
 use pyo3::PyErr;
 use relnav_core::ModelError;
+use relnav_wire::WireError;
 
 /// Every error a binding can return. Converted to `ValueError` at the boundary.
 #[derive(Debug)]
@@ -11,6 +12,14 @@ pub enum BindingError {
     Model(ModelError),
     /// An argument of the wrong shape or kind.
     Argument(String),
+    /// A malformed bus message, as judged by relnav-wire.
+    Wire(WireError),
+}
+
+impl From<WireError> for BindingError {
+    fn from(e: WireError) -> Self {
+        Self::Wire(e)
+    }
 }
 
 impl From<ModelError> for BindingError {
@@ -24,6 +33,7 @@ impl From<BindingError> for PyErr {
         match e {
             BindingError::Model(m) => PyValueError::new_err(m.to_string()),
             BindingError::Argument(s) => PyValueError::new_err(s),
+            BindingError::Wire(w) => PyValueError::new_err(format!("{w} [{}]", w.reason())),
         }
     }
 }

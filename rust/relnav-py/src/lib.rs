@@ -9,6 +9,8 @@ mod convert;
 mod error;
 /// `propagate`.
 mod propagate;
+/// The bus message encoder/decoder (`wire_*`).
+mod wire;
 
 use pyo3::prelude::*;
 
@@ -16,5 +18,6 @@ use pyo3::prelude::*;
 fn _relnav(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(propagate::propagate, m)?)?;
+    wire::register(m)?;
     Ok(())
 }

@@ -87,6 +87,9 @@ pub struct Estimate {
     pub accepted: bool,
     /// This estimate was initialised from this measurement (no update, NIS 0).
     pub initialised: bool,
+    /// The filter failed on this measurement (a covariance gone bad, counted in
+    /// `Status::filter_errors`); the estimate is the filter's unchanged previous one.
+    pub failed: bool,
     /// Sequence number of the measurement it answers.
     pub seq: u64,
     /// Estimate time (s), the measurement's image time.
@@ -114,8 +117,9 @@ pub struct Estimate {
 pub enum InitMode {
     /// Start from the given `x0` and `p0` at the first measurement's time.
     Given,
-    /// Initialise position and attitude from the first measurement (velocity and rate from
-    /// `x0`, covariance `p0`), as `relnav_core` `init_from_measurement` does.
+    /// Start at the first measurement's time from its position and attitude, zero velocity
+    /// and the rate `x0[10..13]`, covariance `p0` (relnav-core's `init_from_measurement`);
+    /// that first measurement is not also used as an update.
     FromFirstMeasurement,
 }
 
@@ -143,7 +147,11 @@ pub struct Configure {
     pub gate_probability: f64,
     /// Longest prediction sub-step (s).
     pub max_substep_s: f64,
-    /// Initial state `[r, v, q, ω]`.
+    /// Time of `x0` (s), used with [`InitMode::Given`] (the filter then predicts from `t0_s`
+    /// to the first image time and updates there).
+    pub t0_s: f64,
+    /// Initial state `[r, v, q, ω]`: all of it with [`InitMode::Given`]; only `ω` with
+    /// [`InitMode::FromFirstMeasurement`].
     pub x0: [f64; 13],
     /// Initial error covariance, row-major 12×12.
     pub p0_12x12: [f64; 144],
@@ -311,8 +319,9 @@ const CONFIGURE_FIELDS: &[(&str, usize, usize)] = &[
     ("torque_psd_n2m2_s", 208, 72),
     ("gate_probability", 280, 8),
     ("max_substep_s", 288, 8),
-    ("x0", 296, 104),
-    ("p0_12x12", 400, 1152),
+    ("t0_s", 296, 8),
+    ("x0", 304, 104),
+    ("p0_12x12", 408, 1152),
 ];
 const END_OF_RUN_FIELDS: &[(&str, usize, usize)] = &[
     ("target", 8, 32),
@@ -338,7 +347,7 @@ const STATUS_FIELDS: &[(&str, usize, usize)] = &[
 
 pub(crate) const CAMERA_POSE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 3 * 8 + 4 * 8 + 36 * 8 + 3 * 8 + 3 * 8;
 pub(crate) const ESTIMATE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 13 * 8 + 144 * 8 + 8 + 5 * 8;
-pub(crate) const CONFIGURE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 3 * 9 * 8 + 8 + 8 + 13 * 8 + 144 * 8;
+pub(crate) const CONFIGURE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 3 * 9 * 8 + 8 + 8 + 8 + 13 * 8 + 144 * 8;
 pub(crate) const END_OF_RUN_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8;
 pub(crate) const STATUS_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 7 * 8 + crate::REASON_COUNT * 8;
 
@@ -409,7 +418,7 @@ impl Estimate {
         let mut w = writer(Kind::Estimate);
         w.target(&self.target);
         w.u8(self.filter.code());
-        w.u8(u8::from(self.accepted) | (u8::from(self.initialised) << 1));
+        w.u8(u8::from(self.accepted) | (u8::from(self.initialised) << 1) | (u8::from(self.failed) << 2));
         w.zeros(6);
         w.u64(self.seq);
         w.f64(self.t_s);
@@ -434,7 +443,7 @@ impl Estimate {
         let target = r.target()?;
         let filter = FilterKind::from_code(r.u8()?)?;
         let flags = r.u8()?;
-        if flags & !0b11 != 0 {
+        if flags & !0b111 != 0 {
             return Err(WireError::BadEnum { field: "flags", value: u64::from(flags) });
         }
         r.reserved(6)?;
@@ -454,6 +463,7 @@ impl Estimate {
             filter,
             accepted: flags & 1 != 0,
             initialised: flags & 2 != 0,
+            failed: flags & 4 != 0,
             seq,
             t_s,
             state,
@@ -469,7 +479,7 @@ impl Estimate {
 }
 
 impl Configure {
-    /// Encode with header (1552 bytes).
+    /// Encode with header (1560 bytes).
     pub fn encode(&self) -> Vec<u8> {
         let mut w = writer(Kind::Configure);
         w.target(&self.target);
@@ -486,6 +496,7 @@ impl Configure {
         w.f64s(&self.torque_psd_n2m2_s);
         w.f64(self.gate_probability);
         w.f64(self.max_substep_s);
+        w.f64(self.t0_s);
         w.f64s(&self.x0);
         w.f64s(&self.p0_12x12);
         w.buf
@@ -523,6 +534,7 @@ impl Configure {
         let torque_psd_n2m2_s = r.f64s::<9>("torque_psd_n2m2_s")?;
         let gate_probability = r.f64("gate_probability")?;
         let max_substep_s = r.f64("max_substep_s")?;
+        let t0_s = r.f64("t0_s")?;
         let x0 = r.f64s::<13>("x0")?;
         let p0_12x12 = r.f64s::<144>("p0_12x12")?;
         check_positive("mass_kg", mass_kg)?;
@@ -550,6 +562,7 @@ impl Configure {
             torque_psd_n2m2_s,
             gate_probability,
             max_substep_s,
+            t0_s,
             x0,
             p0_12x12,
         })

@@ -41,7 +41,7 @@ fn layout_table_is_contiguous_and_matches_the_encoder() {
     }
     assert_eq!(Kind::CameraPose.message_len(), 448);
     assert_eq!(Kind::Estimate.message_len(), 1368);
-    assert_eq!(Kind::Configure.message_len(), 1552);
+    assert_eq!(Kind::Configure.message_len(), 1560);
     assert_eq!(Kind::EndOfRun.message_len(), 64);
     assert_eq!(Kind::Status.message_len(), 240);
 }
@@ -66,6 +66,7 @@ fn non_finite_numbers_name_their_field() {
         (Kind::Configure, "torque_psd_n2m2_s", 9),
         (Kind::Configure, "gate_probability", 1),
         (Kind::Configure, "max_substep_s", 1),
+        (Kind::Configure, "t0_s", 1),
         (Kind::Configure, "x0", 13),
         (Kind::Configure, "p0_12x12", 144),
     ];

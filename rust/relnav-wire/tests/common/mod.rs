@@ -56,6 +56,7 @@ pub fn estimate() -> Estimate {
         filter: FilterKind::Ukf,
         accepted: true,
         initialised: false,
+        failed: false,
         seq: 123_456_789_012,
         t_s: 12.34,
         state,
@@ -88,6 +89,7 @@ pub fn configure() -> Configure {
         torque_psd_n2m2_s: [1e-10, 0.0, 0.0, 0.0, 1e-10, 0.0, 0.0, 0.0, 1e-10],
         gate_probability: 0.999,
         max_substep_s: 0.01,
+        t0_s: 0.0,
         x0,
         p0_12x12: p0,
     }

@@ -1,0 +1,448 @@
+//! The estimator's state machine, free of I/O: payloads in, encoded messages out.
+//!
+//! One [`Engine`] holds every target. A target is idle until a `Configure` arrives on its
+//! control key; then each camera pose is decoded, checked against the stream (time order,
+//! sequence gaps), and handed to each configured filter through relnav-core's
+//! [`Filter::process`] (the one time-handling code path, shared with the in-process
+//! `relnav.run_filter`), and one estimate per filter goes out. Anything refused is counted
+//! (per target and per reason) and logged, and processing goes on. An `EndOfRun` closes the
+//! run once every message the simulator says it sent has arrived (or a wait runs out) and
+//! publishes the final counters.
+
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+use nalgebra::{Matrix3, Quaternion, Vector3};
+use relnav_core::dynamics::ErrorMatrix;
+use relnav_core::filter::{AnyFilter, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6, Measurement};
+use relnav_core::{Inputs, RigidBody, RigidState, StateVector};
+use relnav_wire::{
+    decode, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Message, RunPhase, Status, StreamValidator,
+    TargetId, WireError, REASON_COUNT, REASON_NOT_CONFIGURED,
+};
+use tracing::{info, warn};
+
+/// Which key a payload arrived on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Inbound {
+    /// `<prefix>/<target>/camera/pose`.
+    Pose,
+    /// `<prefix>/<target>/control`.
+    Control,
+}
+
+/// Where an outgoing message goes: `<prefix>/<target>/estimate/<filter>` or `.../status`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum OutChannel {
+    /// One filter's estimates.
+    Estimate(FilterKind),
+    /// Run status and counters.
+    Status,
+}
+
+impl OutChannel {
+    /// Last key chunk.
+    pub fn leaf(self) -> &'static str {
+        match self {
+            Self::Estimate(k) => k.name(),
+            Self::Status => "status",
+        }
+    }
+}
+
+/// An encoded message to publish.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outgoing {
+    /// Target it is about.
+    pub target: TargetId,
+    /// Key leaf.
+    pub channel: OutChannel,
+    /// Encoded bytes.
+    pub bytes: Vec<u8>,
+}
+
+/// Process-wide counts, logged at exit.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Totals {
+    /// Payloads received on any key.
+    pub received: u64,
+    /// Payloads refused, on any key.
+    pub rejected: u64,
+    /// Estimates produced.
+    pub estimates: u64,
+    /// Payloads on a key whose target chunk is not a valid target id.
+    pub bad_keys: u64,
+    /// Payloads refused because `max_targets` targets were already known.
+    pub refused_targets: u64,
+}
+
+/// Per-run counters (reset by a `Configure`).
+#[derive(Debug, Clone, Copy, Default)]
+struct Counters {
+    received: u64,
+    rejected: u64,
+    lost: u64,
+    filter_errors: u64,
+    gated: [u64; 2],
+    by_reason: [u64; REASON_COUNT],
+}
+
+/// One filter of a run.
+#[derive(Debug, Clone)]
+struct Slot {
+    kind: FilterKind,
+    /// `None` until the first pose with [`InitMode::FromFirstMeasurement`].
+    filter: Option<AnyFilter>,
+}
+
+/// A configured run of one target.
+#[derive(Debug, Clone)]
+struct Run {
+    run_id: u64,
+    config: FilterConfig,
+    p0: ErrorMatrix,
+    omega0_b_rad_s: Vector3<f64>,
+    slots: Vec<Slot>,
+    validator: StreamValidator,
+    /// An `EndOfRun` waiting for poses still in flight, with its deadline.
+    ending: Option<(EndOfRun, Instant)>,
+}
+
+#[derive(Debug, Clone, Default)]
+struct TargetState {
+    run: Option<Run>,
+    counters: Counters,
+}
+
+/// All targets of one estimator process.
+#[derive(Debug)]
+pub struct Engine {
+    targets: HashMap<TargetId, TargetState>,
+    max_targets: usize,
+    end_wait: Duration,
+    totals: Totals,
+    shutdown: bool,
+}
+
+fn core_kind(k: FilterKind) -> CoreKind {
+    match k {
+        FilterKind::Mekf => CoreKind::Mekf,
+        FilterKind::Ukf => CoreKind::Ukf,
+    }
+}
+
+fn slot_index(k: FilterKind) -> usize {
+    match k {
+        FilterKind::Mekf => 0,
+        FilterKind::Ukf => 1,
+    }
+}
+
+/// The filter configuration a `Configure` describes (relnav-core validates it).
+pub fn filter_config(c: &Configure) -> Result<FilterConfig, FilterError> {
+    let body = RigidBody::new(c.mass_kg, Matrix3::from_row_slice(&c.inertia_kg_m2))?;
+    let gate = if c.gate_probability > 0.0 { Some(c.gate_probability) } else { None };
+    FilterConfig::new(body, Matrix3::from_row_slice(&c.force_psd_n2_s), Matrix3::from_row_slice(&c.torque_psd_n2m2_s))?
+        .with_gate(gate)?
+        .with_max_dt(c.max_substep_s)
+}
+
+/// The measurement and inputs a pose carries, as relnav-core takes them.
+pub fn measurement(p: &CameraPose) -> (Measurement, Inputs) {
+    let q = p.q_obs_from_body;
+    let m = Measurement {
+        t_s: p.t_s,
+        r_m: Vector3::from(p.r_m),
+        q_obs_from_body: Quaternion::new(q[0], q[1], q[2], q[3]),
+        cov: Matrix6::from_row_slice(&p.cov_6x6),
+    };
+    (m, Inputs::body(Vector3::from(p.force_body_n), Vector3::from(p.torque_body_nm)))
+}
+
+fn build_run(c: &Configure) -> Result<Run, FilterError> {
+    let config = filter_config(c)?;
+    let p0 = ErrorMatrix::from_row_slice(&c.p0_12x12);
+    let x0 = RigidState::from_vector(&StateVector::from_row_slice(&c.x0));
+    let mut slots = Vec::new();
+    for kind in FilterKind::ALL.into_iter().filter(|k| c.runs(*k)) {
+        // Built now in both modes so that a bad configuration is refused at once.
+        let f = AnyFilter::new_kind(core_kind(kind), &config, &x0, &p0, c.t0_s)?;
+        let filter = match c.init {
+            InitMode::Given => Some(f),
+            InitMode::FromFirstMeasurement => None,
+        };
+        slots.push(Slot { kind, filter });
+    }
+    Ok(Run {
+        run_id: c.run_id,
+        config,
+        p0,
+        omega0_b_rad_s: x0.omega_b_rad_s,
+        slots,
+        validator: StreamValidator::new(),
+        ending: None,
+    })
+}
+
+fn status_of(target: TargetId, run_id: u64, phase: RunPhase, c: &Counters, missing: u64) -> Status {
+    let mut s = Status::new(target, run_id, phase);
+    s.received = c.received;
+    s.rejected = c.rejected;
+    s.lost = c.lost;
+    s.missing = missing;
+    s.gated_mekf = c.gated[0];
+    s.gated_ukf = c.gated[1];
+    s.filter_errors = c.filter_errors;
+    s.rejected_by_reason = c.by_reason;
+    s
+}
+
+impl Engine {
+    /// An engine serving at most `max_targets` targets; an end-of-run waits at most
+    /// `end_wait` for poses still in flight.
+    pub fn new(max_targets: usize, end_wait: Duration) -> Self {
+        Self { targets: HashMap::new(), max_targets, end_wait, totals: Totals::default(), shutdown: false }
+    }
+
+    /// Process-wide counts.
+    pub fn totals(&self) -> Totals {
+        self.totals
+    }
+
+    /// An end-of-run with `shutdown` set has been completed: the process should exit.
+    pub fn shutdown_requested(&self) -> bool {
+        self.shutdown
+    }
+
+    /// Handle one payload that arrived on `channel` for the key's target chunk `key_target`.
+    pub fn handle(&mut self, channel: Inbound, key_target: &str, payload: &[u8], now: Instant) -> Vec<Outgoing> {
+        self.totals.received += 1;
+        let Ok(target) = TargetId::new(key_target) else {
+            self.totals.bad_keys += 1;
+            self.totals.rejected += 1;
+            warn!(key_target, "rejected payload: key target chunk is not a valid target id");
+            return Vec::new();
+        };
+        if !self.targets.contains_key(&target) && self.targets.len() >= self.max_targets {
+            self.totals.refused_targets += 1;
+            self.totals.rejected += 1;
+            warn!(%target, max_targets = self.max_targets, "rejected payload: too many targets");
+            return Vec::new();
+        }
+        let mut out = Vec::new();
+        match channel {
+            Inbound::Pose => self.on_pose(target, payload, &mut out),
+            Inbound::Control => self.on_control(target, payload, now, &mut out),
+        }
+        out
+    }
+
+    /// Close runs whose end-of-run wait has run out.
+    pub fn poll(&mut self, now: Instant) -> Vec<Outgoing> {
+        let due: Vec<TargetId> = self
+            .targets
+            .iter()
+            .filter(|(_, s)| s.run.as_ref().and_then(|r| r.ending.as_ref()).is_some_and(|(_, d)| now >= *d))
+            .map(|(t, _)| *t)
+            .collect();
+        let mut out = Vec::new();
+        for t in due {
+            self.finish(t, &mut out);
+        }
+        out
+    }
+
+    /// Close every run now (process exit), publishing final statuses.
+    pub fn finish_all(&mut self) -> Vec<Outgoing> {
+        let ts: Vec<TargetId> = self.targets.iter().filter(|(_, s)| s.run.is_some()).map(|(t, _)| *t).collect();
+        let mut out = Vec::new();
+        for t in ts {
+            self.finish(t, &mut out);
+        }
+        out
+    }
+
+    fn reject(&mut self, target: TargetId, what: &str, code: usize, detail: &dyn std::fmt::Display) {
+        self.totals.rejected += 1;
+        let st = self.targets.entry(target).or_default();
+        st.counters.rejected += 1;
+        st.counters.by_reason[code] += 1;
+        warn!(%target, reason = relnav_wire::REASON_NAMES[code], "rejected {what}: {detail}");
+    }
+
+    fn on_pose(&mut self, target: TargetId, payload: &[u8], out: &mut Vec<Outgoing>) {
+        self.targets.entry(target).or_default().counters.received += 1;
+        let pose = match decode(payload) {
+            Ok(Message::CameraPose(p)) => p,
+            Ok(other) => {
+                let e = WireError::UnexpectedKind { expected: "camera_pose", got: other.kind().name() };
+                return self.reject(target, "pose", e.code(), &e);
+            }
+            Err(e) => return self.reject(target, "pose", e.code(), &e),
+        };
+        if pose.target != target {
+            let e = WireError::BadTarget { reason: "message target differs from the key's" };
+            return self.reject(target, "pose", e.code(), &e);
+        }
+        let st = self.targets.get_mut(&target).expect("inserted above");
+        let Some(run) = st.run.as_mut() else {
+            return self.reject(target, "pose", REASON_NOT_CONFIGURED, &"no Configure for this target");
+        };
+        let step = match run.validator.accept(&pose) {
+            Ok(s) => s,
+            Err(e) => return self.reject(target, "pose", e.code(), &e),
+        };
+        st.counters.lost += step.lost;
+        if step.lost > 0 {
+            warn!(%target, lost = step.lost, seq = pose.seq, "sequence gap: poses lost");
+        }
+        let (m, u) = measurement(&pose);
+        for slot in run.slots.iter_mut() {
+            let i = slot_index(slot.kind);
+            let t0 = Instant::now();
+            let result: Result<(bool, bool, f64), FilterError> = match slot.filter.as_mut() {
+                Some(f) => f.process(&m, &u).map(|r| (r.accepted, false, r.nis)),
+                None => AnyFilter::from_measurement(core_kind(slot.kind), &run.config, &m, &run.p0, Some(run.omega0_b_rad_s))
+                    .map(|f| {
+                        slot.filter = Some(f);
+                        (true, true, 0.0)
+                    }),
+            };
+            let compute_ns = t0.elapsed().as_nanos() as u64;
+            let (accepted, initialised, nis, failed) = match result {
+                Ok((a, init, nis)) => (a, init, nis, false),
+                Err(e) => {
+                    st.counters.filter_errors += 1;
+                    warn!(%target, filter = slot.kind.name(), seq = pose.seq, "filter failed, estimate unchanged: {e}");
+                    (false, false, 0.0, true)
+                }
+            };
+            if !accepted && !failed {
+                st.counters.gated[i] += 1;
+            }
+            // A filter that failed on its very first pose has no estimate yet: nothing to send.
+            let Some(f) = slot.filter.as_ref() else { continue };
+            let x = f.state().to_vector();
+            let p = f.covariance();
+            let mut cov_12x12 = [0.0; 144];
+            for r in 0..12 {
+                for c in 0..12 {
+                    cov_12x12[r * 12 + c] = p[(r, c)];
+                }
+            }
+            let mut state = [0.0; 13];
+            state.copy_from_slice(x.as_slice());
+            let e = Estimate {
+                target,
+                filter: slot.kind,
+                accepted,
+                initialised,
+                failed,
+                seq: pose.seq,
+                t_s: f.time_s(),
+                state,
+                cov_12x12,
+                nis,
+                received: st.counters.received,
+                rejected: st.counters.rejected,
+                lost: st.counters.lost,
+                gated: st.counters.gated[i],
+                compute_ns,
+            };
+            self.totals.estimates += 1;
+            out.push(Outgoing { target, channel: OutChannel::Estimate(slot.kind), bytes: e.encode() });
+        }
+        self.maybe_finish(target, out);
+    }
+
+    fn on_control(&mut self, target: TargetId, payload: &[u8], now: Instant, out: &mut Vec<Outgoing>) {
+        let msg = match decode(payload) {
+            Ok(m) => m,
+            Err(e) => return self.reject(target, "control message", e.code(), &e),
+        };
+        if msg.target() != target {
+            let e = WireError::BadTarget { reason: "message target differs from the key's" };
+            return self.reject(target, "control message", e.code(), &e);
+        }
+        match msg {
+            Message::Configure(c) => self.configure(target, &c, out),
+            Message::EndOfRun(e) => {
+                let st = self.targets.entry(target).or_default();
+                let current = st.run.as_ref().map(|r| r.run_id);
+                match current {
+                    Some(id) if id == e.run_id => {
+                        if let Some(run) = st.run.as_mut() {
+                            run.ending = Some((e, now + self.end_wait));
+                        }
+                        // Closes now if every announced pose is in; `finish` honours `shutdown`.
+                        self.maybe_finish(target, out);
+                    }
+                    Some(id) => {
+                        let detail = format!("end of run {} but run {id} is in progress", e.run_id);
+                        self.reject(target, "end of run", REASON_NOT_CONFIGURED, &detail);
+                        self.shutdown |= e.shutdown;
+                    }
+                    None if e.shutdown => {
+                        info!(%target, "shutdown requested");
+                        self.shutdown = true;
+                    }
+                    None => self.reject(target, "end of run", REASON_NOT_CONFIGURED, &"no run in progress"),
+                }
+            }
+            other => {
+                let e = WireError::UnexpectedKind { expected: "configure or end_of_run", got: other.kind().name() };
+                self.reject(target, "control message", e.code(), &e)
+            }
+        }
+    }
+
+    fn configure(&mut self, target: TargetId, c: &Configure, out: &mut Vec<Outgoing>) {
+        let st = self.targets.entry(target).or_default();
+        st.counters = Counters::default();
+        match build_run(c) {
+            Ok(run) => {
+                info!(%target, run_id = c.run_id, filters = c.filters, "configured");
+                st.run = Some(run);
+                let s = status_of(target, c.run_id, RunPhase::Configured, &st.counters, 0);
+                out.push(Outgoing { target, channel: OutChannel::Status, bytes: s.encode() });
+            }
+            Err(e) => {
+                st.run = None;
+                warn!(%target, run_id = c.run_id, "configuration refused: {e}");
+                let s = status_of(target, c.run_id, RunPhase::ConfigRefused, &st.counters, 0);
+                out.push(Outgoing { target, channel: OutChannel::Status, bytes: s.encode() });
+            }
+        }
+    }
+
+    /// Close the run if its end-of-run has seen every message it announced.
+    fn maybe_finish(&mut self, target: TargetId, out: &mut Vec<Outgoing>) {
+        let Some(st) = self.targets.get(&target) else { return };
+        let complete = st
+            .run
+            .as_ref()
+            .and_then(|r| r.ending.as_ref())
+            .is_some_and(|(e, _)| st.counters.received >= e.sent);
+        if complete {
+            self.finish(target, out);
+        }
+    }
+
+    fn finish(&mut self, target: TargetId, out: &mut Vec<Outgoing>) {
+        let Some(st) = self.targets.get_mut(&target) else { return };
+        let Some(run) = st.run.take() else { return };
+        let (sent, shutdown) = run.ending.map(|(e, _)| (e.sent, e.shutdown)).unwrap_or((st.counters.received, false));
+        let missing = sent.saturating_sub(st.counters.received);
+        if missing > 0 {
+            warn!(%target, run_id = run.run_id, missing, "run closed with poses that never arrived");
+        }
+        let c = st.counters;
+        info!(
+            %target, run_id = run.run_id, received = c.received, rejected = c.rejected, lost = c.lost, missing,
+            gated_mekf = c.gated[0], gated_ukf = c.gated[1], filter_errors = c.filter_errors, "run finished"
+        );
+        let s = status_of(target, run.run_id, RunPhase::Finished, &c, missing);
+        out.push(Outgoing { target, channel: OutChannel::Status, bytes: s.encode() });
+        self.shutdown |= shutdown;
+    }
+}

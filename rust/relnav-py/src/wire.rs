@@ -1,0 +1,406 @@
+//! Bindings of `relnav-wire`: the one encoder and decoder of the bus messages, for Python.
+//!
+//! Encoders take numpy arrays and return `bytes`; `wire_decode` returns a dict with numpy
+//! arrays. With `validate=True` (the default) an encoder decodes its own output and raises
+//! `ValueError` naming the offending field, so a bad message is caught where it is made;
+//! tests that need malformed messages pass `validate=False`.
+
+use numpy::ndarray::{Array1, Array2};
+use numpy::{IntoPyArray, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict, PyList};
+use relnav_wire::{
+    decode, field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Kind, Message, RunPhase,
+    Status, TargetId, REASON_NAMES,
+};
+
+use crate::error::{BindingError, BindingResult};
+
+fn flat<const N: usize>(name: &str, a: &[f64]) -> BindingResult<[f64; N]> {
+    a.try_into().map_err(|_| BindingError::Argument(format!("{name} must have {N} elements, got {}", a.len())))
+}
+
+fn arr1<const N: usize>(name: &str, a: &PyReadonlyArray1<'_, f64>) -> BindingResult<[f64; N]> {
+    let v = a.as_array();
+    if v.len() != N {
+        return Err(BindingError::Argument(format!("{name} must have shape ({N},), got ({},)", v.len())));
+    }
+    let mut out = [0.0; N];
+    for (o, x) in out.iter_mut().zip(v.iter()) {
+        *o = *x;
+    }
+    Ok(out)
+}
+
+/// A square (n, n) matrix as a row-major array of N = n² elements.
+fn square<const N: usize>(name: &str, n: usize, a: &PyReadonlyArray2<'_, f64>) -> BindingResult<[f64; N]> {
+    let m = a.as_array();
+    if m.shape() != [n, n] {
+        return Err(BindingError::Argument(format!("{name} must have shape ({n}, {n}), got {:?}", m.shape())));
+    }
+    let v: Vec<f64> = m.iter().copied().collect(); // logical (row-major) order
+    flat::<N>(name, &v)
+}
+
+fn optional3(name: &str, a: Option<&PyReadonlyArray1<'_, f64>>) -> BindingResult<[f64; 3]> {
+    match a {
+        Some(a) => arr1::<3>(name, a),
+        None => Ok([0.0; 3]),
+    }
+}
+
+fn target(name: &str) -> BindingResult<TargetId> {
+    Ok(TargetId::new(name)?)
+}
+
+fn checked(bytes: Vec<u8>, validate: bool) -> BindingResult<Vec<u8>> {
+    if validate {
+        decode(&bytes)?;
+    }
+    Ok(bytes)
+}
+
+fn filter_kind(name: &str) -> BindingResult<FilterKind> {
+    FilterKind::from_name(name)
+        .ok_or_else(|| BindingError::Argument(format!("filter must be \"mekf\" or \"ukf\", got {name:?}")))
+}
+
+/// Encode one camera pose measurement (448 bytes).
+#[pyfunction]
+#[pyo3(signature = (target, seq, t_s, r_m, q_obs_from_body, cov_6x6, force_body_n=None, torque_body_nm=None, validate=true))]
+#[allow(clippy::too_many_arguments)]
+pub fn wire_encode_camera_pose<'py>(
+    py: Python<'py>,
+    target: &str,
+    seq: u64,
+    t_s: f64,
+    r_m: PyReadonlyArray1<'py, f64>,
+    q_obs_from_body: PyReadonlyArray1<'py, f64>,
+    cov_6x6: PyReadonlyArray2<'py, f64>,
+    force_body_n: Option<PyReadonlyArray1<'py, f64>>,
+    torque_body_nm: Option<PyReadonlyArray1<'py, f64>>,
+    validate: bool,
+) -> BindingResult<Bound<'py, PyBytes>> {
+    let p = CameraPose {
+        target: self::target(target)?,
+        seq,
+        t_s,
+        r_m: arr1::<3>("r_m", &r_m)?,
+        q_obs_from_body: arr1::<4>("q_obs_from_body", &q_obs_from_body)?,
+        cov_6x6: square::<36>("cov_6x6", 6, &cov_6x6)?,
+        force_body_n: optional3("force_body_n", force_body_n.as_ref())?,
+        torque_body_nm: optional3("torque_body_nm", torque_body_nm.as_ref())?,
+    };
+    Ok(PyBytes::new(py, &checked(p.encode(), validate)?))
+}
+
+/// Encode a whole run of camera poses at once (sequence numbers `seq0, seq0 + 1, ...`):
+/// `t_s (n,)`, `r_m (n, 3)`, `q (n, 4)`, `cov (n, 6, 6)`, inputs `(n, 3)` or None.
+/// Returns a list of `bytes`. Always validates.
+#[pyfunction]
+#[pyo3(signature = (target, t_s, r_m, q_obs_from_body, cov_6x6, force_body_n=None, torque_body_nm=None, seq0=0))]
+#[allow(clippy::too_many_arguments)]
+pub fn wire_encode_camera_poses<'py>(
+    py: Python<'py>,
+    target: &str,
+    t_s: PyReadonlyArray1<'py, f64>,
+    r_m: PyReadonlyArray2<'py, f64>,
+    q_obs_from_body: PyReadonlyArray2<'py, f64>,
+    cov_6x6: PyReadonlyArray3<'py, f64>,
+    force_body_n: Option<PyReadonlyArray2<'py, f64>>,
+    torque_body_nm: Option<PyReadonlyArray2<'py, f64>>,
+    seq0: u64,
+) -> PyResult<Bound<'py, PyList>> {
+    let tgt = self::target(target)?;
+    let t = t_s.as_array();
+    let n = t.len();
+    let shape = |name: &str, got: &[usize], want: &[usize]| -> BindingResult<()> {
+        if got != want {
+            return Err(BindingError::Argument(format!("{name} must have shape {want:?}, got {got:?}")));
+        }
+        Ok(())
+    };
+    let r = r_m.as_array();
+    shape("r_m", r.shape(), &[n, 3])?;
+    let q = q_obs_from_body.as_array();
+    shape("q_obs_from_body", q.shape(), &[n, 4])?;
+    let c = cov_6x6.as_array();
+    shape("cov_6x6", c.shape(), &[n, 6, 6])?;
+    let f = force_body_n.as_ref().map(|a| a.as_array());
+    if let Some(f) = &f {
+        shape("force_body_n", f.shape(), &[n, 3])?;
+    }
+    let tq = torque_body_nm.as_ref().map(|a| a.as_array());
+    if let Some(tq) = &tq {
+        shape("torque_body_nm", tq.shape(), &[n, 3])?;
+    }
+    let mut poses = Vec::with_capacity(n);
+    for k in 0..n {
+        let mut cov = [0.0; 36];
+        for i in 0..6 {
+            for j in 0..6 {
+                cov[i * 6 + j] = c[[k, i, j]];
+            }
+        }
+        poses.push(CameraPose {
+            target: tgt,
+            seq: seq0 + k as u64,
+            t_s: t[k],
+            r_m: [r[[k, 0]], r[[k, 1]], r[[k, 2]]],
+            q_obs_from_body: [q[[k, 0]], q[[k, 1]], q[[k, 2]], q[[k, 3]]],
+            cov_6x6: cov,
+            force_body_n: f.as_ref().map_or([0.0; 3], |f| [f[[k, 0]], f[[k, 1]], f[[k, 2]]]),
+            torque_body_nm: tq.as_ref().map_or([0.0; 3], |a| [a[[k, 0]], a[[k, 1]], a[[k, 2]]]),
+        });
+    }
+    let encoded = py.detach(move || -> BindingResult<Vec<Vec<u8>>> {
+        poses
+            .iter()
+            .enumerate()
+            .map(|(k, p)| {
+                let b = p.encode();
+                decode(&b).map_err(|e| BindingError::Argument(format!("pose {k}: {e}")))?;
+                Ok(b)
+            })
+            .collect()
+    })?;
+    let items: Vec<Bound<'py, PyBytes>> = encoded.iter().map(|b| PyBytes::new(py, b)).collect();
+    PyList::new(py, items)
+}
+
+/// Encode a filter configuration for one target (starts a run). `init` is `"given"` (start
+/// from `x0` at `t0_s`) or `"first_measurement"`; `filters` a subset of `("mekf", "ukf")`;
+/// `gate_probability` None or 0 turns gating off.
+#[pyfunction]
+#[pyo3(signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true))]
+#[allow(clippy::too_many_arguments)]
+pub fn wire_encode_configure<'py>(
+    py: Python<'py>,
+    target: &str,
+    run_id: u64,
+    mass_kg: f64,
+    inertia_kg_m2: PyReadonlyArray2<'py, f64>,
+    force_psd_n2_s: PyReadonlyArray2<'py, f64>,
+    torque_psd_n2m2_s: PyReadonlyArray2<'py, f64>,
+    x0: PyReadonlyArray1<'py, f64>,
+    p0: PyReadonlyArray2<'py, f64>,
+    t0_s: f64,
+    init: &str,
+    filters: Vec<String>,
+    gate_probability: Option<f64>,
+    max_substep_s: f64,
+    validate: bool,
+) -> BindingResult<Bound<'py, PyBytes>> {
+    let init = match init {
+        "given" => InitMode::Given,
+        "first_measurement" => InitMode::FromFirstMeasurement,
+        other => {
+            return Err(BindingError::Argument(format!("init must be \"given\" or \"first_measurement\", got {other:?}")))
+        }
+    };
+    let mut mask = 0u8;
+    for f in &filters {
+        mask |= filter_kind(f)?.bit();
+    }
+    let c = Configure {
+        target: self::target(target)?,
+        run_id,
+        filters: mask,
+        init,
+        mass_kg,
+        inertia_kg_m2: square::<9>("inertia_kg_m2", 3, &inertia_kg_m2)?,
+        force_psd_n2_s: square::<9>("force_psd_n2_s", 3, &force_psd_n2_s)?,
+        torque_psd_n2m2_s: square::<9>("torque_psd_n2m2_s", 3, &torque_psd_n2m2_s)?,
+        gate_probability: gate_probability.unwrap_or(0.0),
+        max_substep_s,
+        t0_s,
+        x0: arr1::<13>("x0", &x0)?,
+        p0_12x12: square::<144>("p0", 12, &p0)?,
+    };
+    Ok(PyBytes::new(py, &checked(c.encode(), validate)?))
+}
+
+/// Encode an end-of-run: `sent` messages were put on the pose key in this run.
+#[pyfunction]
+#[pyo3(signature = (target, run_id, sent, shutdown=false))]
+pub fn wire_encode_end_of_run<'py>(py: Python<'py>, target: &str, run_id: u64, sent: u64, shutdown: bool) -> BindingResult<Bound<'py, PyBytes>> {
+    let e = EndOfRun { target: self::target(target)?, run_id, sent, shutdown };
+    Ok(PyBytes::new(py, &e.encode()))
+}
+
+/// Encode an estimate (the estimator's output; here for tests and benchmarks).
+#[pyfunction]
+#[pyo3(signature = (target, filter, seq, t_s, state, covariance, nis=0.0, accepted=true, validate=true))]
+#[allow(clippy::too_many_arguments)]
+pub fn wire_encode_estimate<'py>(
+    py: Python<'py>,
+    target: &str,
+    filter: &str,
+    seq: u64,
+    t_s: f64,
+    state: PyReadonlyArray1<'py, f64>,
+    covariance: PyReadonlyArray2<'py, f64>,
+    nis: f64,
+    accepted: bool,
+    validate: bool,
+) -> BindingResult<Bound<'py, PyBytes>> {
+    let e = Estimate {
+        target: self::target(target)?,
+        filter: filter_kind(filter)?,
+        accepted,
+        initialised: false,
+        failed: false,
+        seq,
+        t_s,
+        state: arr1::<13>("state", &state)?,
+        cov_12x12: square::<144>("covariance", 12, &covariance)?,
+        nis,
+        received: 0,
+        rejected: 0,
+        lost: 0,
+        gated: 0,
+        compute_ns: 0,
+    };
+    Ok(PyBytes::new(py, &checked(e.encode(), validate)?))
+}
+
+fn phase_name(p: RunPhase) -> &'static str {
+    match p {
+        RunPhase::Configured => "configured",
+        RunPhase::Finished => "finished",
+        RunPhase::ConfigRefused => "config_refused",
+    }
+}
+
+/// Decode and validate one message; returns a dict whose `"kind"` is `"camera_pose"`,
+/// `"estimate"`, `"configure"`, `"end_of_run"` or `"status"`. Raises `ValueError` naming what
+/// is wrong with a malformed message.
+#[pyfunction]
+pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
+    let msg = decode(data).map_err(BindingError::from)?;
+    let d = PyDict::new(py);
+    let set = |k: &str, v: Bound<'py, PyAny>| d.set_item(k, v);
+    let v1 = |a: &[f64]| Array1::from(a.to_vec()).into_pyarray(py).into_any();
+    let m2 = |a: &[f64], n: usize| {
+        Array2::from_shape_vec((n, n), a.to_vec()).expect("n*n elements").into_pyarray(py).into_any()
+    };
+    set("kind", msg.kind().name().into_pyobject(py)?.into_any())?;
+    set("target", msg.target().as_str().into_pyobject(py)?.into_any())?;
+    match msg {
+        Message::CameraPose(p) => {
+            set("seq", p.seq.into_pyobject(py)?.into_any())?;
+            set("t_s", p.t_s.into_pyobject(py)?.into_any())?;
+            set("r_m", v1(&p.r_m))?;
+            set("q_obs_from_body", v1(&p.q_obs_from_body))?;
+            set("cov_6x6", m2(&p.cov_6x6, 6))?;
+            set("force_body_n", v1(&p.force_body_n))?;
+            set("torque_body_nm", v1(&p.torque_body_nm))?;
+        }
+        Message::Estimate(e) => {
+            set("filter", e.filter.name().into_pyobject(py)?.into_any())?;
+            set("accepted", pyo3::types::PyBool::new(py, e.accepted).to_owned().into_any())?;
+            set("initialised", pyo3::types::PyBool::new(py, e.initialised).to_owned().into_any())?;
+            set("failed", pyo3::types::PyBool::new(py, e.failed).to_owned().into_any())?;
+            set("seq", e.seq.into_pyobject(py)?.into_any())?;
+            set("t_s", e.t_s.into_pyobject(py)?.into_any())?;
+            set("state", v1(&e.state))?;
+            set("covariance", m2(&e.cov_12x12, 12))?;
+            set("nis", e.nis.into_pyobject(py)?.into_any())?;
+            for (k, v) in [
+                ("received", e.received),
+                ("rejected", e.rejected),
+                ("lost", e.lost),
+                ("gated", e.gated),
+                ("compute_ns", e.compute_ns),
+            ] {
+                set(k, v.into_pyobject(py)?.into_any())?;
+            }
+        }
+        Message::Configure(c) => {
+            set("run_id", c.run_id.into_pyobject(py)?.into_any())?;
+            let names: Vec<&str> = FilterKind::ALL.iter().filter(|k| c.runs(**k)).map(|k| k.name()).collect();
+            set("filters", PyList::new(py, names)?.into_any())?;
+            let init = match c.init {
+                InitMode::Given => "given",
+                InitMode::FromFirstMeasurement => "first_measurement",
+            };
+            set("init", init.into_pyobject(py)?.into_any())?;
+            set("mass_kg", c.mass_kg.into_pyobject(py)?.into_any())?;
+            set("inertia_kg_m2", m2(&c.inertia_kg_m2, 3))?;
+            set("force_psd_n2_s", m2(&c.force_psd_n2_s, 3))?;
+            set("torque_psd_n2m2_s", m2(&c.torque_psd_n2m2_s, 3))?;
+            let gate = if c.gate_probability > 0.0 { c.gate_probability.into_pyobject(py)?.into_any() } else { py.None().into_bound(py) };
+            set("gate_probability", gate)?;
+            set("max_substep_s", c.max_substep_s.into_pyobject(py)?.into_any())?;
+            set("t0_s", c.t0_s.into_pyobject(py)?.into_any())?;
+            set("x0", v1(&c.x0))?;
+            set("p0", m2(&c.p0_12x12, 12))?;
+        }
+        Message::EndOfRun(e) => {
+            set("run_id", e.run_id.into_pyobject(py)?.into_any())?;
+            set("sent", e.sent.into_pyobject(py)?.into_any())?;
+            set("shutdown", pyo3::types::PyBool::new(py, e.shutdown).to_owned().into_any())?;
+        }
+        Message::Status(s) => status_into(py, &d, &s)?,
+    }
+    Ok(d)
+}
+
+fn status_into<'py>(py: Python<'py>, d: &Bound<'py, PyDict>, s: &Status) -> PyResult<()> {
+    d.set_item("run_id", s.run_id)?;
+    d.set_item("phase", phase_name(s.phase))?;
+    for (k, v) in [
+        ("received", s.received),
+        ("rejected", s.rejected),
+        ("lost", s.lost),
+        ("missing", s.missing),
+        ("gated_mekf", s.gated_mekf),
+        ("gated_ukf", s.gated_ukf),
+        ("filter_errors", s.filter_errors),
+    ] {
+        d.set_item(k, v)?;
+    }
+    let by = PyDict::new(py);
+    for (name, n) in REASON_NAMES.iter().zip(s.rejected_by_reason.iter()) {
+        if *n > 0 {
+            by.set_item(*name, *n)?;
+        }
+    }
+    d.set_item("rejected_by_reason", by)?;
+    Ok(())
+}
+
+fn kind_from_name(name: &str) -> BindingResult<Kind> {
+    Kind::ALL
+        .into_iter()
+        .find(|k| k.name() == name)
+        .ok_or_else(|| BindingError::Argument(format!("unknown message kind {name:?}")))
+}
+
+/// Length in bytes of a message kind (`"camera_pose"`, `"estimate"`, ...).
+#[pyfunction]
+pub fn wire_message_len(kind: &str) -> BindingResult<usize> {
+    Ok(kind_from_name(kind)?.message_len())
+}
+
+/// `[(field, offset, length), ...]` of a kind's byte layout, offsets from the message start
+/// (the header is bytes 0..8; see docs/wire.md).
+#[pyfunction]
+pub fn wire_field_offsets(kind: &str) -> BindingResult<Vec<(&'static str, usize, usize)>> {
+    Ok(field_offsets(kind_from_name(kind)?).to_vec())
+}
+
+/// Register the wire functions and constants on the module.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("WIRE_VERSION", relnav_wire::VERSION)?;
+    m.add("WIRE_REASONS", REASON_NAMES.to_vec())?;
+    m.add_function(wrap_pyfunction!(wire_encode_camera_pose, m)?)?;
+    m.add_function(wrap_pyfunction!(wire_encode_camera_poses, m)?)?;
+    m.add_function(wrap_pyfunction!(wire_encode_configure, m)?)?;
+    m.add_function(wrap_pyfunction!(wire_encode_end_of_run, m)?)?;
+    m.add_function(wrap_pyfunction!(wire_encode_estimate, m)?)?;
+    m.add_function(wrap_pyfunction!(wire_decode, m)?)?;
+    m.add_function(wrap_pyfunction!(wire_message_len, m)?)?;
+    m.add_function(wrap_pyfunction!(wire_field_offsets, m)?)?;
+    Ok(())
+}
