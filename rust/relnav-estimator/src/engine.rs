@@ -446,3 +446,263 @@ impl Engine {
         self.shutdown |= shutdown;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use relnav_core::attitude::{quat_from_rotvec, quat_mul};
+    use relnav_core::propagate::rk4_step;
+    use relnav_wire::REASON_NAMES;
+
+    fn target() -> TargetId {
+        TargetId::new("t0").unwrap()
+    }
+
+    fn configure(init: InitMode) -> Configure {
+        let mut x0 = [0.0; 13];
+        x0[0] = 1.0;
+        x0[3] = -0.1;
+        x0[9] = 1.0;
+        x0[10] = 0.1;
+        x0[11] = -0.02;
+        let mut p0 = [0.0; 144];
+        for (i, d) in [1e-2, 1e-2, 1e-2, 1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-4, 1e-4, 1e-4].iter().enumerate() {
+            p0[i * 13] = *d;
+        }
+        let d3 = |v: f64| [v, 0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, v];
+        Configure {
+            target: target(),
+            run_id: 7,
+            filters: 3,
+            init,
+            mass_kg: 4.616,
+            inertia_kg_m2: [0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214],
+            force_psd_n2_s: d3(1e-8),
+            torque_psd_n2m2_s: d3(1e-10),
+            gate_probability: 0.0,
+            max_substep_s: 0.01,
+            t0_s: 0.0,
+            x0,
+            p0_12x12: p0,
+        }
+    }
+
+    /// Poses of a torque-free tumble with deterministic pseudo-noise, every 20 ms (two
+    /// substeps), the first at t = 0.02 s.
+    fn poses(n: usize) -> Vec<CameraPose> {
+        let c = configure(InitMode::Given);
+        let body = RigidBody::new(c.mass_kg, Matrix3::from_row_slice(&c.inertia_kg_m2)).unwrap();
+        let mut x = StateVector::from_row_slice(&c.x0);
+        let mut out = Vec::new();
+        let mut cov = [0.0; 36];
+        for i in 0..6 {
+            cov[i * 7] = if i < 3 { 1e-6 } else { 1e-4 };
+        }
+        for k in 0..n {
+            for _ in 0..2 {
+                x = rk4_step(&body, &x, &Inputs::default(), 0.01);
+            }
+            let noise = |j: usize| ((k * 7 + j * 13) as f64 * 0.618).sin();
+            let s = RigidState::from_vector(&x);
+            let dq = quat_from_rotvec(&Vector3::new(noise(3), noise(4), noise(5)).scale(0.01));
+            let q = quat_mul(&s.q_obs_from_body, &dq);
+            out.push(CameraPose {
+                target: target(),
+                seq: k as u64,
+                t_s: 0.02 * (k + 1) as f64,
+                r_m: [s.r_m.x + 1e-3 * noise(0), s.r_m.y + 1e-3 * noise(1), s.r_m.z + 1e-3 * noise(2)],
+                q_obs_from_body: [q.w, q.i, q.j, q.k],
+                cov_6x6: cov,
+                force_body_n: [0.0; 3],
+                torque_body_nm: [0.0; 3],
+            });
+        }
+        out
+    }
+
+    fn decode_estimates(outs: &[Outgoing], kind: FilterKind) -> Vec<Estimate> {
+        outs.iter()
+            .filter(|o| o.channel == OutChannel::Estimate(kind))
+            .map(|o| Estimate::decode(&o.bytes).unwrap())
+            .collect()
+    }
+
+    fn last_status(outs: &[Outgoing]) -> Status {
+        let o = outs.iter().rev().find(|o| o.channel == OutChannel::Status).expect("a status");
+        match decode(&o.bytes).unwrap() {
+            Message::Status(s) => s,
+            m => panic!("not a status: {m:?}"),
+        }
+    }
+
+    fn run_engine(c: &Configure, ps: &[CameraPose], bad: &[(usize, Vec<u8>)]) -> (Vec<Outgoing>, Engine) {
+        let mut e = Engine::new(16, Duration::from_millis(100));
+        let now = Instant::now();
+        let mut outs = e.handle(Inbound::Control, "t0", &c.encode(), now);
+        let mut sent = 0;
+        for (k, p) in ps.iter().enumerate() {
+            outs.extend(e.handle(Inbound::Pose, "t0", &p.encode(), now));
+            sent += 1;
+            for (_, b) in bad.iter().filter(|(i, _)| *i == k) {
+                outs.extend(e.handle(Inbound::Pose, "t0", b, now));
+                sent += 1;
+            }
+        }
+        let end = EndOfRun { target: target(), run_id: c.run_id, sent, shutdown: false };
+        outs.extend(e.handle(Inbound::Control, "t0", &end.encode(), now));
+        (outs, e)
+    }
+
+    /// The engine's estimates are bit for bit those of the core filters driven directly
+    /// through the same `process` call, for both initialisation modes.
+    #[test]
+    fn estimates_equal_direct_core_filter_calls() {
+        let ps = poses(50);
+        for init in [InitMode::Given, InitMode::FromFirstMeasurement] {
+            let c = configure(init);
+            let (outs, _) = run_engine(&c, &ps, &[]);
+            for kind in FilterKind::ALL {
+                let got = decode_estimates(&outs, kind);
+                assert_eq!(got.len(), ps.len(), "{kind:?}: one estimate per pose");
+                let cfg = filter_config(&c).unwrap();
+                let p0 = ErrorMatrix::from_row_slice(&c.p0_12x12);
+                let x0 = RigidState::from_vector(&StateVector::from_row_slice(&c.x0));
+                let mut f: Option<AnyFilter> = match init {
+                    InitMode::Given => Some(AnyFilter::new_kind(core_kind(kind), &cfg, &x0, &p0, 0.0).unwrap()),
+                    InitMode::FromFirstMeasurement => None,
+                };
+                for (p, e) in ps.iter().zip(&got) {
+                    let (m, u) = measurement(p);
+                    let nis = match f.as_mut() {
+                        Some(f) => f.process(&m, &u).unwrap().nis,
+                        None => {
+                            f = Some(AnyFilter::from_measurement(core_kind(kind), &cfg, &m, &p0, Some(x0.omega_b_rad_s)).unwrap());
+                            0.0
+                        }
+                    };
+                    let f = f.as_ref().unwrap();
+                    let want_x = f.state().to_vector();
+                    for i in 0..13 {
+                        assert_eq!(e.state[i].to_bits(), want_x[i].to_bits(), "{kind:?} seq {} state[{i}]", p.seq);
+                    }
+                    let p_want = f.covariance();
+                    for r in 0..12 {
+                        for col in 0..12 {
+                            assert_eq!(e.cov_12x12[r * 12 + col].to_bits(), p_want[(r, col)].to_bits(), "{kind:?} P[{r},{col}]");
+                        }
+                    }
+                    assert_eq!(e.nis.to_bits(), nis.to_bits());
+                    assert_eq!(e.t_s, p.t_s);
+                }
+            }
+            let s = last_status(&outs);
+            assert_eq!(s.phase, RunPhase::Finished);
+            assert_eq!((s.received, s.rejected, s.lost, s.missing), (50, 0, 0, 0));
+        }
+    }
+
+    /// Malformed payloads between good poses are refused and counted per reason; the good
+    /// poses' estimates are unchanged.
+    #[test]
+    fn bad_payloads_are_counted_and_change_nothing() {
+        let ps = poses(40);
+        let c = configure(InitMode::Given);
+        let (clean, _) = run_engine(&c, &ps, &[]);
+        let good = ps[10].encode();
+        let mut nan = ps[11];
+        nan.r_m[1] = f64::NAN;
+        let mut back = ps[12];
+        back.seq = 13; // fresh sequence number, but the time of an earlier image
+        back.t_s = ps[5].t_s;
+        let mut dup = ps[12];
+        dup.t_s += 0.001; // a duplicate sequence number
+        let mut zero_q = ps[13];
+        zero_q.q_obs_from_body = [0.0; 4];
+        let mut v2 = good.clone();
+        v2[2] = 2;
+        let mut other_target = ps[14];
+        other_target.target = TargetId::new("t1").unwrap();
+        let bad: Vec<(usize, Vec<u8>)> = vec![
+            (10, good[..100].to_vec()),
+            (10, v2),
+            (11, nan.encode()),
+            (12, back.encode()),
+            (12, dup.encode()),
+            (13, zero_q.encode()),
+            (14, other_target.encode()),
+            (15, Configure::encode(&c)), // a configuration on the pose key
+            (15, vec![]),
+        ];
+        let (dirty, e) = run_engine(&c, &ps, &bad);
+        for kind in FilterKind::ALL {
+            let a = decode_estimates(&clean, kind);
+            let b = decode_estimates(&dirty, kind);
+            assert_eq!(a.len(), b.len());
+            for (x, y) in a.iter().zip(&b) {
+                assert_eq!(x.state.map(f64::to_bits), y.state.map(f64::to_bits), "seq {}", x.seq);
+                assert_eq!(x.cov_12x12.map(f64::to_bits), y.cov_12x12.map(f64::to_bits));
+            }
+        }
+        let s = last_status(&dirty);
+        assert_eq!(s.received, 40 + bad.len() as u64);
+        assert_eq!(s.rejected, bad.len() as u64, "every bad payload counted once");
+        assert_eq!((s.lost, s.missing), (0, 0));
+        let by = |name: &str| s.rejected_by_reason[REASON_NAMES.iter().position(|n| *n == name).unwrap()];
+        assert_eq!(by("truncated"), 2, "cut payload and the empty one");
+        assert_eq!(by("unsupported_version"), 1);
+        assert_eq!(by("non_finite"), 1);
+        assert_eq!(by("time_or_sequence_backwards"), 2);
+        assert_eq!(by("zero_quaternion"), 1);
+        assert_eq!(by("bad_target"), 1);
+        assert_eq!(by("unexpected_kind"), 1);
+        assert_eq!(e.totals().rejected, bad.len() as u64);
+    }
+
+    #[test]
+    fn end_of_run_waits_then_reports_missing_and_gaps() {
+        let ps = poses(10);
+        let c = configure(InitMode::Given);
+        let mut e = Engine::new(4, Duration::from_millis(50));
+        let t0 = Instant::now();
+        e.handle(Inbound::Control, "t0", &c.encode(), t0);
+        for p in ps.iter().filter(|p| p.seq != 3 && p.seq != 4) {
+            e.handle(Inbound::Pose, "t0", &p.encode(), t0);
+        }
+        // The simulator says it sent 12 payloads: 10 poses were made, 8 arrived here.
+        let end = EndOfRun { target: target(), run_id: 7, sent: 12, shutdown: true };
+        let outs = e.handle(Inbound::Control, "t0", &end.encode(), t0);
+        assert!(outs.is_empty(), "waits for the 4 payloads in flight");
+        assert!(e.poll(t0 + Duration::from_millis(10)).is_empty(), "still waiting");
+        assert!(!e.shutdown_requested());
+        let outs = e.poll(t0 + Duration::from_millis(60));
+        let s = last_status(&outs);
+        assert_eq!((s.phase, s.received, s.lost, s.missing), (RunPhase::Finished, 8, 2, 4));
+        assert!(e.shutdown_requested(), "shutdown honoured once the run is closed");
+        // A pose after the run closed is refused as not configured.
+        e.handle(Inbound::Pose, "t0", &ps[9].encode(), t0);
+        assert_eq!(e.totals().rejected, 1);
+    }
+
+    #[test]
+    fn refused_configurations_and_too_many_targets() {
+        let mut e = Engine::new(2, Duration::from_millis(50));
+        let now = Instant::now();
+        // Positive definite (so the wire accepts it) but no physical body: I1 + I2 < I3.
+        let mut c = configure(InitMode::Given);
+        c.inertia_kg_m2 = [0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.03];
+        let s = last_status(&e.handle(Inbound::Control, "t0", &c.encode(), now));
+        assert_eq!(s.phase, RunPhase::ConfigRefused);
+        // The key's target must be the message's.
+        let outs = e.handle(Inbound::Control, "t1", &configure(InitMode::Given).encode(), now);
+        assert!(outs.is_empty());
+        assert_eq!(e.totals().rejected, 1);
+        // Two targets known (t0, t1): a third is refused.
+        let mut c3 = configure(InitMode::Given);
+        c3.target = TargetId::new("t2").unwrap();
+        assert!(e.handle(Inbound::Control, "t2", &c3.encode(), now).is_empty());
+        assert_eq!(e.totals().refused_targets, 1);
+        // A key chunk that is no target id.
+        assert!(e.handle(Inbound::Pose, "a.b", &[1, 2, 3], now).is_empty());
+        assert_eq!(e.totals().bad_keys, 1);
+    }
+}
