@@ -1,0 +1,74 @@
+"""Shared helpers of the bus tests: a real estimator process on loopback, a connected bus,
+and a small synthetic pose stream. Every process started here is stopped by pid."""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import pytest
+
+from relnav import bus
+
+SPHERES_J = np.array([[0.0230, -0.0003, 0.0002], [-0.0003, 0.0242, -0.0001], [0.0002, -0.0001, 0.0214]])
+
+
+def require_estimator() -> Path:
+    """The built estimator binary, or a test failure that says how to build it (never a skip:
+    scripts/setup.sh builds it, so its absence is a real problem)."""
+    try:
+        return bus.find_estimator()
+    except bus.BusError as e:
+        pytest.fail(str(e))
+
+
+@contextlib.contextmanager
+def running_estimator(log_dir: Path, name: str = "estimator", **kw) -> Iterator[tuple[bus.EstimatorProcess, str]]:
+    """An estimator listening on a free loopback port; yields (process, endpoint). The
+    process is stopped (SIGTERM, then SIGKILL) on the way out, whatever happened."""
+    require_estimator()
+    ep = bus.tcp_endpoint("127.0.0.1")
+    est = bus.EstimatorProcess(listen=[ep], log_path=log_dir / f"{name}.log", **kw)
+    est.start()
+    try:
+        yield est, ep
+    finally:
+        est.stop()
+
+
+@contextlib.contextmanager
+def connected_bus(ep: str, timeout_s: float = 20.0) -> Iterator[bus.Bus]:
+    b = bus.Bus(connect=[ep]).open()
+    try:
+        b.wait_for_estimator(timeout_s=timeout_s)
+        yield b
+    finally:
+        b.close()
+
+
+def white_pose_stream(n: int, dt_s: float = 0.01, seed: int = 1) -> tuple[bus.PoseStream, np.ndarray]:
+    """Poses of a torque-free tumble (relnav.propagate truth) with white position and
+    attitude noise; returns the stream and the truth rows at the image times."""
+    import relnav
+    from relnav import quat
+
+    x0 = np.array([1.0, 0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.1, -0.02, -0.0001])
+    truth = relnav.propagate(x0, dt_s, n, 4.616, SPHERES_J)[1:]
+    rng = np.random.default_rng(seed)
+    sig_r, sig_th = 1e-3, 1e-2
+    r = truth[:, 0:3] + sig_r * rng.standard_normal((n, 3))
+    dq = quat.quat_from_rotvec(sig_th * rng.standard_normal((n, 3)))
+    q = quat.quat_mul(truth[:, 6:10], dq)
+    cov = np.tile(np.diag([sig_r**2] * 3 + [sig_th**2] * 3), (n, 1, 1))
+    t = dt_s * np.arange(1, n + 1)
+    return bus.PoseStream(t_s=t, r_m=r, q=q, cov=cov), truth
+
+
+def default_setup(**kw) -> bus.FilterSetup:
+    x0 = np.array([1.0, 0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.1, -0.02, -0.0001])
+    p0 = np.diag([1e-4] * 3 + [1e-3] * 3 + [1e-3] * 3 + [1e-4] * 3)
+    args = dict(mass_kg=4.616, inertia_kg_m2=SPHERES_J, force_psd_n2_s=1e-8, torque_psd_n2m2_s=1e-10, x0=x0, p0=p0)
+    args.update(kw)
+    return bus.FilterSetup(**args)
