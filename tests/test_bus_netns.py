@@ -1,0 +1,119 @@
+"""Two hosts: the estimator and a router in one network namespace, the simulator in another,
+joined only by a veth pair with link-local addresses. The test creates and removes the
+namespaces itself; it skips (saying why) only where the machine forbids network namespaces."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from relnav import bus
+from bus_support import connected_bus, default_setup, require_estimator, running_estimator, white_pose_stream
+
+
+def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30, check=check)
+
+
+@pytest.fixture
+def two_hosts():
+    """Namespaces A (169.254.N.1) and B (169.254.N.2) on a /30 veth link; removed afterwards."""
+    tag = uuid.uuid4().hex[:6]
+    a, b = f"rnv-a-{tag}", f"rnv-b-{tag}"
+    va, vb = f"rnva{tag}", f"rnvb{tag}"
+    subnet = 1 + int(tag, 16) % 250
+    addr_a, addr_b = f"169.254.{subnet}.1", f"169.254.{subnet}.2"
+    try:
+        made = ip("netns", "add", a, check=False)
+    except FileNotFoundError:
+        pytest.skip("the `ip` command (iproute2) is not installed")
+    if made.returncode != 0:
+        pytest.skip(f"this machine does not allow network namespaces (`ip netns add` failed: {made.stderr.strip()})")
+    try:
+        ip("netns", "add", b)
+        ip("link", "add", va, "type", "veth", "peer", "name", vb)
+        ip("link", "set", va, "netns", a)
+        ip("link", "set", vb, "netns", b)
+        for ns, dev, addr in ((a, va, addr_a), (b, vb, addr_b)):
+            ip("-n", ns, "addr", "add", f"{addr}/30", "dev", dev)
+            ip("-n", ns, "link", "set", dev, "up")
+            ip("-n", ns, "link", "set", "lo", "up")
+        yield {"a": a, "b": b, "addr_a": addr_a, "addr_b": addr_b}
+    finally:
+        for ns in (a, b):
+            ip("netns", "del", ns, check=False)
+        leftover = ip("netns", "list", check=False).stdout
+        assert a not in leftover and b not in leftover, f"namespaces not removed: {leftover}"
+
+
+def netns_python(ns: str, *args: str) -> list[str]:
+    return ["ip", "netns", "exec", ns, sys.executable, "-m", "relnav.bus", *args]
+
+
+def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_path):
+    require_estimator()
+    n = 400
+    stream, _ = white_pose_stream(n, seed=5)
+    setup = default_setup()
+    np.savez(tmp_path / "poses.npz", t_s=stream.t_s, r_m=stream.r_m, q=stream.q, cov=stream.cov)
+    cfg = {
+        "mass_kg": setup.mass_kg,
+        "inertia_kg_m2": np.asarray(setup.inertia_kg_m2).tolist(),
+        "force_psd_n2_s": setup.force_psd_n2_s,
+        "torque_psd_n2m2_s": setup.torque_psd_n2m2_s,
+        "x0": np.asarray(setup.x0).tolist(),
+        "p0": np.asarray(setup.p0).tolist(),
+    }
+    (tmp_path / "setup.json").write_text(json.dumps(cfg))
+    router_ep = f"tcp/{two_hosts['addr_a']}:7447"
+    a, b = two_hosts["a"], two_hosts["b"]
+
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    router_log = open(tmp_path / "router.log", "wb")
+    router = subprocess.Popen(netns_python(a, "router", "--listen", router_ep), stdout=router_log, stderr=subprocess.STDOUT, env=env)
+    est = bus.EstimatorProcess(mode="client", connect=[router_ep], netns=a, log_path=tmp_path / "estimator.log")
+    sim = None
+    try:
+        time.sleep(0.5)
+        est.start()
+        sim = subprocess.run(
+            netns_python(
+                b, "replay", "--connect", router_ep, "--mode", "client", "--target", "far",
+                "--poses", str(tmp_path / "poses.npz"), "--setup", str(tmp_path / "setup.json"),
+                "--out", str(tmp_path / "far.npz"), "--timeout", "30", "--shutdown",
+            ),
+            capture_output=True, text=True, timeout=120, env=env,
+        )
+        assert sim.returncode == 0, f"simulator side failed:\n{sim.stdout}\n{sim.stderr}\nestimator log:\n{est.log_text()[-3000:]}"
+        assert est.wait(15) == 0, f"estimator did not stop cleanly:\n{est.log_text()[-3000:]}"
+    finally:
+        est.stop()
+        router.terminate()
+        try:
+            router.wait(10)
+        except subprocess.TimeoutExpired:
+            router.kill()
+            router.wait(10)
+        router_log.close()
+
+    far = bus.load_run_file(tmp_path / "far.npz")
+    st = far["status"]
+    assert (st["received"], st["rejected"], st["lost"], st["missing"]) == (n, 0, 0, 0), f"status across hosts: {st}"
+    assert "far" in est.log_text() and "mode=Client" in est.log_text()
+
+    # The same poses through a loopback peer-to-peer bus give the same estimates, bit for bit.
+    with running_estimator(tmp_path, "local") as (_, ep):
+        with connected_bus(ep) as bl:
+            local = bl.run("near", stream, setup)
+    for f in ("mekf", "ukf"):
+        assert np.array_equal(far[f"{f}_seq"], np.arange(n)), f"{f}: every pose answered once"
+        assert np.array_equal(far[f"{f}_states"], local.tracks[f].states), f"{f}: states differ across hosts"
+        assert np.array_equal(far[f"{f}_covariances"], local.tracks[f].covariances), f"{f}: covariances differ"
