@@ -9,12 +9,15 @@ State layout everywhere: ``x = [r(3), v(3), q(4: w, x, y, z), omega(3)]``, see
 """
 
 from relnav._relnav import __version__, propagate
+from relnav.camera import Measurements, simulate_measurements
 from relnav.scenario import ConfigError, load_scenario
 from relnav.truth import TruthRun, simulate_truth, simulate_truth_batch
 
 __all__ = [
     "__version__",
     "propagate",
+    "Measurements",
+    "simulate_measurements",
     "ConfigError",
     "load_scenario",
     "TruthRun",

@@ -20,6 +20,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from relnav import fiducials as _fid
 from relnav import thrusters as _thr
 
 
@@ -383,6 +384,136 @@ class Disturbance:
 
 
 @dataclass(frozen=True)
+class Camera:
+    """The camera on the observer and the fiducials on the target (``[camera]``).
+
+    Every key is optional; the defaults and the reasons for them are in
+    ``docs/camera.md`` (summary in ``docs/configuration.md``). The fiducial layout is
+    the SPHERES-like cube of :func:`relnav.fiducials.spheres_faces` unless
+    ``[[camera.faces]]`` tables (``normal_b``, ``markers_b_m``) are given.
+    """
+
+    model: str
+    rate_hz: float
+    latency_s: float
+    width_px: int
+    height_px: int
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    #: camera centre in observer axes (m)
+    position_obs_m: np.ndarray
+    #: rotates camera-frame vectors (OpenCV: z forward, x right, y down) into observer axes
+    q_obs_from_cam: np.ndarray
+    pixel_sigma_px: float
+    max_view_angle_deg: float
+    min_markers_per_face: int
+    refine: str
+    covariance: str
+    type1_rate: float
+    type1_mode: str
+    type1_variance_factor: float
+    type2_rate: float
+    white_sigma_position_m: float
+    white_sigma_attitude_rad: float
+    euler_baseline_m: float
+    layout: _fid.FiducialLayout
+
+    @property
+    def camera_matrix(self) -> np.ndarray:
+        """OpenCV's intrinsic matrix ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` (px)."""
+        return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]])
+
+    @property
+    def rot_obs_from_cam(self) -> np.ndarray:
+        w, x, y, z = self.q_obs_from_cam
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ])
+
+    @property
+    def mean_focal_px(self) -> float:
+        return 0.5 * (self.fx_px + self.fy_px)
+
+    @property
+    def hfov_deg(self) -> float:
+        """Horizontal field of view from the intrinsics (edge to edge of the image)."""
+        return math.degrees(math.atan((self.cx_px + 0.5) / self.fx_px)
+                            + math.atan((self.width_px - 0.5 - self.cx_px) / self.fx_px))
+
+    @property
+    def vfov_deg(self) -> float:
+        return math.degrees(math.atan((self.cy_px + 0.5) / self.fy_px)
+                            + math.atan((self.height_px - 0.5 - self.cy_px) / self.fy_px))
+
+    @staticmethod
+    def default() -> "Camera":
+        return Camera.read(Table({}, "camera", "<defaults>"))
+
+    @staticmethod
+    def read(t: Table) -> "Camera":
+        model = t.str("model", "fiducial", choices=("fiducial", "euler", "white"))
+        rate = t.float("rate_hz", 100.0, unit="Hz", positive=True)
+        latency = t.float("latency_s", 0.0, unit="s", min=0.0)
+        width = t.int("width_px", 640, min=2)
+        height = t.int("height_px", 480, min=2)
+        fx = t.float("fx_px", 500.0, unit="px", positive=True)
+        fy = t.float("fy_px", 500.0, unit="px", positive=True)
+        cx = t.float("cx_px", (width - 1) / 2, unit="px")
+        cy = t.float("cy_px", (height - 1) / 2, unit="px")
+        if not -0.5 < cx < width - 0.5:
+            raise t.fail("cx_px", cx, f"a principal point inside the image (-0.5 < cx_px < {width - 0.5})")
+        if not -0.5 < cy < height - 0.5:
+            raise t.fail("cy_px", cy, f"a principal point inside the image (-0.5 < cy_px < {height - 0.5})")
+        pos = t.array("position_obs_m", (3,), [0.0, 0.0, 0.0], unit="m")
+        # default: optical axis (camera z) along observer +x, image right (camera x) along
+        # observer -y, image down (camera y) along observer -z
+        q_oc = t.array("q_obs_from_cam", (4,), [0.5, -0.5, 0.5, -0.5])
+        n = float(np.linalg.norm(q_oc))
+        if abs(n - 1.0) > 1e-6:
+            raise t.fail("q_obs_from_cam", q_oc.tolist(), f"a unit quaternion [w, x, y, z] (norm is {n:.6g})")
+        sigma = t.float("pixel_sigma_px", 0.1, unit="px", min=0.0)
+        view = t.float("max_view_angle_deg", 75.0, unit="deg", positive=True, max=90.0)
+        min_markers = t.int("min_markers_per_face", 4, min=4)
+        refine = t.str("refine", "gauss_newton", choices=("gauss_newton", "opencv"))
+        covariance = t.str("covariance", "pixel", choices=("pixel", "eta2", "max"))
+        type1_rate = t.float("type1_rate", 0.05, min=0.0, max=1.0)
+        type1_mode = t.str("type1_mode", "variance", choices=("variance", "spurious"))
+        type1_factor = t.float("type1_variance_factor", 5.0, min=1.0)
+        type2_rate = t.float("type2_rate", 0.05, min=0.0, max=1.0)
+        white_r = t.float("white_sigma_position_m", 0.002, unit="m", min=0.0)
+        white_th = t.float("white_sigma_attitude_rad", 0.02, unit="rad", min=0.0)
+        baseline = t.float("euler_baseline_m", 2 * _fid.SPHERES_MARKER_OFFSET_M, unit="m", positive=True)
+        face_tables = t.tables("faces")
+        faces = []
+        for ft in face_tables:
+            normal = ft.array("normal_b", (3,))
+            markers = ft.array("markers_b_m", (-1, 3), unit="m")
+            ft.finish()
+            unit_normal, key, problem = _fid.check_face(normal, markers)
+            if problem is not None:
+                raise ft.fail(key, (markers if key == "markers_b_m" else normal).tolist(), problem)
+            faces.append((unit_normal, markers))
+        t.finish()
+        layout = _fid.layout_from_faces(faces or _fid.spheres_faces())
+        biggest = int(np.bincount(layout.face).max())
+        if min_markers > biggest:
+            raise t.fail("min_markers_per_face", min_markers, f"at most {biggest} (the most markers on any face)")
+        if model != "fiducial":
+            if covariance != "pixel":
+                raise t.fail("covariance", covariance, f"'pixel' with model = {model!r} (no image is solved, "
+                             "so there is no eta^2 to scale by)")
+            if type1_mode != "variance":
+                raise t.fail("type1_mode", type1_mode, f"'variance' with model = {model!r} (no markers to spoof)")
+        return Camera(model, rate, latency, width, height, fx, fy, cx, cy, pos, q_oc / n, sigma, view,
+                      min_markers, refine, covariance, type1_rate, type1_mode, type1_factor, type2_rate,
+                      white_r, white_th, baseline, layout)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario. Built by :func:`load_scenario`."""
 
@@ -396,6 +527,8 @@ class Scenario:
     disturbance: Disturbance
     #: the raw tables after overrides, for provenance (written next to results)
     raw: dict[str, Any] = field(repr=False, compare=False)
+    #: the camera and the target's fiducials (``[camera]``, all keys optional)
+    camera: Camera = field(default_factory=lambda: Camera.default())
 
 
 def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any] | None, source: str) -> dict[str, Any]:
@@ -470,6 +603,7 @@ def scenario_from_dict(
     initial = Initial.read(top.table("initial"))
     thrusters = Thrusters.read(top.table("thrusters"), timing)
     disturbance = Disturbance.read(top.table("disturbance"))
+    camera = Camera.read(top.table("camera"))
     top.finish()
     return Scenario(
         name=name,
@@ -481,4 +615,5 @@ def scenario_from_dict(
         thrusters=thrusters,
         disturbance=disturbance,
         raw=data,
+        camera=camera,
     )
