@@ -102,9 +102,16 @@ def test_type1_and_type2_rates_within_binomial_interval(camera):
     k1 = int(m.outlier.sum())
     assert lo <= k1 <= hi, f"{k1} Type I errors in {nv} images: outside [{lo}, {hi}] for rate {p1}"
     assert not np.any(m.outlier & m.dropout), "a dropped image cannot carry a Type I error"
-    # a false blob can fold one face's IPPE pose behind the camera; the solver then starts
-    # from SQPNP, so even spurious images give a (wrong) measurement
-    np.testing.assert_array_equal(m.valid, imaged, err_msg="every image with the target in view is measured")
+    if sc.camera.type1_mode == "variance":
+        np.testing.assert_array_equal(m.valid, imaged, err_msg="every image with the target in view is measured")
+    else:
+        # a false blob can fold one face's IPPE pose behind the camera; the solver then
+        # starts from another face or SQPNP, so spurious images still give a (wrong)
+        # measurement, except the rare one whose least-squares pose is degenerate
+        # (information matrix singular), which is rejected
+        lost = imaged & ~m.valid
+        assert np.all(m.outlier[lost]), "only images with a false blob may fail to solve"
+        assert lost.sum() <= 0.01 * k1, f"{lost.sum()} of {k1} spurious images were not measured"
 
 
 @pytest.mark.parametrize("camera", [{}, {"type1_mode": "spurious"}, {"model": "euler"}, {"model": "white"}])

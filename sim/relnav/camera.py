@@ -96,8 +96,8 @@ class Measurements:
     #: (M,) a measurement exists (False: Type II dropout, or the target not seen / not solved)
     valid: np.ndarray
     #: (M,) a Type I error was injected into this image (only images with a detection,
-    #: never a dropout). Such an image is ``valid`` unless no pose with every used marker in
-    #: front of the camera exists (possible with a false blob, not seen in the tests)
+    #: never a dropout). Such an image is ``valid`` unless its pose is rejected (behind the
+    #: camera or degenerate: rare, and only seen with ``type1_mode = "spurious"``)
     outlier: np.ndarray
     #: (M,) a Type II error (missed detection) was injected
     dropout: np.ndarray
@@ -383,7 +383,7 @@ def _type1_scale(cam: "Camera", d: _Draws) -> tuple[np.ndarray, np.ndarray]:
 
 def _fiducial(cam: "Camera", xs: np.ndarray, d: _Draws):
     layout: FiducialLayout = cam.layout
-    m, kk = xs.shape[0], layout.n_markers
+    m = xs.shape[0]
     kmat = cam.camera_matrix
     r_oc = cam.rot_obs_from_cam
     r_ob = rotation_matrix(xs[:, 6:10])
@@ -443,13 +443,16 @@ def _fiducial(cam: "Camera", xs: np.ndarray, d: _Draws):
     jac = np.where(w[..., None, None] > 0, pose_jacobian(r_cb, t_c, pts_s, kmat), 0.0)
     info, _ = _normal_equations(jac, e, w)
     sigma2 = _pixel_variance(cam, sse, n_pts)
-    cov_c = sigma2[:, None, None] * np.linalg.inv(info)
+    cov_c = sigma2[:, None, None] * _inverse_or_nan(info)
     # to [r_obs, dtheta_body]: dr_obs = R_oc dt_cam, dtheta unchanged
     tmat = np.zeros((6, 6))
     tmat[:3, :3] = r_oc
     tmat[3:, 3:] = np.eye(3)
     cov_s = tmat @ cov_c @ tmat.T
     cov_s = 0.5 * (cov_s + np.swapaxes(cov_s, 1, 2))
+    # a degenerate view (no information on some pose direction) gives no measurement
+    good = np.all(np.isfinite(cov_s), axis=(1, 2))
+    solve, r_cb, t_c, eta2_s, cov_s = solve[good], r_cb[good], t_c[good], eta2_s[good], cov_s[good]
 
     r = np.full((m, 3), np.nan)
     q = np.full((m, 4), np.nan)
@@ -466,6 +469,17 @@ def _fiducial(cam: "Camera", xs: np.ndarray, d: _Draws):
     # Type I errors exist in images with a detected face (a solve may still fail)
     outlier = is_type1 & (n_used >= 4)
     return r, q, valid, outlier, dropout, eta2, cov, np.where(valid, n_used, 0), used, pixels
+
+
+def _inverse_or_nan(h: np.ndarray) -> np.ndarray:
+    """Inverses of (S, 6, 6) information matrices; NaN for a numerically singular one."""
+    out = np.full_like(h, np.nan)
+    scale = np.max(np.abs(h), axis=(1, 2))
+    cond_ok = np.linalg.cond(h) < 1e14 if h.shape[0] else np.zeros(0, bool)
+    ok = cond_ok & (scale > 0)
+    if np.any(ok):
+        out[ok] = np.linalg.inv(h[ok])
+    return out
 
 
 def _pixel_variance(cam: "Camera", sse: np.ndarray, n_pts: np.ndarray) -> np.ndarray:

@@ -77,7 +77,7 @@ def spheres_faces(
             n[axis] = sign
             pts = np.zeros((4, 3))
             pts[:, axis] = sign * half_size_m
-            # counter-clockwise seen from outside; the order does not matter to the solver
+            # a square around the face centre; the order does not matter to the solver
             for i, (a, b) in enumerate(((1, 1), (-1, 1), (-1, -1), (1, -1))):
                 pts[i, u] = a * offset_m
                 pts[i, v] = b * offset_m * sign
