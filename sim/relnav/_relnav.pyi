@@ -87,6 +87,9 @@ def wire_encode_estimate(
 def wire_decode(data: bytes) -> dict[str, Any]:
     """Decode and validate one message into a dict (``"kind"`` names it); ``ValueError`` if malformed."""
 
+def wire_peek(data: bytes) -> tuple[str, str | None, int | None]:
+    """Header-checked ``(kind, filter, seq)`` of a message without validating its body (filter and seq for estimates only)."""
+
 def wire_message_len(kind: str) -> int:
     """Bytes in a message of ``kind`` (``"camera_pose"``, ``"estimate"``, ...)."""
 

@@ -52,6 +52,17 @@ PREFIX = "relnav"
 FILTERS = ("mekf", "ukf")
 
 
+def _sleep_until(t_wall: float) -> None:
+    """Wait until ``time.perf_counter()`` reaches ``t_wall`` without spinning on the GIL: a
+    spinning thread would hold it for the whole switch interval (5 ms) and delay Zenoh's
+    callbacks, which need it to deliver the estimates."""
+    while True:
+        left = t_wall - time.perf_counter()
+        if left <= 0:
+            return
+        time.sleep(left - 50e-6 if left > 100e-6 else 0)
+
+
 class BusError(RuntimeError):
     """The bus run could not be completed (estimator absent, gone, refused the run, timed out)."""
 
@@ -400,26 +411,30 @@ class _Collector:
         self.filters = tuple(filters)
         self.n = n
         self.cond = threading.Condition()
-        self.estimates: dict[str, dict[int, tuple[dict[str, Any], int]]] = {f: {} for f in self.filters}
+        self.estimates: dict[str, dict[int, tuple[bytes, int]]] = {f: {} for f in self.filters}
         self.statuses: list[dict[str, Any]] = []
         self.done = 0  # poses with every filter's estimate in
         self.errors: list[str] = []
 
     def on_sample(self, sample: Any) -> None:
+        # Kept cheap (this runs on Zenoh's thread, under the GIL): estimates are only
+        # routed here by their header, filter and sequence number, and fully decoded and
+        # validated by the one decoder when the run is assembled (``track``).
         now = time.perf_counter_ns()
+        data = sample.payload.to_bytes()
         try:
-            m = _wire.wire_decode(sample.payload.to_bytes())
+            kind, filt, seq = _wire.wire_peek(data)
+            status = _wire.wire_decode(data) if kind == "status" else None
         except ValueError as e:  # the estimator never sends these; report, don't crash Zenoh
             with self.cond:
                 self.errors.append(f"undecodable message on {sample.key_expr}: {e}")
                 self.cond.notify_all()
             return
         with self.cond:
-            if m["kind"] == "status":
-                self.statuses.append(m)
-            elif m["kind"] == "estimate" and m["filter"] in self.estimates:
-                seq = int(m["seq"])
-                self.estimates[m["filter"]][seq] = (m, now)
+            if status is not None:
+                self.statuses.append(status)
+            elif kind == "estimate" and filt in self.estimates and seq is not None:
+                self.estimates[filt][seq] = (data, now)
                 if all(seq in self.estimates[f] for f in self.filters):
                     self.done += 1
             self.cond.notify_all()
@@ -433,13 +448,22 @@ class _Collector:
 
     def track(self, f: str) -> FilterTrack:
         items = sorted(self.estimates[f].items())
-        n = len(items)
-        arr = lambda key, dt=float: np.array([m[key] for _, (m, _) in items], dtype=dt)  # noqa: E731
+        decoded = []
+        for seq, (data, _) in items:
+            try:
+                m = _wire.wire_decode(data)
+            except ValueError as e:
+                raise BusError(f"malformed {f} estimate {seq} of target {self.target}: {e}") from e
+            if m["target"] != self.target or m["filter"] != f:
+                raise BusError(f"estimate {seq} on {self.target}/{f} is for {m['target']}/{m['filter']}")
+            decoded.append(m)
+        n = len(decoded)
+        arr = lambda key, dt=float: np.array([m[key] for m in decoded], dtype=dt)  # noqa: E731
         return FilterTrack(
             seq=np.array([s for s, _ in items], dtype=np.int64),
             t_s=arr("t_s"),
-            states=np.array([m["state"] for _, (m, _) in items]).reshape(n, 13),
-            covariances=np.array([m["covariance"] for _, (m, _) in items]).reshape(n, 12, 12),
+            states=np.array([m["state"] for m in decoded]).reshape(n, 13),
+            covariances=np.array([m["covariance"] for m in decoded]).reshape(n, 12, 12),
             nis=arr("nis"),
             accepted=arr("accepted", bool),
             initialised=arr("initialised", bool),
@@ -717,7 +741,8 @@ class Bus:
             if n == 0:
                 continue
             if rate_hz is not None:
-                rel = np.arange(n) / float(rate_hz)
+                # Targets staggered evenly within a period, as unsynchronised cameras are.
+                rel = (np.arange(n) + i / len(trs)) / float(rate_hz)
             else:
                 t = tr.stream.t_pub_s if tr.stream.t_pub_s is not None else tr.stream.t_s
                 t = np.asarray(t, dtype=float)
@@ -726,13 +751,7 @@ class Bus:
         events.sort()
         t0 = time.perf_counter()
         for rel, i, k in events:
-            target_t = t0 + rel
-            while True:
-                now = time.perf_counter()
-                if now >= target_t:
-                    break
-                if target_t - now > 0.002:
-                    time.sleep(target_t - now - 0.001)
+            _sleep_until(t0 + rel)
             if k % 256 == 0:
                 self._check("publishing poses")
             self._put_pose(trs[i], k)

@@ -370,6 +370,27 @@ fn status_into<'py>(py: Python<'py>, d: &Bound<'py, PyDict>, s: &Status) -> PyRe
     Ok(())
 }
 
+/// The header-checked kind of a message and, for an estimate, its filter and sequence
+/// number, without validating the body (that is `wire_decode`'s job). Cheap enough for a
+/// Zenoh callback; returns `(kind, filter or None, seq or None)`.
+#[pyfunction]
+pub fn wire_peek(data: &[u8]) -> BindingResult<(&'static str, Option<&'static str>, Option<u64>)> {
+    let kind = relnav_wire::peek_kind(data)?;
+    if kind != Kind::Estimate {
+        return Ok((kind.name(), None, None));
+    }
+    let off = |name: &str| field_offsets(kind).iter().find(|f| f.0 == name).map(|f| f.1).unwrap_or(0);
+    let filter = match data[off("filter")] {
+        1 => Some(FilterKind::Mekf.name()),
+        2 => Some(FilterKind::Ukf.name()),
+        _ => None,
+    };
+    let s = off("seq");
+    let mut seq = [0u8; 8];
+    seq.copy_from_slice(&data[s..s + 8]);
+    Ok((kind.name(), filter, Some(u64::from_le_bytes(seq))))
+}
+
 fn kind_from_name(name: &str) -> BindingResult<Kind> {
     Kind::ALL
         .into_iter()
@@ -400,6 +421,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(wire_encode_end_of_run, m)?)?;
     m.add_function(wrap_pyfunction!(wire_encode_estimate, m)?)?;
     m.add_function(wrap_pyfunction!(wire_decode, m)?)?;
+    m.add_function(wrap_pyfunction!(wire_peek, m)?)?;
     m.add_function(wrap_pyfunction!(wire_message_len, m)?)?;
     m.add_function(wrap_pyfunction!(wire_field_offsets, m)?)?;
     Ok(())
