@@ -110,3 +110,24 @@ def test_configure_end_of_run_estimate_round_trip():
     est = w.wire_decode(w.wire_encode_estimate("t0", "mekf", 4, 0.04, x0, np.eye(12), nis=3.5))
     assert (est["kind"], est["filter"], est["seq"], est["nis"], est["accepted"]) == ("estimate", "mekf", 4, 3.5, True)
     assert len(w.wire_encode_estimate("t0", "ukf", 0, 0.0, x0, np.eye(12))) == w.wire_message_len("estimate") == 1368
+
+
+def test_docs_wire_md_tables_match_the_layout():
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "wire.md").read_text()
+    sections = {
+        "camera_pose": "## Camera pose",
+        "estimate": "## Estimate",
+        "configure": "## Configure",
+        "end_of_run": "## End of run",
+        "status": "## Status",
+    }
+    for kind, title in sections.items():
+        assert f"{title} (kind " in doc and f"{w.wire_message_len(kind)} bytes)" in doc, f"{kind}: heading with length"
+        body = doc.split(title, 1)[1].split("\n## ", 1)[0]
+        for name, off, n in w.wire_field_offsets(kind):
+            cell = f"`{name}`" if name != "reserved" else "`reserved`"
+            assert f"| {off} | {n} | {cell} |" in body, f"docs/wire.md {kind}: row '| {off} | {n} | {cell} |' missing"
+    for code, reason in enumerate(w.WIRE_REASONS[1:], start=1):
+        assert f"| {code} | `{reason}` |" in doc, f"reason {code} {reason} not documented"
