@@ -29,9 +29,12 @@
 //!    `t_n = m.t_s` exactly; each is one [`Filter::step_to`] with `u` held, its length
 //!    `t_k − t_{k−1}` computed inside. So all substeps are `max_dt_s` long except a last,
 //!    shorter one (or one up to `1e-9 · max_dt_s` longer, which absorbs rounding);
-//! 3. the covariance health check on the predicted P;
-//! 4. [`Filter::update`] at `t = m.t_s` (the time must match exactly): NIS, gate,
-//!    Joseph-form update, reset, health check.
+//! 3. [`Filter::correct`] at `t = m.t_s`: innovation (with the quaternion sign flip), NIS,
+//!    gate, Joseph-form update, reset, and the covariance health check of the final P
+//!    (the predicted one if the gate rejected the measurement).
+//!
+//! [`Filter::predict_to`] alone is step 2 followed by the health check;
+//! [`Filter::update`] alone is step 3 after checking that `m.t_s` equals the filter time.
 //!
 //! If any step fails the filter is left exactly as it was before the call.
 //! A missed frame is simply not processed: the next `process` predicts across the gap.
@@ -39,7 +42,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use thiserror::Error;
 
 use crate::attitude::{attitude_error, grp_from_quat, quat_conj, quat_from_grp, quat_mul, sign_continuous, Quat};
@@ -184,14 +187,115 @@ pub fn check_finite<const R: usize, const C: usize>(what: &'static str, m: &SMat
 /// The covariance health check: finite, symmetric (to [`SYMMETRY_TOL`] relative to the
 /// largest element) and positive definite (a Cholesky factorisation succeeds).
 pub fn check_covariance<const N: usize>(what: &'static str, p: &SMatrix<f64, N, N>) -> Result<(), FilterError> {
-    check_finite(what, p)?;
-    let scale = p.abs().max();
-    let asymmetry = (p - p.transpose()).abs().max();
+    health_factor(what, p).map(|_| ())
+}
+
+/// [`check_covariance`], returning the lower Cholesky factor it computed.
+pub fn health_factor<const N: usize>(what: &'static str, p: &SMatrix<f64, N, N>) -> Result<SMatrix<f64, N, N>, FilterError> {
+    // Fast path (the filters' own P, symmetrised exactly): exact symmetry and a Cholesky
+    // factorisation, which fails on any NaN or infinity as well as on indefiniteness.
+    if exactly_symmetric(p) {
+        if let Some(l) = cholesky(p) {
+            return Ok(l);
+        }
+    }
+    // Slow path: name the problem (non-finite, asymmetric beyond tolerance, or indefinite).
+    check_symmetric(what, p)?;
+    cholesky(p).ok_or_else(|| FilterError::NotPositiveDefinite { what, min_diagonal: p.diagonal().min() })
+}
+
+/// `A == Aᵀ` element by element (false with any NaN).
+#[inline]
+fn exactly_symmetric<const N: usize>(p: &SMatrix<f64, N, N>) -> bool {
+    let a = p.as_slice();
+    let mut ok = true;
+    for j in 0..N {
+        for i in (j + 1)..N {
+            ok &= a[i + j * N] == a[j + i * N];
+        }
+    }
+    ok
+}
+
+/// Lower Cholesky factor `L` (`A = L Lᵀ`, upper triangle zero) of a symmetric matrix, reading
+/// its lower triangle; `None` unless every pivot is positive and finite, i.e. unless `A` is
+/// numerically positive definite. Plain loops on the fixed size: the filters' hot path.
+#[inline]
+pub fn cholesky<const N: usize>(a: &SMatrix<f64, N, N>) -> Option<SMatrix<f64, N, N>> {
+    let mut l = SMatrix::<f64, N, N>::zeros();
+    for j in 0..N {
+        let mut d = a[(j, j)];
+        for k in 0..j {
+            d -= l[(j, k)] * l[(j, k)];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return None;
+        }
+        let djj = d.sqrt();
+        l[(j, j)] = djj;
+        let inv = 1.0 / djj;
+        for i in (j + 1)..N {
+            let mut v = a[(i, j)];
+            for k in 0..j {
+                v -= l[(i, k)] * l[(j, k)];
+            }
+            l[(i, j)] = v * inv;
+        }
+    }
+    Some(l)
+}
+
+/// Solve `L Lᵀ X = B` for `X` given the lower Cholesky factor `L`.
+#[inline]
+pub fn cholesky_solve<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &SMatrix<f64, N, C>) -> SMatrix<f64, N, C> {
+    let mut inv_diag = [0.0; N];
+    for (i, d) in inv_diag.iter_mut().enumerate() {
+        *d = 1.0 / l[(i, i)];
+    }
+    let mut x = *b;
+    for c in 0..C {
+        // forward: L y = b
+        for i in 0..N {
+            let mut v = x[(i, c)];
+            for k in 0..i {
+                v -= l[(i, k)] * x[(k, c)];
+            }
+            x[(i, c)] = v * inv_diag[i];
+        }
+        // backward: Lᵀ x = y
+        for i in (0..N).rev() {
+            let mut v = x[(i, c)];
+            for k in (i + 1)..N {
+                v -= l[(k, i)] * x[(k, c)];
+            }
+            x[(i, c)] = v * inv_diag[i];
+        }
+    }
+    x
+}
+
+/// Finite and symmetric (to [`SYMMETRY_TOL`] relative to the largest element).
+fn check_symmetric<const N: usize>(what: &'static str, p: &SMatrix<f64, N, N>) -> Result<(), FilterError> {
+    let a = p.as_slice();
+    let mut scale = 0.0_f64;
+    let mut finite = true;
+    for &v in a {
+        finite &= v.is_finite();
+        let m = v.abs();
+        scale = if m > scale { m } else { scale };
+    }
+    if !finite {
+        return check_finite(what, p);
+    }
+    let mut asymmetry = 0.0_f64;
+    for j in 0..N {
+        for i in (j + 1)..N {
+            let d = (a[i + j * N] - a[j + i * N]).abs();
+            asymmetry = if d > asymmetry { d } else { asymmetry };
+        }
+    }
     if asymmetry > SYMMETRY_TOL * scale {
         return Err(FilterError::NotSymmetric { what, asymmetry, scale });
-    }
-    if Cholesky::new(*p).is_none() {
-        return Err(FilterError::NotPositiveDefinite { what, min_diagonal: p.diagonal().min() });
     }
     Ok(())
 }
@@ -388,9 +492,14 @@ pub trait Filter: Clone {
     /// no substeps. Transactional. Most callers want [`Filter::predict_to`].
     fn step_to(&mut self, t_end_s: f64, u: &Inputs) -> Result<(), FilterError>;
 
-    /// Measurement update at `m.t_s`, which must equal [`Filter::time_s`] exactly.
-    /// With gating on and the NIS above the gate, the measurement is reported and not applied.
-    fn update(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError>;
+    /// The measurement update proper, for a measurement already validated and at
+    /// [`Filter::time_s`]: NIS, gate, update, reset, and the covariance health check of the
+    /// resulting P (the prior's if gated out). Transactional. Callers use
+    /// [`Filter::update`] or [`Filter::process`].
+    fn correct(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError>;
+
+    /// The covariance health check ([`check_covariance`]) of the current P.
+    fn check_health(&mut self) -> Result<(), FilterError>;
 
     /// Current estimate.
     fn state(&self) -> RigidState;
@@ -409,7 +518,7 @@ pub trait Filter: Clone {
     /// time). On error the filter is unchanged.
     fn predict_to(&mut self, t_s: f64, u: &Inputs) -> Result<usize, FilterError> {
         let backup = self.clone();
-        let result = advance(self, t_s, u);
+        let result = advance(self, t_s, u).and_then(|n| self.check_health().map(|_| n));
         if result.is_err() {
             *self = backup;
         }
@@ -424,13 +533,24 @@ pub trait Filter: Clone {
         self.predict_to(self.time_s() + dt_s, u)
     }
 
-    /// The driver: validate `m`, predict to `m.t_s` with `u` held (the inputs in effect over
-    /// the interval that ends at the measurement), then update. On error the filter is
-    /// unchanged.
+    /// Measurement update at `m.t_s`, which must equal [`Filter::time_s`] exactly (use
+    /// [`Filter::process`] to predict there first). With gating on and the NIS above the
+    /// gate, the measurement is reported and not applied. On error the filter is unchanged.
+    fn update(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
+        m.validate()?;
+        if m.t_s != self.time_s() {
+            return Err(FilterError::TimeMismatch { measurement_s: m.t_s, filter_s: self.time_s() });
+        }
+        self.correct(m)
+    }
+
+    /// The driver (module doc): validate `m`, predict to `m.t_s` with `u` held (the inputs
+    /// in effect over the interval that ends at the measurement), then update; one health
+    /// check, on the final P. On error the filter is unchanged.
     fn process(&mut self, m: &Measurement, u: &Inputs) -> Result<UpdateReport, FilterError> {
         m.validate()?;
         let backup = self.clone();
-        let result = advance(self, m.t_s, u).and_then(|_| self.update(m));
+        let result = advance(self, m.t_s, u).and_then(|_| self.correct(m));
         if result.is_err() {
             *self = backup;
         }
@@ -438,8 +558,8 @@ pub trait Filter: Clone {
     }
 }
 
-/// Step 2 and 3 of the module doc (not transactional; [`Filter::predict_to`] and
-/// [`Filter::process`] wrap it with a backup).
+/// Step 2 of the module doc (not transactional, no health check: [`Filter::predict_to`]
+/// and [`Filter::process`] wrap it).
 fn advance<F: Filter>(f: &mut F, t_s: f64, u: &Inputs) -> Result<usize, FilterError> {
     if !t_s.is_finite() {
         return Err(FilterError::BadTime(t_s));
@@ -463,7 +583,6 @@ fn advance<F: Filter>(f: &mut F, t_s: f64, u: &Inputs) -> Result<usize, FilterEr
         f.step_to(t0 + k as f64 * max_dt, u)?;
     }
     f.step_to(t_s, u)?;
-    check_covariance("P after predict", &f.covariance())?;
     Ok(n)
 }
 
@@ -508,6 +627,7 @@ pub(crate) fn check_initial(state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> 
 
 /// Either filter, chosen at run time (the estimator and the bindings hold one of these).
 #[derive(Clone, Debug)]
+#[allow(clippy::large_enum_variant)] // both are ~2 kB, held by value: no allocation
 pub enum AnyFilter {
     /// A [`crate::mekf::Mekf`].
     Mekf(crate::mekf::Mekf),
@@ -557,8 +677,11 @@ impl Filter for AnyFilter {
     fn step_to(&mut self, t_end_s: f64, u: &Inputs) -> Result<(), FilterError> {
         delegate!(self, f => f.step_to(t_end_s, u))
     }
-    fn update(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
-        delegate!(self, f => f.update(m))
+    fn correct(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
+        delegate!(self, f => f.correct(m))
+    }
+    fn check_health(&mut self) -> Result<(), FilterError> {
+        delegate!(self, f => f.check_health())
     }
     fn state(&self) -> RigidState {
         delegate!(self, f => f.state())
@@ -575,6 +698,9 @@ impl Filter for AnyFilter {
     // Delegate the provided methods too, so that the concrete filter's clone is backed up.
     fn predict_to(&mut self, t_s: f64, u: &Inputs) -> Result<usize, FilterError> {
         delegate!(self, f => f.predict_to(t_s, u))
+    }
+    fn update(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
+        delegate!(self, f => f.update(m))
     }
     fn process(&mut self, m: &Measurement, u: &Inputs) -> Result<UpdateReport, FilterError> {
         delegate!(self, f => f.process(m, u))
@@ -602,8 +728,8 @@ pub fn nees(est: &RigidState, p: &ErrorMatrix, truth: &RigidState) -> Result<f64
     check_finite("P", p)?;
     let e = error_state(est, truth);
     check_finite("estimation error", &e)?;
-    let chol = Cholesky::new(*p).ok_or(FilterError::NotPositiveDefinite { what: "P", min_diagonal: p.diagonal().min() })?;
-    Ok(e.dot(&chol.solve(&e)))
+    let l = cholesky(p).ok_or(FilterError::NotPositiveDefinite { what: "P", min_diagonal: p.diagonal().min() })?;
+    Ok(e.dot(&cholesky_solve(&l, &e)))
 }
 
 // ---------------------------------------------------------------------------------------
@@ -775,11 +901,20 @@ impl ProcessNoise {
     }
 }
 
-/// Order of the truncated series for `Φ = exp(F dt)` and `Qd` (see [`transition_and_noise`]).
-pub const SERIES_ORDER: usize = 4;
+/// Order of the truncated series for `Φ = exp(F dt)` (see [`transition_and_noise`]).
+pub const PHI_ORDER: usize = 3;
+/// Terms beyond the first kept per row block of `Φ(s) B` inside the `Qd` integral (see
+/// [`process_noise`]): each block's relative truncation error is `(|ω| s)^(QD_ORDER+1)`.
+pub const QD_ORDER: usize = 2;
+/// Powers of `F` the `Qd` series needs: up to `FIRST_NONZERO_W[δr] + QD_ORDER`.
+const QD_POWERS: usize = 3 + QD_ORDER + 1;
 
-/// Twelve rows, three columns: one column block of `F^k`.
-type Cols = SMatrix<f64, 12, 3>;
+/// A 12×3 column block of `F^k` as its four 3×3 row blocks `[δr, δv, δθ, δω]`.
+type Col = [Matrix3<f64>; 4];
+
+/// For the ω columns: the smallest `k` with `(F^k)[group, ω] ≠ 0`, per row group
+/// `[δr, δv, δθ, δω]` (the chain `δω → δθ → δv → δr` of F). Tested in `jacobian_has_the_assumed_sparsity`.
+const FIRST_NONZERO_W: [usize; 4] = [3, 2, 1, 0];
 
 /// The non-trivial 3×3 blocks of the error-state Jacobian (`dynamics::error_jacobian`):
 ///
@@ -796,73 +931,129 @@ struct JacobianBlocks {
     w: Matrix3<f64>,
     d: Matrix3<f64>,
     e: Matrix3<f64>,
+    /// `C ≠ 0` (a body-frame force acts): attitude errors leak into `δv`, `δr`. Without it
+    /// the `δr, δv` rows of every `F^k[:, θω]` are exactly zero and are skipped.
+    coupled: bool,
+    /// `D ≠ 0` (an observer-frame torque acts); skipped when zero, as it is for thrusters.
+    has_d: bool,
 }
 
 impl JacobianBlocks {
     fn new(body: &RigidBody, state: &RigidState, u: &Inputs) -> Self {
         let f = body.error_jacobian(state, u);
+        let c: Matrix3<f64> = f.fixed_view::<3, 3>(3, 6).into();
+        let d: Matrix3<f64> = f.fixed_view::<3, 3>(9, 6).into();
         Self {
-            c: f.fixed_view::<3, 3>(3, 6).into(),
+            c,
             w: f.fixed_view::<3, 3>(6, 6).into(),
-            d: f.fixed_view::<3, 3>(9, 6).into(),
+            d,
             e: f.fixed_view::<3, 3>(9, 9).into(),
+            coupled: c != Matrix3::zeros(),
+            has_d: d != Matrix3::zeros(),
         }
     }
 
-    /// `F X` for a 12×3 block `X`, using the sparsity above.
+    /// `F X` for a 12×3 block `X`, using the sparsity above (when not `coupled`, `X`'s
+    /// `δr, δv` rows are zero and stay zero).
     #[inline]
-    fn apply(&self, x: &Cols) -> Cols {
-        let xv = x.fixed_rows::<3>(3);
-        let xt = x.fixed_rows::<3>(6);
-        let xw = x.fixed_rows::<3>(9);
-        let mut out = Cols::zeros();
-        out.fixed_rows_mut::<3>(0).copy_from(&xv);
-        out.fixed_rows_mut::<3>(3).copy_from(&(self.c * xt));
-        out.fixed_rows_mut::<3>(6).copy_from(&(self.w * xt + xw));
-        out.fixed_rows_mut::<3>(9).copy_from(&(self.d * xt + self.e * xw));
-        out
+    fn apply(&self, x: &Col) -> Col {
+        let wt = self.w * x[2] + x[3];
+        let wo = if self.has_d { self.d * x[2] + self.e * x[3] } else { self.e * x[3] };
+        if self.coupled {
+            [x[1], self.c * x[2], wt, wo]
+        } else {
+            [Matrix3::zeros(), Matrix3::zeros(), wt, wo]
+        }
     }
 
-    /// `[X, F X, F² X, …, F^N X]`.
+    /// `[X, F X, F² X, …, F^(K−1) X]`.
     #[inline]
-    fn powers(&self, seed: Cols) -> [Cols; SERIES_ORDER + 1] {
-        let mut p = [seed; SERIES_ORDER + 1];
-        for k in 1..=SERIES_ORDER {
+    fn powers<const K: usize>(&self, seed: Col) -> [Col; K] {
+        self.powers_upto(seed, K)
+    }
+
+    /// As [`JacobianBlocks::powers`] but only the first `n ≤ K` are computed (the rest zero).
+    #[inline]
+    fn powers_upto<const K: usize>(&self, seed: Col, n: usize) -> [Col; K] {
+        let mut p = [[Matrix3::zeros(); 4]; K];
+        p[0] = seed;
+        for k in 1..n.min(K) {
             p[k] = self.apply(&p[k - 1]);
         }
         p
     }
+
+    /// How many ω-column powers the `Qd` series needs: up to `f_g + QD_ORDER` over the row
+    /// groups present (all four when coupled, else `δθ, δω`).
+    fn qd_powers_needed(&self) -> usize {
+        let first_group = if self.coupled { 0 } else { 2 };
+        FIRST_NONZERO_W[first_group] + QD_ORDER + 1
+    }
 }
 
-/// `e_g`: the 12×3 selector of error group starting at `row`.
-fn selector(row: usize) -> Cols {
-    let mut s = Cols::zeros();
-    s.fixed_rows_mut::<3>(row).copy_from(&Matrix3::identity());
-    s
+/// The seed `F⁰ [cols of group g]` (identity in row block `g`).
+fn seed(group: usize) -> Col {
+    let mut c = [Matrix3::zeros(); 4];
+    c[group] = Matrix3::identity();
+    c
 }
 
-/// `1/k!` for `k = 0..=2N+1`.
+/// `1/k!` for `k = 0..=9`.
 const INV_FACT: [f64; 10] = [1.0, 1.0, 0.5, 1.0 / 6.0, 1.0 / 24.0, 1.0 / 120.0, 1.0 / 720.0, 1.0 / 5040.0, 1.0 / 40320.0, 1.0 / 362880.0];
 
-/// The discrete noise of the torque channel, `∫₀^dt Φ(s) B Qω Bᵀ Φ(s)ᵀ ds` with
-/// `Φ(s) B ≈ Σ_{i≤N} s^i/i! Bᵢ`, `Bᵢ = F^i B` (the ω columns), integrated exactly:
-/// `Σ_{i,j≤N} dt^{i+j+1} / (i! j! (i+j+1)) Bᵢ Qω Bⱼᵀ` (all pairs, so that the thrust
-/// coupling into `δr`, which first appears in `B₃`, keeps its leading `dt⁷` term). Plus the force channel, exact:
-/// `[[Qa dt³/3, Qa dt²/2], [Qa dt²/2, Qa dt]]` on `(δr, δv)` (its F-powers vanish beyond 1).
-fn noise_from_powers(b: &[Cols; SERIES_ORDER + 1], noise: &ProcessNoise, dt_s: f64) -> ErrorMatrix {
-    let mut dt_pow = [1.0; 2 * SERIES_ORDER + 2];
+/// The discrete process noise `Qd = ∫₀^dt Φ(s) G Qc Gᵀ Φ(s)ᵀ ds` (eq. 29's noise term).
+///
+/// * Force channel (white acceleration `Qa` on `δv'`): exact,
+///   `[[Qa dt³/3, Qa dt²/2], [Qa dt²/2, Qa dt]]` on `(δr, δv)`, since `F²` vanishes on the
+///   `δv` columns.
+/// * Torque channel (white angular acceleration `Qω` on `δω'`): `Φ(s) B = Σᵢ s^i/i! Bᵢ`,
+///   `Bᵢ = F^i B` (the ω columns). Row block `g` of `Bᵢ` vanishes for `i < f_g`
+///   ([`FIRST_NONZERO_W`]: the chain `δω → δθ → δv → δr`); keeping `i ∈ [f_g, f_g + K]`
+///   (`K` = [`QD_ORDER`]) in every row block and integrating the product exactly,
+///   `Qd[a, b] = Σᵢ Σⱼ dt^{i+j+1} / (i! j! (i+j+1)) Bᵢ[a] Qω Bⱼ[b]ᵀ`, gives every block the
+///   same relative accuracy `(|ω| dt)^(K+1)`.
+fn noise_from_powers(b: &[Col; QD_POWERS], coupled: bool, noise: &ProcessNoise, dt_s: f64) -> ErrorMatrix {
+    const K: usize = QD_ORDER;
+    let mut dt_pow = [1.0; 2 * QD_POWERS];
     for k in 1..dt_pow.len() {
         dt_pow[k] = dt_pow[k - 1] * dt_s;
     }
-    let mut qd = ErrorMatrix::zeros();
-    for i in 0..=SERIES_ORDER {
-        // G_i = Σ_j c_ij B_j
-        let mut g = Cols::zeros();
-        for j in 0..=SERIES_ORDER {
-            let c = dt_pow[i + j + 1] * INV_FACT[i] * INV_FACT[j] / (i + j + 1) as f64;
-            g += b[j] * c;
+    let coef = |i: usize, j: usize| dt_pow[i + j + 1] * INV_FACT[i] * INV_FACT[j] / (i + j + 1) as f64;
+    // Without a body force the δr, δv rows of every Bᵢ vanish: only δθ, δω blocks remain.
+    let first_group = if coupled { 0 } else { 2 };
+    // L[i][a] = Bᵢ[a] Qω
+    let mut l = [[Matrix3::<f64>::zeros(); 4]; QD_POWERS];
+    for ga in first_group..4 {
+        let fa = FIRST_NONZERO_W[ga];
+        for i in fa..=fa + K {
+            l[i][ga] = b[i][ga] * noise.ang_accel_psd;
         }
-        qd += (b[i] * noise.ang_accel_psd) * g.transpose();
+    }
+    let mut qd = ErrorMatrix::zeros();
+    for gb in first_group..4 {
+        let fb = FIRST_NONZERO_W[gb];
+        // G[i] = Σⱼ c_ij Bⱼ[b] for every i some a ≤ b needs: i ∈ [f_b, f_first + K]
+        let i_max = FIRST_NONZERO_W[first_group] + K;
+        let mut g = [Matrix3::<f64>::zeros(); QD_POWERS];
+        for (i, gi) in g.iter_mut().enumerate().take(i_max + 1).skip(fb) {
+            for (j, bj) in b.iter().enumerate().take(fb + K + 1).skip(fb) {
+                *gi += bj[gb] * coef(i, j);
+            }
+        }
+        for ga in first_group..=gb {
+            let fa = FIRST_NONZERO_W[ga];
+            let mut blk = Matrix3::zeros();
+            for i in fa..=fa + K {
+                blk += l[i][ga] * g[i].transpose();
+            }
+            if ga == gb {
+                blk = symmetrize(&blk);
+            }
+            qd.fixed_view_mut::<3, 3>(3 * ga, 3 * gb).copy_from(&blk);
+            if ga != gb {
+                qd.fixed_view_mut::<3, 3>(3 * gb, 3 * ga).copy_from(&blk.transpose());
+            }
+        }
     }
     let qa = &noise.accel_psd;
     let (dt, dt2, dt3) = (dt_s, dt_s * dt_s, dt_s * dt_s * dt_s);
@@ -874,41 +1065,87 @@ fn noise_from_powers(b: &[Cols; SERIES_ORDER + 1], noise: &ProcessNoise, dt_s: f
     vr += qa * (dt2 / 2.0);
     let mut vv = qd.fixed_view_mut::<3, 3>(3, 3);
     vv += qa * dt;
-    symmetrize(&qd)
+    qd
 }
 
-/// State transition `Φ ≈ exp(F dt)` and discrete process noise `Qd` of the error state over
+/// The state transition matrix of one step, stored by its structure: `Φ = T + Φₐ [0 I]`
+/// with `T = [[I, dt I, 0, 0], [0, I, 0, 0], 0, 0]` (the exact `δr, δv` columns) and `Φₐ`
+/// the 12×6 `δθ, δω` columns.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transition {
+    /// Step length (s).
+    pub dt_s: f64,
+    /// Columns `δθ, δω` of `Φ` (12×6).
+    pub att_cols: SMatrix<f64, 12, 6>,
+}
+
+impl Transition {
+    /// The dense 12×12 `Φ`.
+    pub fn matrix(&self) -> ErrorMatrix {
+        let mut phi = ErrorMatrix::identity();
+        phi.fixed_view_mut::<3, 3>(0, 3).copy_from(&(Matrix3::identity() * self.dt_s));
+        phi.fixed_columns_mut::<6>(6).copy_from(&self.att_cols);
+        phi
+    }
+
+    /// `Φ P Φᵀ`, using the structure: `M = Φ P = T P + Φₐ P[θω, :]`, then
+    /// `M Φᵀ = M Tᵀ + M[:, θω] Φₐᵀ` (two 12×6×12 products instead of two 12×12×12).
+    pub fn propagate_covariance(&self, p: &ErrorMatrix) -> ErrorMatrix {
+        let dt = self.dt_s;
+        let mut m = self.att_cols * p.fixed_rows::<6>(6);
+        for j in 0..12 {
+            for i in 0..3 {
+                m[(i, j)] += p[(i, j)] + dt * p[(3 + i, j)];
+                m[(3 + i, j)] += p[(3 + i, j)];
+            }
+        }
+        let mut out = m.fixed_columns::<6>(6) * self.att_cols.transpose();
+        for j in 0..3 {
+            for i in 0..12 {
+                out[(i, j)] += m[(i, j)] + dt * m[(i, 3 + j)];
+                out[(i, 3 + j)] += m[(i, 3 + j)];
+            }
+        }
+        out
+    }
+}
+
+/// State transition `Φ ≈ exp(F dt)` (in its structured form, [`Transition`]) and discrete process noise `Qd` of the error state over
 /// one step of `dt_s`, with `F` the Jacobian at `state` and `u` (the paper's eqs. 29–30).
 ///
-/// Both come from the column powers `F^k [θ cols]`, `F^k [ω cols]` (k ≤ [`SERIES_ORDER`]),
-/// computed with the block sparsity of `F` (no 12×12 products, no 24×24 exponential).
-/// The `r, v` columns of `Φ` are exact (`F²` vanishes on them). The truncation error is
-/// `(‖F_att‖ dt)⁵/120` in `Φ` and relative `(‖F_att‖ dt)⁴` in `Qd`, with `‖F_att‖` of the
-/// order of the body rate: ~1e-13 at 1 rad/s and dt = 0.01 s (checked against a Van Loan
-/// matrix exponential in the tests).
-pub fn transition_and_noise(body: &RigidBody, state: &RigidState, u: &Inputs, noise: &ProcessNoise, dt_s: f64) -> (ErrorMatrix, ErrorMatrix) {
+/// Both come from the column powers `F^k [δθ cols]`, `F^k [δω cols]`, computed with the block
+/// sparsity of `F` (3×3 products only; no 12×12 products, no 24×24 exponential):
+/// `Φ[:, θω] = Σ_{k≤4} dt^k/k! F^k[:, θω]`; the `δr, δv` columns of `Φ` are exact (`F²`
+/// vanishes on them); `Qd` as in [`process_noise`]. The truncation error is about
+/// `(|ω| dt)⁵/120` in `Φ` and relative `(|ω| dt)⁴` in `Qd`: ~1e-12 at |ω| = 1 rad/s,
+/// dt = 10 ms (checked against a Van Loan 24×24 matrix exponential in the tests).
+#[allow(clippy::needless_range_loop)] // block-index arithmetic reads better with indices
+pub fn transition_and_noise(body: &RigidBody, state: &RigidState, u: &Inputs, noise: &ProcessNoise, dt_s: f64) -> (Transition, ErrorMatrix) {
     let blocks = JacobianBlocks::new(body, state, u);
-    let a = blocks.powers(selector(6));
-    let b = blocks.powers(selector(9));
-    let mut phi = ErrorMatrix::identity();
-    phi.fixed_view_mut::<3, 3>(0, 3).copy_from(&(Matrix3::identity() * dt_s));
-    let mut col_t = Cols::zeros();
-    let mut col_w = Cols::zeros();
+    let a = blocks.powers::<{ PHI_ORDER + 1 }>(seed(2));
+    let b = blocks.powers_upto::<QD_POWERS>(seed(3), blocks.qd_powers_needed().max(PHI_ORDER + 1));
+    let mut att = [[Matrix3::<f64>::zeros(); 4]; 2];
     let mut c = 1.0;
-    for k in 0..=SERIES_ORDER {
-        col_t += a[k] * c;
-        col_w += b[k] * c;
+    for k in 0..=PHI_ORDER {
+        for g in 0..4 {
+            att[0][g] += a[k][g] * c;
+            att[1][g] += b[k][g] * c;
+        }
         c *= dt_s / (k + 1) as f64;
     }
-    phi.fixed_columns_mut::<3>(6).copy_from(&col_t);
-    phi.fixed_columns_mut::<3>(9).copy_from(&col_w);
-    (phi, noise_from_powers(&b, noise, dt_s))
+    let mut att_cols = SMatrix::<f64, 12, 6>::zeros();
+    for g in 0..4 {
+        att_cols.fixed_view_mut::<3, 3>(3 * g, 0).copy_from(&att[0][g]);
+        att_cols.fixed_view_mut::<3, 3>(3 * g, 3).copy_from(&att[1][g]);
+    }
+    (Transition { dt_s, att_cols }, noise_from_powers(&b, blocks.coupled, noise, dt_s))
 }
 
-/// Discrete process noise `Qd` alone (the UKF's additive noise), as in [`transition_and_noise`].
+/// Discrete process noise `Qd` alone (the UKF's additive noise); identical to the `Qd` of
+/// [`transition_and_noise`]. See [`noise_from_powers`] for the formula.
 pub fn process_noise(body: &RigidBody, state: &RigidState, u: &Inputs, noise: &ProcessNoise, dt_s: f64) -> ErrorMatrix {
     let blocks = JacobianBlocks::new(body, state, u);
-    noise_from_powers(&blocks.powers(selector(9)), noise, dt_s)
+    noise_from_powers(&blocks.powers_upto::<QD_POWERS>(seed(3), blocks.qd_powers_needed()), blocks.coupled, noise, dt_s)
 }
 
 // ---------------------------------------------------------------------------------------
@@ -929,7 +1166,7 @@ pub fn innovation(est: &RigidState, m: &Measurement) -> Vector6 {
 }
 
 /// Result of [`linear_update`].
-pub(crate) struct LinearUpdate {
+pub struct LinearUpdate {
     /// The error-state correction `K ν` (zero if rejected).
     pub dx: ErrorVector,
     /// Updated covariance (the prior if rejected).
@@ -945,7 +1182,7 @@ pub(crate) struct LinearUpdate {
 /// `P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ` (valid for any gain, and a sum of PSD terms),
 /// evaluated as `A P + (K R − (A P) Hᵀ) Kᵀ` with `A P = P − K (H P)`, `H` never formed;
 /// then symmetrised.
-pub(crate) fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f64>) -> Result<LinearUpdate, FilterError> {
+pub fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f64>) -> Result<LinearUpdate, FilterError> {
     // P Hᵀ (12×6) and H P Hᵀ (6×6): column/row selection.
     let mut pht = SMatrix::<f64, 12, 6>::zeros();
     for (j, &c) in H_ROWS.iter().enumerate() {
@@ -958,9 +1195,9 @@ pub(crate) fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Op
         }
     }
     let s = symmetrize(&s);
-    let chol = Cholesky::new(s).ok_or(FilterError::NotPositiveDefinite { what: "innovation covariance S", min_diagonal: s.diagonal().min() })?;
-    let s_inv_nu = chol.solve(nu);
-    let nis = nu.dot(&s_inv_nu);
+    let l = cholesky(&s).ok_or(FilterError::NotPositiveDefinite { what: "innovation covariance S", min_diagonal: s.diagonal().min() })?;
+    let s_inv = symmetrize(&cholesky_solve(&l, &Matrix6::identity()));
+    let nis = nu.dot(&(s_inv * nu));
     if !nis.is_finite() {
         return Err(FilterError::NonFinite { what: "NIS", index: 0, value: nis });
     }
@@ -969,8 +1206,8 @@ pub(crate) fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Op
             return Ok(LinearUpdate { dx: ErrorVector::zeros(), p: *p, nis, accepted: false });
         }
     }
-    // K = P Hᵀ S⁻¹  ⇔  S Kᵀ = H P  (S symmetric)
-    let k: SMatrix<f64, 12, 6> = chol.solve(&pht.transpose()).transpose();
+    // K = P Hᵀ S⁻¹ (eq. 42)
+    let k = pht * s_inv;
     let dx = k * nu;
     // A P = P − K (H P), with H P = (P Hᵀ)ᵀ
     let ap = p - k * pht.transpose();
@@ -998,6 +1235,27 @@ pub(crate) fn reset(s: &RigidState, dx: &ErrorVector) -> RigidState {
 /// Seeded truth and measurement generation for the filter tests (no MuJoCo here: the core
 /// propagator with optional white process noise, and Gaussian pose noise composed as
 /// `q_meas = q_true ⊗ exp(n_θ)`).
+/// What [`correct_shared`] produces; the filter commits it.
+pub(crate) struct Corrected {
+    pub state: RigidState,
+    pub p: ErrorMatrix,
+    /// Lower Cholesky factor of `p` (from the health check; the UKF reuses it).
+    pub chol: ErrorMatrix,
+    pub report: UpdateReport,
+}
+
+/// The update both filters share (`m` validated, at time `t_s`): innovation with the sign
+/// flip, [`linear_update`], [`reset`], health check of the resulting P.
+pub(crate) fn correct_shared(state: &RigidState, p: &ErrorMatrix, t_s: f64, m: &Measurement, gate: Option<f64>) -> Result<Corrected, FilterError> {
+    let nu = innovation(state, m);
+    let up = linear_update(p, &nu, &m.cov, gate)?;
+    let report = UpdateReport { t_s, nis: up.nis, accepted: up.accepted, gate_threshold: gate, innovation: nu };
+    let new_state = if up.accepted { reset(state, &up.dx) } else { *state };
+    check_finite("state after update", &new_state.to_vector())?;
+    let chol = health_factor("P after update", &up.p)?;
+    Ok(Corrected { state: new_state, p: up.p, chol, report })
+}
+
 #[cfg(test)]
 pub(crate) mod testkit {
     use super::*;
@@ -1089,7 +1347,7 @@ pub(crate) mod testkit {
 
     /// A Gaussian pose measurement of `truth` at `t_s` with covariance `cov`.
     pub fn measure(truth: &RigidState, t_s: f64, cov: &Matrix6, rng: &mut Rng) -> Measurement {
-        let l = Cholesky::new(*cov).unwrap().l();
+        let l = cholesky(cov).unwrap();
         let n = rng.gaussian6(&l);
         let q = quat_mul(&truth.q_obs_from_body, &quat_from_rotvec(&Vector3::new(n[3], n[4], n[5])));
         // random sign: the filters must not care
@@ -1165,6 +1423,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::needless_range_loop)]
     fn jacobian_has_the_assumed_sparsity() {
         let body = spheres();
         let u = Inputs {
@@ -1186,52 +1445,108 @@ mod tests {
         g.fixed_view_mut::<3, 3>(9, 9).copy_from(&b.e);
         assert_eq!(f, g, "error_jacobian has blocks outside the structure transition_and_noise assumes");
         // and apply() is F X
-        let x = Cols::from_fn(|i, j| (i as f64 * 0.37 + j as f64 * 1.3).sin());
-        assert!((b.apply(&x) - f * x).abs().max() < 1e-15);
+        let x = SMatrix::<f64, 12, 3>::from_fn(|i, j| (i as f64 * 0.37 + j as f64 * 1.3).sin());
+        let xb: Col = [0, 1, 2, 3].map(|g| x.fixed_rows::<3>(3 * g).into());
+        let fx = f * x;
+        let got = b.apply(&xb);
+        for g in 0..4 {
+            assert!((got[g] - fx.fixed_rows::<3>(3 * g)).abs().max() < 1e-15, "apply row block {g}");
+        }
+        // and the ω-column chain: (F^k)[g, ω] = 0 exactly for k < FIRST_NONZERO_W[g], nonzero at it
+        let pw = b.powers::<5>(seed(3));
+        for g in 0..4 {
+            for (k, pk) in pw.iter().enumerate() {
+                let zero = pk[g] == Matrix3::zeros();
+                assert_eq!(zero, k < FIRST_NONZERO_W[g], "(F^{k})[{g}, ω] zero = {zero}");
+            }
+        }
     }
 
     #[test]
     fn val_transition_and_noise_match_van_loan() {
         let body = spheres();
-        let cfg = FilterConfig::new(
-            body,
-            Matrix3::new(4e-6, 1e-7, 0.0, 1e-7, 3e-6, 2e-7, 0.0, 2e-7, 5e-6),
-            Matrix3::new(1e-7, 0.0, 1e-8, 0.0, 2e-7, 0.0, 1e-8, 0.0, 1.5e-7),
-        )
-        .unwrap();
-        let noise = ProcessNoise::from_config(&cfg);
-        let u = Inputs {
+        let torque_psd = Matrix3::new(1e-7, 0.0, 1e-8, 0.0, 2e-7, 0.0, 1e-8, 0.0, 1.5e-7);
+        let thrusting = Inputs {
             force_body_n: Vector3::new(0.112, -0.05, 0.02),
             torque_body_nm: Vector3::new(0.01, 0.0, -0.004),
             force_obs_n: Vector3::zeros(),
             torque_obs_nm: Vector3::new(3e-3, -2e-3, 1e-3),
         };
-        for (omega, dt) in [(Vector3::new(0.1, -0.02, -0.0001), 0.01), (Vector3::new(1.0, -0.6, 0.8), 0.01), (Vector3::new(0.4, -0.3, 0.25), 0.05)] {
-            let s = sample_state(omega);
-            let f = body.error_jacobian(&s, &u);
-            let mut gqg = ErrorMatrix::zeros();
-            gqg.fixed_view_mut::<3, 3>(3, 3).copy_from(&noise.accel_psd);
-            gqg.fixed_view_mut::<3, 3>(9, 9).copy_from(&noise.ang_accel_psd);
-            let (phi_ref, qd_ref) = van_loan(&f, &gqg, dt);
-            let (phi, qd) = transition_and_noise(&body, &s, &u, &noise, dt);
-            let e_phi = (phi - phi_ref).abs().max();
-            // Relative per element block: compare with the scale of each Qd element's group.
-            let mut e_qd: f64 = 0.0;
-            for i in 0..12 {
-                for j in 0..12 {
-                    let scale = (qd_ref[(i, i)] * qd_ref[(j, j)]).sqrt();
-                    e_qd = e_qd.max((qd[(i, j)] - qd_ref[(i, j)]).abs() / scale);
+        let coasting = Inputs { torque_obs_nm: Vector3::new(3e-3, -2e-3, 1e-3), ..Inputs::default() };
+        // With a zero force PSD the δr, δv blocks of Qd come from the torque channel alone
+        // (through the thrust coupling C), so their relative accuracy is tested too.
+        for force_psd in [Matrix3::new(4e-6, 1e-7, 0.0, 1e-7, 3e-6, 2e-7, 0.0, 2e-7, 5e-6), Matrix3::zeros()] {
+            let noise = ProcessNoise::from_config(&FilterConfig::new(body, force_psd, torque_psd).unwrap());
+            for u in [thrusting, coasting] {
+                for (omega, dt) in [(Vector3::new(0.1, -0.02, -0.0001), 0.01), (Vector3::new(1.0, -0.6, 0.8), 0.01), (Vector3::new(0.4, -0.3, 0.25), 0.05)] {
+                    let s = sample_state(omega);
+                    let f = body.error_jacobian(&s, &u);
+                    let mut gqg = ErrorMatrix::zeros();
+                    gqg.fixed_view_mut::<3, 3>(3, 3).copy_from(&noise.accel_psd);
+                    gqg.fixed_view_mut::<3, 3>(9, 9).copy_from(&noise.ang_accel_psd);
+                    let (phi_ref, qd_ref) = van_loan(&f, &gqg, dt);
+                    let (tr, qd) = transition_and_noise(&body, &s, &u, &noise, dt);
+                    let phi = tr.matrix();
+                    let e_phi = (phi - phi_ref).abs().max();
+                    let mut pm = ErrorMatrix::from_fn(|i, j| ((i * 5 + j * 11) as f64).cos() * 1e-2);
+                    pm = pm * pm.transpose() + ErrorMatrix::identity() * 1e-3;
+                    let dense = phi * pm * phi.transpose();
+                    let e_prop = (tr.propagate_covariance(&pm) - dense).abs().max() / dense.abs().max();
+                    assert!(e_prop < 1e-14, "structured Φ P Φᵀ differs from dense by {e_prop:.3e}");
+                    // Each element relative to its row's and column's variance scale.
+                    let mut e_qd: f64 = 0.0;
+                    for i in 0..12 {
+                        for j in 0..12 {
+                            let scale = (qd_ref[(i, i)] * qd_ref[(j, j)]).sqrt();
+                            if scale > 0.0 {
+                                e_qd = e_qd.max((qd[(i, j)] - qd_ref[(i, j)]).abs() / scale);
+                            } else {
+                                assert_eq!(qd[(i, j)], 0.0, "Qd[{i},{j}] should vanish like the reference's");
+                            }
+                        }
+                    }
+                    // Truncation bounds: the series tail Σ_{k>N} (‖F‖dt)^k/k! ≤ (‖F‖dt)^(N+1)/(N+1)! e^(‖F‖dt)
+                    // with the induced ∞-norm (≥ 1: F has identity blocks), plus the reference's rounding.
+                    let fdt = f.abs().column_sum().max().max(f.abs().transpose().column_sum().max()) * dt;
+                    let tail = |n: usize| fdt.powi(n as i32 + 1) * INV_FACT[n + 1] * fdt.exp();
+                    let tol_phi = 1e-13 + tail(PHI_ORDER);
+                    let tol_qd = 1e-11 + 4.0 * tail(QD_ORDER) * (QD_ORDER + 1) as f64;
+                    assert!(e_phi < tol_phi, "Φ vs Van Loan at ‖F‖dt = {fdt:.3e}: max error {e_phi:.3e} (tol {tol_phi:.1e})");
+                    assert!(e_qd < tol_qd, "Qd vs Van Loan at ‖F‖dt = {fdt:.3e}: max relative error {e_qd:.3e} (tol {tol_qd:.1e})");
+                    let qd_only = process_noise(&body, &s, &u, &noise, dt);
+                    assert_eq!(qd_only, qd, "process_noise and transition_and_noise must agree exactly");
                 }
             }
-            let wdt = omega.norm() * dt;
-            let tol_phi = 1e-13 + 2.0 * wdt.powi(5); // 1e-13: the reference expm's own rounding
-            let tol_qd = 1e-11 + 2.0 * wdt.powi(4); // 1e-11: rounding of the reference's Φ · (Φ⁻¹ Qd)
-            eprintln!("|ω| dt = {wdt:.2e}: Φ error {e_phi:.2e}, Qd relative error {e_qd:.2e}");
-            assert!(e_phi < tol_phi, "Φ vs Van Loan at |ω| dt = {wdt}: max error {e_phi:.3e} (tol {tol_phi:.1e})");
-            assert!(e_qd < tol_qd, "Qd vs Van Loan at |ω| dt = {wdt}: max relative error {e_qd:.3e} (tol {tol_qd:.1e})");
-            let qd_only = process_noise(&body, &s, &u, &noise, dt);
-            assert_eq!(qd_only, qd, "process_noise and transition_and_noise must agree exactly");
         }
+    }
+
+    /// The errors against Van Loan shrink at the orders of the truncations: by ~2^(N+1)
+    /// when dt halves (a constant error, i.e. a wrong term, would not shrink).
+    #[test]
+    fn val_discretisation_converges_at_its_order() {
+        let body = spheres();
+        let noise = ProcessNoise::from_config(&FilterConfig::new(body, Matrix3::identity() * 4e-6, Matrix3::identity() * 1e-7).unwrap());
+        let u = Inputs { force_body_n: Vector3::new(0.112, -0.05, 0.02), torque_obs_nm: Vector3::new(3e-3, -2e-3, 1e-3), ..Inputs::default() };
+        let s = sample_state(Vector3::new(2.0, -1.5, 1.0));
+        let f = body.error_jacobian(&s, &u);
+        let mut gqg = ErrorMatrix::zeros();
+        gqg.fixed_view_mut::<3, 3>(3, 3).copy_from(&noise.accel_psd);
+        gqg.fixed_view_mut::<3, 3>(9, 9).copy_from(&noise.ang_accel_psd);
+        let errors = |dt: f64| {
+            let (phi_ref, qd_ref) = van_loan(&f, &gqg, dt);
+            let (tr, qd) = transition_and_noise(&body, &s, &u, &noise, dt);
+            let e_phi = (tr.matrix() - phi_ref).abs().max();
+            let e_qd = ((qd - qd_ref).abs().max()) / qd_ref.abs().max();
+            (e_phi, e_qd)
+        };
+        let (p1, q1) = errors(0.1);
+        let (p2, q2) = errors(0.05);
+        let (rp, rq) = (p1 / p2, q1 / q2);
+        let want_p = 2f64.powi(PHI_ORDER as i32 + 1);
+        assert!(rp > 0.6 * want_p && rp < 1.6 * want_p, "Φ error ratio for dt/2 should be ~{want_p}, got {rp:.2} ({p1:.2e} -> {p2:.2e})");
+        // Qd's error relative to Qd (which itself scales as dt): one order fewer than Φ(s)B's tail.
+        let want_q = 2f64.powi(QD_ORDER as i32 + 1);
+        assert!(rq > 0.6 * want_q && rq < 1.6 * want_q, "Qd relative error ratio for dt/2 should be ~{want_q}, got {rq:.2} ({q1:.2e} -> {q2:.2e})");
     }
 
     #[test]

@@ -44,8 +44,8 @@
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
 use crate::filter::{
-    check_covariance, check_finite, check_initial, innovation, linear_update, reset, symmetrize, transition_and_noise, Filter, FilterConfig,
-    FilterError, FilterKind, Measurement, ProcessNoise, UpdateReport,
+    check_covariance, check_finite, check_initial, correct_shared, symmetrize, transition_and_noise, Filter, FilterConfig, FilterError, FilterKind,
+    Measurement, ProcessNoise, UpdateReport,
 };
 use crate::propagate::rk4_step;
 
@@ -90,33 +90,24 @@ impl Filter for Mekf {
         let x = rk4_step(body, &self.state.to_vector(), u, dt);
         check_finite("state after predict", &x)?;
         // P⁻ = Φ P Φᵀ + Qd
-        let p = symmetrize(&(phi * self.p * phi.transpose() + qd));
-        check_finite("P after predict", &p)?;
+        let p = symmetrize(&(phi.propagate_covariance(&self.p) + qd));
+        // (P's finiteness is part of the health check that ends every predict_to/process)
         self.state = RigidState::from_vector(&x);
         self.p = p;
         self.t_s = t_end_s;
         Ok(())
     }
 
-    fn update(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
-        m.validate()?;
-        if m.t_s != self.t_s {
-            return Err(FilterError::TimeMismatch { measurement_s: m.t_s, filter_s: self.t_s });
-        }
-        // sign flip and residual (eq. 18)
-        let nu = innovation(&self.state, m);
-        // eqs. 42–44, Joseph form
-        let up = linear_update(&self.p, &nu, &m.cov, self.gate)?;
-        let report = UpdateReport { t_s: self.t_s, nis: up.nis, accepted: up.accepted, gate_threshold: self.gate, innovation: nu };
-        if !up.accepted {
-            return Ok(report);
-        }
-        let state = reset(&self.state, &up.dx);
-        check_finite("state after update", &state.to_vector())?;
-        check_covariance("P after update", &up.p)?;
-        self.state = state;
-        self.p = up.p;
-        Ok(report)
+    fn correct(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
+        // sign flip, residual (eq. 18), eqs. 42–44 in Joseph form, reset (eq. 19), health
+        let c = correct_shared(&self.state, &self.p, self.t_s, m, self.gate)?;
+        self.state = c.state;
+        self.p = c.p;
+        Ok(c.report)
+    }
+
+    fn check_health(&mut self) -> Result<(), FilterError> {
+        check_covariance("P after predict", &self.p)
     }
 
     fn state(&self) -> RigidState {

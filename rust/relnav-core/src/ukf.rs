@@ -46,13 +46,13 @@
 //! nonlinear, so this costs nothing measurable (the Monte Carlo NEES tests show it).
 //! The attitude spread `3.6 σ_θ` must stay below π (GRPs wrap at 180° of error).
 
-use nalgebra::{Cholesky, SMatrix, Vector3};
+use nalgebra::{SMatrix, Vector3};
 
 use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, Quat};
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::filter::{
-    check_covariance, check_finite, check_initial, innovation, linear_update, process_noise, reset, symmetrize, Filter, FilterConfig, FilterError,
-    FilterKind, Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F,
+    check_finite, check_initial, cholesky, correct_shared, health_factor, process_noise, symmetrize, Filter, FilterConfig, FilterError, FilterKind,
+    Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F,
 };
 use crate::propagate::rk4_step;
 
@@ -72,7 +72,27 @@ pub struct Ukf {
     gate: Option<f64>,
     state: RigidState,
     p: ErrorMatrix,
+    /// Lower Cholesky factor of `p` when known (from the last health check); the next
+    /// prediction's sigma points reuse it. Identical to recomputing it, so results do not
+    /// depend on whether it is cached.
+    chol: Option<ErrorMatrix>,
     t_s: f64,
+}
+
+/// `P += Eᵀ E` for the weighted deviations `E` (one row per sigma point), exactly symmetric:
+/// each element is one contiguous dot product, the upper triangle mirrored.
+#[inline]
+fn gram_add(et: &SMatrix<f64, SIGMA_POINTS, N>, p: &mut ErrorMatrix) {
+    for j in 0..N {
+        let cj = et.column(j);
+        for i in j..N {
+            let v = et.column(i).dot(&cj);
+            p[(i, j)] += v;
+            if i != j {
+                p[(j, i)] = p[(i, j)];
+            }
+        }
+    }
 }
 
 /// `x ⊞ δx` on the flat state: additive in `r, v, ω`, `q ⊗ δq(g)` in the attitude.
@@ -108,6 +128,7 @@ impl Filter for Ukf {
             gate: config.gate_threshold(),
             state,
             p: symmetrize(p0),
+            chol: None,
             t_s: t0_s,
         })
     }
@@ -126,10 +147,12 @@ impl Filter for Ukf {
         let w0 = lam / (N as f64 + lam);
         let wi = 0.5 / (N as f64 + lam);
 
-        // Sigma directions: ±√(n+λ) columns of chol(P).
-        let chol = Cholesky::new(self.p)
-            .ok_or(FilterError::NotPositiveDefinite { what: "P before sigma points", min_diagonal: self.p.diagonal().min() })?;
-        let sqrt_p = chol.l() * (N as f64 + lam).sqrt();
+        // Sigma directions: ±√(n+λ) columns of chol(P) (the health check's factor if fresh).
+        let l = match self.chol {
+            Some(l) => l,
+            None => cholesky(&self.p).ok_or(FilterError::NotPositiveDefinite { what: "P before sigma points", min_diagonal: self.p.diagonal().min() })?,
+        };
+        let sqrt_p = l * (N as f64 + lam).sqrt();
 
         // Sigma states, each through the full nonlinear dynamics (RK4).
         let mut prop = [StateVector::zeros(); SIGMA_POINTS];
@@ -140,35 +163,36 @@ impl Filter for Ukf {
             prop[1 + N + j] = rk4_step(body, &boxplus(&self.state, &col, -1.0), u, dt);
         }
 
-        // Mean (eq. 50): linear parts by weights, attitude via GRPs about the propagated centre.
-        let q_ref = quat_of(&prop[0]);
-        let q_ref_conj = quat_conj(&q_ref);
+        // Attitude of each propagated sigma point as GRPs about the propagated centre q₀⁻.
+        let q_ref_conj = quat_conj(&quat_of(&prop[0]));
+        let mut g = [Vector3::zeros(); SIGMA_POINTS];
+        for (gi, x) in g.iter_mut().zip(prop.iter()).skip(1) {
+            *gi = grp_from_quat(&quat_mul(&q_ref_conj, &quat_of(x)), GRP_A, GRP_F);
+        }
+        // Mean (eq. 50 with a centre weight): linear parts and the GRP mean.
         let mut lin = prop[0] * w0;
         let mut g_mean = Vector3::zeros();
-        for x in prop.iter().skip(1) {
+        for (x, gi) in prop.iter().zip(g.iter()).skip(1) {
             lin += x * wi;
-            g_mean += grp_from_quat(&quat_mul(&q_ref_conj, &quat_of(x)), GRP_A, GRP_F) * wi;
+            g_mean += gi * wi;
         }
-        let q_mean = quat_mul(&q_ref, &quat_from_grp(&g_mean, GRP_A, GRP_F));
+        let q_mean = quat_mul(&quat_of(&prop[0]), &quat_from_grp(&g_mean, GRP_A, GRP_F));
         let q_mean = q_mean / q_mean.norm();
-        let q_mean_conj = quat_conj(&q_mean);
 
-        // Deviations about the mean, scaled by √W (eq. 51): P⁻ = E Eᵀ + Qd.
-        let mut e = SMatrix::<f64, N, SIGMA_POINTS>::zeros();
-        for (i, x) in prop.iter().enumerate() {
+        // Weighted deviations, one row per sigma point: P⁻ = Σ Wᵢ eᵢ eᵢᵀ + Qd (eq. 51).
+        let mut et = SMatrix::<f64, SIGMA_POINTS, N>::zeros();
+        for (i, (x, gi)) in prop.iter().zip(g.iter()).enumerate() {
             let sw = if i == 0 { w0.sqrt() } else { wi.sqrt() };
-            let g = grp_from_quat(&quat_mul(&q_mean_conj, &quat_of(x)), GRP_A, GRP_F);
-            let mut c = e.column_mut(i);
             for k in 0..3 {
-                c[k] = (x[k] - lin[k]) * sw;
-                c[3 + k] = (x[3 + k] - lin[3 + k]) * sw;
-                c[6 + k] = g[k] * sw;
-                c[9 + k] = (x[10 + k] - lin[10 + k]) * sw;
+                et[(i, k)] = (x[k] - lin[k]) * sw;
+                et[(i, 3 + k)] = (x[3 + k] - lin[3 + k]) * sw;
+                et[(i, 6 + k)] = (gi[k] - g_mean[k]) * sw;
+                et[(i, 9 + k)] = (x[10 + k] - lin[10 + k]) * sw;
             }
         }
-        let qd = process_noise(body, &self.state, u, &self.noise, dt);
-        let p = symmetrize(&(e * e.transpose() + qd));
-        check_finite("P after predict", &p)?;
+        let mut p = process_noise(body, &self.state, u, &self.noise, dt);
+        gram_add(&et, &mut p);
+        // (P's finiteness is part of the health check that ends every predict_to/process)
 
         let mut x = lin;
         x[6] = q_mean.w;
@@ -178,27 +202,23 @@ impl Filter for Ukf {
         check_finite("state after predict", &x)?;
         self.state = RigidState::from_vector(&x);
         self.p = p;
+        self.chol = None;
         self.t_s = t_end_s;
         Ok(())
     }
 
-    fn update(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
-        m.validate()?;
-        if m.t_s != self.t_s {
-            return Err(FilterError::TimeMismatch { measurement_s: m.t_s, filter_s: self.t_s });
-        }
-        let nu = innovation(&self.state, m);
-        let up = linear_update(&self.p, &nu, &m.cov, self.gate)?;
-        let report = UpdateReport { t_s: self.t_s, nis: up.nis, accepted: up.accepted, gate_threshold: self.gate, innovation: nu };
-        if !up.accepted {
-            return Ok(report);
-        }
-        let state = reset(&self.state, &up.dx);
-        check_finite("state after update", &state.to_vector())?;
-        check_covariance("P after update", &up.p)?;
-        self.state = state;
-        self.p = up.p;
-        Ok(report)
+    fn correct(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
+        // The measurement is linear in the error coordinates: the shared update is exact.
+        let c = correct_shared(&self.state, &self.p, self.t_s, m, self.gate)?;
+        self.state = c.state;
+        self.p = c.p;
+        self.chol = Some(c.chol);
+        Ok(c.report)
+    }
+
+    fn check_health(&mut self) -> Result<(), FilterError> {
+        self.chol = Some(health_factor("P after predict", &self.p)?);
+        Ok(())
     }
 
     fn state(&self) -> RigidState {
