@@ -171,6 +171,13 @@ pub enum FilterError {
 // Health checks
 // ---------------------------------------------------------------------------------------
 
+/// A zero matrix of any fixed size, built at compile time (nalgebra's `zeros()` fills
+/// through an iterator, which shows up in the filters' profiles).
+#[inline(always)]
+pub(crate) const fn zero<const R: usize, const C: usize>() -> SMatrix<f64, R, C> {
+    SMatrix::from_array_storage(nalgebra::ArrayStorage([[0.0; R]; C]))
+}
+
 /// First non-finite element (column-major index and value), if any.
 fn first_non_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> Option<(usize, f64)> {
     m.iter().position(|v| !v.is_finite()).map(|i| (i, m[i]))
@@ -222,7 +229,7 @@ fn exactly_symmetric<const N: usize>(p: &SMatrix<f64, N, N>) -> bool {
 /// numerically positive definite. Plain loops on the fixed size: the filters' hot path.
 #[inline]
 pub fn cholesky<const N: usize>(a: &SMatrix<f64, N, N>) -> Option<SMatrix<f64, N, N>> {
-    let mut l = SMatrix::<f64, N, N>::zeros();
+    let mut l = zero();
     for j in 0..N {
         let mut d = a[(j, j)];
         for k in 0..j {
@@ -714,7 +721,7 @@ impl Filter for AnyFilter {
 /// The estimation error `δx = [r − r̂, v − v̂, δθ, ω − ω̂]` of `est` against `truth`, with
 /// `q_true = q̂ ⊗ exp(δθ)`.
 pub fn error_state(est: &RigidState, truth: &RigidState) -> ErrorVector {
-    let mut e = ErrorVector::zeros();
+    let mut e: ErrorVector = zero();
     e.fixed_rows_mut::<3>(0).copy_from(&(truth.r_m - est.r_m));
     e.fixed_rows_mut::<3>(3).copy_from(&(truth.v_m_s - est.v_m_s));
     e.fixed_rows_mut::<3>(6).copy_from(&attitude_error(&est.q_obs_from_body, &truth.q_obs_from_body));
@@ -948,8 +955,8 @@ impl JacobianBlocks {
             w: f.fixed_view::<3, 3>(6, 6).into(),
             d,
             e: f.fixed_view::<3, 3>(9, 9).into(),
-            coupled: c != Matrix3::zeros(),
-            has_d: d != Matrix3::zeros(),
+            coupled: c != zero::<3, 3>(),
+            has_d: d != zero::<3, 3>(),
         }
     }
 
@@ -962,7 +969,7 @@ impl JacobianBlocks {
         if self.coupled {
             [x[1], self.c * x[2], wt, wo]
         } else {
-            [Matrix3::zeros(), Matrix3::zeros(), wt, wo]
+            [zero(), zero(), wt, wo]
         }
     }
 
@@ -975,7 +982,7 @@ impl JacobianBlocks {
     /// As [`JacobianBlocks::powers`] but only the first `n ≤ K` are computed (the rest zero).
     #[inline]
     fn powers_upto<const K: usize>(&self, seed: Col, n: usize) -> [Col; K] {
-        let mut p = [[Matrix3::zeros(); 4]; K];
+        let mut p = [[zero(); 4]; K];
         p[0] = seed;
         for k in 1..n.min(K) {
             p[k] = self.apply(&p[k - 1]);
@@ -993,7 +1000,7 @@ impl JacobianBlocks {
 
 /// The seed `F⁰ [cols of group g]` (identity in row block `g`).
 fn seed(group: usize) -> Col {
-    let mut c = [Matrix3::zeros(); 4];
+    let mut c = [zero(); 4];
     c[group] = Matrix3::identity();
     c
 }
@@ -1022,19 +1029,19 @@ fn noise_from_powers(b: &[Col; QD_POWERS], coupled: bool, noise: &ProcessNoise, 
     // Without a body force the δr, δv rows of every Bᵢ vanish: only δθ, δω blocks remain.
     let first_group = if coupled { 0 } else { 2 };
     // L[i][a] = Bᵢ[a] Qω
-    let mut l = [[Matrix3::<f64>::zeros(); 4]; QD_POWERS];
+    let mut l = [[zero(); 4]; QD_POWERS];
     for ga in first_group..4 {
         let fa = FIRST_NONZERO_W[ga];
         for i in fa..=fa + K {
             l[i][ga] = b[i][ga] * noise.ang_accel_psd;
         }
     }
-    let mut qd = ErrorMatrix::zeros();
+    let mut qd: ErrorMatrix = zero();
     for gb in first_group..4 {
         let fb = FIRST_NONZERO_W[gb];
         // G[i] = Σⱼ c_ij Bⱼ[b] for every i some a ≤ b needs: i ∈ [f_b, f_first + K]
         let i_max = FIRST_NONZERO_W[first_group] + K;
-        let mut g = [Matrix3::<f64>::zeros(); QD_POWERS];
+        let mut g = [zero(); QD_POWERS];
         for (i, gi) in g.iter_mut().enumerate().take(i_max + 1).skip(fb) {
             for (j, bj) in b.iter().enumerate().take(fb + K + 1).skip(fb) {
                 *gi += bj[gb] * coef(i, j);
@@ -1042,7 +1049,7 @@ fn noise_from_powers(b: &[Col; QD_POWERS], coupled: bool, noise: &ProcessNoise, 
         }
         for ga in first_group..=gb {
             let fa = FIRST_NONZERO_W[ga];
-            let mut blk = Matrix3::zeros();
+            let mut blk = zero();
             for i in fa..=fa + K {
                 blk += l[i][ga] * g[i].transpose();
             }
@@ -1124,7 +1131,7 @@ pub fn transition_and_noise(body: &RigidBody, state: &RigidState, u: &Inputs, no
     let blocks = JacobianBlocks::new(body, state, u);
     let a = blocks.powers::<{ PHI_ORDER + 1 }>(seed(2));
     let b = blocks.powers_upto::<QD_POWERS>(seed(3), blocks.qd_powers_needed().max(PHI_ORDER + 1));
-    let mut att = [[Matrix3::<f64>::zeros(); 4]; 2];
+    let mut att = [[zero(); 4]; 2];
     let mut c = 1.0;
     for k in 0..=PHI_ORDER {
         for g in 0..4 {
@@ -1133,7 +1140,7 @@ pub fn transition_and_noise(body: &RigidBody, state: &RigidState, u: &Inputs, no
         }
         c *= dt_s / (k + 1) as f64;
     }
-    let mut att_cols = SMatrix::<f64, 12, 6>::zeros();
+    let mut att_cols: SMatrix<f64, 12, 6> = zero();
     for g in 0..4 {
         att_cols.fixed_view_mut::<3, 3>(3 * g, 0).copy_from(&att[0][g]);
         att_cols.fixed_view_mut::<3, 3>(3 * g, 3).copy_from(&att[1][g]);
@@ -1184,7 +1191,7 @@ pub struct LinearUpdate {
 /// then symmetrised.
 pub fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f64>) -> Result<LinearUpdate, FilterError> {
     // P Hᵀ (12×6) and H P Hᵀ (6×6): column/row selection.
-    let mut pht = SMatrix::<f64, 12, 6>::zeros();
+    let mut pht: SMatrix<f64, 12, 6> = zero();
     for (j, &c) in H_ROWS.iter().enumerate() {
         pht.set_column(j, &p.column(c));
     }
@@ -1203,7 +1210,7 @@ pub fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f6
     }
     if let Some(g) = gate {
         if nis > g {
-            return Ok(LinearUpdate { dx: ErrorVector::zeros(), p: *p, nis, accepted: false });
+            return Ok(LinearUpdate { dx: zero(), p: *p, nis, accepted: false });
         }
     }
     // K = P Hᵀ S⁻¹ (eq. 42)
@@ -1211,7 +1218,7 @@ pub fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f6
     let dx = k * nu;
     // A P = P − K (H P), with H P = (P Hᵀ)ᵀ
     let ap = p - k * pht.transpose();
-    let mut aph = SMatrix::<f64, 12, 6>::zeros();
+    let mut aph: SMatrix<f64, 12, 6> = zero();
     for (j, &c) in H_ROWS.iter().enumerate() {
         aph.set_column(j, &ap.column(c));
     }

@@ -51,7 +51,7 @@ use nalgebra::{SMatrix, Vector3};
 use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, Quat};
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::filter::{
-    check_finite, check_initial, cholesky, correct_shared, health_factor, process_noise, symmetrize, Filter, FilterConfig, FilterError, FilterKind,
+    check_finite, check_initial, cholesky, zero, correct_shared, health_factor, process_noise, symmetrize, Filter, FilterConfig, FilterError, FilterKind,
     Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F,
 };
 use crate::propagate::rk4_step;
@@ -100,7 +100,7 @@ fn gram_add(et: &SMatrix<f64, SIGMA_POINTS, N>, p: &mut ErrorMatrix) {
 fn boxplus(x: &RigidState, dx: &nalgebra::SVectorView<'_, f64, 12>, sign: f64) -> StateVector {
     let g = Vector3::new(dx[6], dx[7], dx[8]) * sign;
     let q = quat_mul(&x.q_obs_from_body, &quat_from_grp(&g, GRP_A, GRP_F));
-    let mut out = StateVector::zeros();
+    let mut out = zero();
     for i in 0..3 {
         out[i] = x.r_m[i] + sign * dx[i];
         out[3 + i] = x.v_m_s[i] + sign * dx[3 + i];
@@ -155,7 +155,7 @@ impl Filter for Ukf {
         let sqrt_p = l * (N as f64 + lam).sqrt();
 
         // Sigma states, each through the full nonlinear dynamics (RK4).
-        let mut prop = [StateVector::zeros(); SIGMA_POINTS];
+        let mut prop = [zero(); SIGMA_POINTS];
         prop[0] = rk4_step(body, &self.state.to_vector(), u, dt);
         for j in 0..N {
             let col = sqrt_p.column(j);
@@ -180,7 +180,7 @@ impl Filter for Ukf {
         let q_mean = q_mean / q_mean.norm();
 
         // Weighted deviations, one row per sigma point: P⁻ = Σ Wᵢ eᵢ eᵢᵀ + Qd (eq. 51).
-        let mut et = SMatrix::<f64, SIGMA_POINTS, N>::zeros();
+        let mut et = zero();
         for (i, (x, gi)) in prop.iter().zip(g.iter()).enumerate() {
             let sw = if i == 0 { w0.sqrt() } else { wi.sqrt() };
             for k in 0..3 {
