@@ -87,6 +87,9 @@ def wire_encode_estimate(
 def wire_decode(data: bytes) -> dict[str, Any]:
     """Decode and validate one message into a dict (``"kind"`` names it); ``ValueError`` if malformed."""
 
+def wire_decode_estimates(payloads: list[bytes]) -> dict[str, Any]:
+    """Decode and validate many estimates at once into arrays (``seq``, ``t_s``, ``state`` (n, 13), ``covariance`` (n, 12, 12), ...)."""
+
 def wire_peek(data: bytes) -> tuple[str, str | None, int | None]:
     """Header-checked ``(kind, filter, seq)`` of a message without validating its body (filter and seq for estimates only)."""
 

@@ -435,8 +435,9 @@ class _Collector:
                 self.statuses.append(status)
             elif kind == "estimate" and filt in self.estimates and seq is not None:
                 self.estimates[filt][seq] = (data, now)
-                if all(seq in self.estimates[f] for f in self.filters):
-                    self.done += 1
+                if not all(seq in self.estimates[f] for f in self.filters):
+                    return  # nobody waits for half an answer: no wake-up
+                self.done += 1
             self.cond.notify_all()
 
     def status_for(self, run_id: int, phases: Iterable[str]) -> dict[str, Any] | None:
@@ -448,27 +449,23 @@ class _Collector:
 
     def track(self, f: str) -> FilterTrack:
         items = sorted(self.estimates[f].items())
-        decoded = []
-        for seq, (data, _) in items:
-            try:
-                m = _wire.wire_decode(data)
-            except ValueError as e:
-                raise BusError(f"malformed {f} estimate {seq} of target {self.target}: {e}") from e
-            if m["target"] != self.target or m["filter"] != f:
-                raise BusError(f"estimate {seq} on {self.target}/{f} is for {m['target']}/{m['filter']}")
-            decoded.append(m)
-        n = len(decoded)
-        arr = lambda key, dt=float: np.array([m[key] for m in decoded], dtype=dt)  # noqa: E731
+        try:
+            d = _wire.wire_decode_estimates([data for _, (data, _) in items])
+        except ValueError as e:
+            raise BusError(f"malformed {f} estimate of target {self.target}: {e}") from e
+        wrong = [i for i, (t, k) in enumerate(zip(d["target"], d["filter"])) if t != self.target or k != f]
+        if wrong or not np.array_equal(d["seq"], [s for s, _ in items]):
+            raise BusError(f"estimates on {self.target}/{f} carry another target, filter or sequence number")
         return FilterTrack(
-            seq=np.array([s for s, _ in items], dtype=np.int64),
-            t_s=arr("t_s"),
-            states=np.array([m["state"] for m in decoded]).reshape(n, 13),
-            covariances=np.array([m["covariance"] for m in decoded]).reshape(n, 12, 12),
-            nis=arr("nis"),
-            accepted=arr("accepted", bool),
-            initialised=arr("initialised", bool),
-            failed=arr("failed", bool),
-            compute_ns=arr("compute_ns", np.int64),
+            seq=d["seq"].astype(np.int64),
+            t_s=d["t_s"],
+            states=d["state"],
+            covariances=d["covariance"],
+            nis=d["nis"],
+            accepted=d["accepted"],
+            initialised=d["initialised"],
+            failed=d["failed"],
+            compute_ns=d["compute_ns"].astype(np.int64),
             received_ns=np.array([t for _, (_, t) in items], dtype=np.int64),
         )
 
@@ -728,9 +725,12 @@ class Bus:
                     progressed = True
             active = [tr for tr in active if tr.next_k < len(tr.payloads)]
             if active and not progressed:
+                # Every window is full: wait until the first target's has half drained (one
+                # wake-up per window/2 answers rather than one per answer).
                 tr = active[0]
                 k = tr.next_k
-                self._wait(tr.collector, lambda: tr.next_k - tr.collector.done < window, timeout_s, f"waiting for the estimate of pose {k - window}")
+                low = max(1, window // 2)
+                self._wait(tr.collector, lambda: tr.next_k - tr.collector.done <= window - low, timeout_s, f"waiting for the estimate of pose {k - window}")
 
     def _send_paced(self, trs: list[_TargetRun], speed: float, rate_hz: float | None) -> None:
         if not (speed > 0):

@@ -370,6 +370,38 @@ fn status_into<'py>(py: Python<'py>, d: &Bound<'py, PyDict>, s: &Status) -> PyRe
     Ok(())
 }
 
+/// Decode and validate many estimates at once (GIL released): returns a dict of arrays
+/// `seq (n,)`, `t_s`, `state (n, 13)`, `covariance (n, 12, 12)`, `nis`, `accepted`,
+/// `initialised`, `failed`, `compute_ns`, plus `target` and `filter` lists. Raises
+/// `ValueError` naming the first malformed one (by index).
+#[pyfunction]
+pub fn wire_decode_estimates<'py>(py: Python<'py>, payloads: Vec<Vec<u8>>) -> PyResult<Bound<'py, PyDict>> {
+    let decoded = py.detach(move || -> BindingResult<Vec<Estimate>> {
+        payloads
+            .iter()
+            .enumerate()
+            .map(|(i, b)| Estimate::decode(b).map_err(|e| BindingError::Argument(format!("estimate {i}: {e} [{}]", e.reason()))))
+            .collect()
+    })?;
+    let n = decoded.len();
+    let d = PyDict::new(py);
+    let col = |f: &dyn Fn(&Estimate) -> f64| Array1::from_iter(decoded.iter().map(f)).into_pyarray(py);
+    d.set_item("seq", Array1::from_iter(decoded.iter().map(|e| e.seq)).into_pyarray(py))?;
+    d.set_item("t_s", col(&|e| e.t_s))?;
+    d.set_item("nis", col(&|e| e.nis))?;
+    d.set_item("compute_ns", Array1::from_iter(decoded.iter().map(|e| e.compute_ns)).into_pyarray(py))?;
+    d.set_item("accepted", Array1::from_iter(decoded.iter().map(|e| e.accepted)).into_pyarray(py))?;
+    d.set_item("initialised", Array1::from_iter(decoded.iter().map(|e| e.initialised)).into_pyarray(py))?;
+    d.set_item("failed", Array1::from_iter(decoded.iter().map(|e| e.failed)).into_pyarray(py))?;
+    let states = Array2::from_shape_fn((n, 13), |(k, i)| decoded[k].state[i]);
+    d.set_item("state", states.into_pyarray(py))?;
+    let covs = numpy::ndarray::Array3::from_shape_fn((n, 12, 12), |(k, i, j)| decoded[k].cov_12x12[i * 12 + j]);
+    d.set_item("covariance", covs.into_pyarray(py))?;
+    d.set_item("target", decoded.iter().map(|e| e.target.as_str().to_string()).collect::<Vec<_>>())?;
+    d.set_item("filter", decoded.iter().map(|e| e.filter.name()).collect::<Vec<_>>())?;
+    Ok(d)
+}
+
 /// The header-checked kind of a message and, for an estimate, its filter and sequence
 /// number, without validating the body (that is `wire_decode`'s job). Cheap enough for a
 /// Zenoh callback; returns `(kind, filter or None, seq or None)`.
@@ -422,6 +454,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(wire_encode_estimate, m)?)?;
     m.add_function(wrap_pyfunction!(wire_decode, m)?)?;
     m.add_function(wrap_pyfunction!(wire_peek, m)?)?;
+    m.add_function(wrap_pyfunction!(wire_decode_estimates, m)?)?;
     m.add_function(wrap_pyfunction!(wire_message_len, m)?)?;
     m.add_function(wrap_pyfunction!(wire_field_offsets, m)?)?;
     Ok(())
