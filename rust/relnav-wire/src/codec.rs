@@ -128,23 +128,19 @@ pub(crate) fn check_covariance<const N: usize>(field: &'static str, c: &[f64]) -
     if worst.2 > 1e-9 * scale {
         return Err(WireError::NotSymmetric { field, row: worst.0, col: worst.1, asymmetry: worst.2 });
     }
-    // Cholesky on the lower triangle, L L^T = C.
+    // Cholesky on the lower triangle, L L^T = C (row i of L in l[i]).
     let mut l = [[0.0_f64; N]; N];
     for j in 0..N {
-        let mut d = c[j * N + j];
-        for k in 0..j {
-            d -= l[j][k] * l[j][k];
-        }
-        if !(d > 0.0) {
+        let lj = l[j];
+        let d = c[j * N + j] - lj[..j].iter().map(|v| v * v).sum::<f64>();
+        // NaN cannot occur (finite checked first) but would also land here.
+        if d.is_nan() || d <= 0.0 {
             return Err(WireError::NotPositiveDefinite { field, pivot: j, value: d });
         }
         let djj = d.sqrt();
         l[j][j] = djj;
         for i in (j + 1)..N {
-            let mut s = c[i * N + j];
-            for k in 0..j {
-                s -= l[i][k] * l[j][k];
-            }
+            let s = c[i * N + j] - l[i][..j].iter().zip(&lj[..j]).map(|(a, b)| a * b).sum::<f64>();
             l[i][j] = s / djj;
         }
     }

@@ -35,7 +35,8 @@ impl StreamValidator {
                 if pose.seq <= last_seq {
                     return Err(WireError::SequenceNotIncreasing { seq: pose.seq, last_seq });
                 }
-                if !(pose.t_s > last_t_s) {
+                // Both finite (the decoder refuses NaN), so `<=` also covers "standing still".
+                if pose.t_s <= last_t_s {
                     return Err(WireError::TimeWentBackwards { t_s: pose.t_s, last_t_s });
                 }
                 pose.seq - last_seq - 1
