@@ -112,3 +112,18 @@ def test_estimator_killed_mid_run_fails_fast(tmp_path):
             finally:
                 killer.cancel()
             assert time.monotonic() - t0 < 15.0, "the run noticed the dead estimator"
+
+
+def test_realtime_pacing_follows_simulated_time(tmp_path):
+    # 200 poses 10 ms apart published at 4x real time: about 0.5 s of wall clock.
+    stream, _ = white_pose_stream(200)
+    with bus.estimator_bus(log_path=tmp_path / "est.log") as b:
+        run = b.run("paced", stream, default_setup(), pace="realtime", speed=4.0)
+    sent = (run.sent_ns - run.sent_ns[0]) * 1e-9
+    want = (stream.t_s - stream.t_s[0]) / 4.0
+    lag = sent - want
+    assert lag.min() >= -1e-4, f"a pose went out {-lag.min() * 1e3:.2f} ms early"
+    assert np.median(lag) < 2e-3, f"poses left {np.median(lag) * 1e3:.2f} ms late (median)"
+    assert run.status["received"] == 200 and run.status["lost"] == 0 and run.status["missing"] == 0
+    ref = run.as_run_filter("ukf")
+    assert ref["states"].shape == (200, 13) and ref["updated"].all()

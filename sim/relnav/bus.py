@@ -28,6 +28,7 @@ A run of one target goes:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -39,7 +40,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -395,6 +396,22 @@ class BusRun:
     sent_ns: np.ndarray
     #: payloads put on the pose key (good and extra)
     sent: int
+
+    def as_run_filter(self, filter: str) -> dict[str, np.ndarray]:
+        """One filter's results keyed like ``relnav.run_filter``'s (``states``, ``covariances``,
+        ``nis``, ``accepted``, ``updated``), one row per pose sent; the initialising row of a
+        ``first_measurement`` run has NIS NaN and ``updated`` False, as in-process."""
+        tr = self.tracks[filter]
+        nis = tr.nis.copy()
+        nis[tr.initialised] = np.nan
+        return {
+            "t_s": tr.t_s,
+            "states": tr.states,
+            "covariances": tr.covariances,
+            "nis": nis,
+            "accepted": tr.accepted & ~tr.initialised,
+            "updated": ~tr.initialised & ~tr.failed,
+        }
 
     def latency_s(self, filter: str = "ukf") -> np.ndarray:
         """Publish-to-estimate latency per pose (s) for ``filter`` (the UKF's estimate is
@@ -770,6 +787,35 @@ class Bus:
             pub.put(_wire.wire_encode_end_of_run(target, 0, 0, True))
         finally:
             pub.undeclare()
+
+
+@contextlib.contextmanager
+def estimator_bus(
+    connect: Sequence[str] = (),
+    *,
+    mode: str = "peer",
+    binary: str | os.PathLike[str] | None = None,
+    log_path: str | os.PathLike[str] | None = None,
+    timeout_s: float = 20.0,
+    prefix: str = PREFIX,
+) -> Iterator[Bus]:
+    """A bus with an estimator ready on it: with ``connect`` endpoints, find the estimator
+    there (directly or through a router); without, start one on a free loopback port and
+    stop it (by pid) on the way out, whatever happens."""
+    est = None
+    if not connect:
+        ep = tcp_endpoint("127.0.0.1")
+        est = EstimatorProcess(listen=[ep], binary=binary, log_path=log_path, prefix=prefix).start()
+        connect, mode = [ep], "peer"
+    try:
+        with Bus(connect=connect, mode=mode, prefix=prefix) as b:
+            if est is not None and not est.alive():
+                raise BusError(f"the estimator exited at start (code {est.proc.returncode if est.proc else None}); {est.log_text()[-500:]}")
+            b.wait_for_estimator(timeout_s=timeout_s)
+            yield b
+    finally:
+        if est is not None:
+            est.stop()
 
 
 # ---------------------------------------------------------------------------------------
