@@ -288,6 +288,7 @@ impl Engine {
         let Some(run) = st.run.as_mut() else {
             return self.reject(target, "pose", REASON_NOT_CONFIGURED, &"no Configure for this target");
         };
+        let stream_before = run.validator;
         let step = match run.validator.accept(&pose) {
             Ok(s) => s,
             Err(e) => return self.reject(target, "pose", e.code(), &e),
@@ -297,6 +298,7 @@ impl Engine {
             warn!(%target, lost = step.lost, seq = pose.seq, "sequence gap: poses lost");
         }
         let (m, u) = measurement(&pose);
+        let mut all_failed = true;
         for slot in run.slots.iter_mut() {
             let i = slot_index(slot.kind);
             let t0 = Instant::now();
@@ -317,6 +319,7 @@ impl Engine {
                     (false, false, 0.0, true)
                 }
             };
+            all_failed &= failed;
             if !accepted && !failed {
                 st.counters.gated[i] += 1;
             }
@@ -351,6 +354,12 @@ impl Engine {
             };
             self.totals.estimates += 1;
             out.push(Outgoing { target, channel: OutChannel::Estimate(slot.kind), bytes: e.encode() });
+        }
+        if all_failed {
+            // No filter could use it (e.g. an image time far in the future, beyond the
+            // longest prediction): do not let it move the stream, or every good pose after it
+            // would look like time going backwards.
+            run.validator = stream_before;
         }
         self.maybe_finish(target, out);
     }
@@ -681,6 +690,33 @@ mod tests {
         // A pose after the run closed is refused as not configured.
         e.handle(Inbound::Pose, "t0", &ps[9].encode(), t0);
         assert_eq!(e.totals().rejected, 1);
+    }
+
+    /// A pose no filter can use (its time is beyond the longest prediction) is reported as
+    /// failed, and the poses after it are processed as if it had not come.
+    #[test]
+    fn a_pose_every_filter_fails_on_does_not_poison_the_stream() {
+        let ps = poses(20);
+        let c = configure(InitMode::Given);
+        let (clean, _) = run_engine(&c, &ps, &[]);
+        let mut far = ps[9];
+        far.seq = 10;
+        far.t_s = 1e12; // 1e14 substeps of 10 ms: relnav-core refuses (GapTooLong)
+        let (dirty, _) = run_engine(&c, &ps, &[(9, far.encode())]);
+        for kind in FilterKind::ALL {
+            let a = decode_estimates(&clean, kind);
+            let b: Vec<Estimate> = decode_estimates(&dirty, kind);
+            let failed: Vec<&Estimate> = b.iter().filter(|e| e.failed).collect();
+            assert_eq!(failed.len(), 1, "{kind:?}: the far pose is answered as failed");
+            assert_eq!(failed[0].state, a[9].state, "a failed estimate repeats the previous one");
+            let good: Vec<&Estimate> = b.iter().filter(|e| !e.failed).collect();
+            assert_eq!(good.len(), a.len());
+            for (x, y) in a.iter().zip(good) {
+                assert_eq!(x.state.map(f64::to_bits), y.state.map(f64::to_bits), "seq {}", x.seq);
+            }
+        }
+        let s = last_status(&dirty);
+        assert_eq!((s.filter_errors, s.rejected, s.lost), (2, 0, 0));
     }
 
     #[test]
