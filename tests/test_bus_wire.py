@@ -131,3 +131,25 @@ def test_docs_wire_md_tables_match_the_layout():
             assert f"| {off} | {n} | {cell} |" in body, f"docs/wire.md {kind}: row '| {off} | {n} | {cell} |' missing"
     for code, reason in enumerate(w.WIRE_REASONS[1:], start=1):
         assert f"| {code} | `{reason}` |" in doc, f"reason {code} {reason} not documented"
+
+
+def test_wire_stubs_match_the_module():
+    """The `.pyi` entries for the wire bindings name the same functions and parameters as
+    the built module (mypy.stubtest does this for everything once it is installed)."""
+    import ast
+    import inspect
+    from pathlib import Path
+
+    import relnav
+
+    stub = ast.parse((Path(relnav.__file__).parent / "_relnav.pyi").read_text())
+    stubbed = {
+        f.name: [a.arg for a in f.args.args + f.args.kwonlyargs]
+        for f in stub.body
+        if isinstance(f, ast.FunctionDef) and f.name.startswith("wire_")
+    }
+    built = {n for n in dir(w) if n.startswith("wire_")}
+    assert set(stubbed) == built, f"stub-only {set(stubbed) - built}, module-only {built - set(stubbed)}"
+    for name, params in stubbed.items():
+        got = list(inspect.signature(getattr(w, name)).parameters)
+        assert got == params, f"{name}: module parameters {got}, stub {params}"
