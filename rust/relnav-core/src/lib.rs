@@ -15,6 +15,8 @@ pub mod error;
 pub mod filter;
 /// The multiplicative extended Kalman filter (MRP-type attitude error).
 pub mod mekf;
+/// The posterior Cramér–Rao bound along truth trajectories.
+pub mod pcrb;
 /// Fixed-step RK4 propagation.
 pub mod propagate;
 /// The multiplicative unscented Kalman filter (USQUE).
