@@ -127,3 +127,32 @@ def test_realtime_pacing_follows_simulated_time(tmp_path):
     assert run.status["received"] == 200 and run.status["lost"] == 0 and run.status["missing"] == 0
     ref = run.as_run_filter("ukf")
     assert ref["states"].shape == (200, 13) and ref["updated"].all()
+
+
+def test_through_a_python_router_on_loopback(tmp_path):
+    """Estimator and simulator both clients of a router (a session in router mode)."""
+    require_estimator()
+    ep = bus.tcp_endpoint()
+    stream, _ = white_pose_stream(100)
+    with bus.Router([ep]):
+        with bus.EstimatorProcess(mode="client", connect=[ep], log_path=tmp_path / "est.log") as est:
+            with bus.Bus(mode="client", connect=[ep]) as b:
+                b.wait_for_estimator()
+                run = b.run("routed", stream, default_setup())
+        assert "mode=Client" in est.log_text()
+    assert run.status["received"] == 100 and run.status["missing"] == 0
+    assert np.array_equal(run.tracks["mekf"].seq, np.arange(100))
+
+
+def test_estimator_as_router_and_from_a_config_file(tmp_path):
+    """`--mode router` makes the estimator the hub itself; `--zenoh-config` sets its endpoints."""
+    ep = bus.tcp_endpoint()
+    cfg = tmp_path / "zenoh.json5"
+    cfg.write_text('{ listen: { endpoints: ["%s"] }, scouting: { multicast: { enabled: false } } }' % ep)
+    stream, _ = white_pose_stream(50)
+    with bus.EstimatorProcess(mode="router", extra_args=["--zenoh-config", str(cfg)], log_path=tmp_path / "est.log") as est:
+        with bus.Bus(mode="client", connect=[ep]) as b:
+            b.wait_for_estimator()
+            run = b.run("hub", stream, default_setup())
+        assert "mode=Router" in est.log_text()
+    assert run.status["received"] == 50

@@ -529,11 +529,20 @@ class Bus:
 
     # -- session -------------------------------------------------------------------------
 
-    def open(self) -> "Bus":
+    def open(self, timeout_s: float = 10.0) -> "Bus":
+        """Open the session. A client cannot open until its router listens: retry that for
+        up to ``timeout_s``."""
         import zenoh
 
-        self.session = zenoh.open(self._config)
-        return self
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self.session = zenoh.open(self._config)
+                return self
+            except zenoh.ZError as e:
+                if time.monotonic() > deadline:
+                    raise BusError(f"cannot open the Zenoh session within {timeout_s} s: {e}") from e
+                time.sleep(0.1)
 
     def close(self) -> None:
         if self._live_sub is not None:
