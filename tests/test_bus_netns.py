@@ -82,7 +82,13 @@ def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_pa
     est = bus.EstimatorProcess(mode="client", connect=[router_ep], netns=a, log_path=tmp_path / "estimator.log")
     sim = None
     try:
-        time.sleep(0.5)
+        # The estimator retries until the router listens; wait for the router anyway, so
+        # that a router that cannot start fails here with its log.
+        deadline = time.monotonic() + 30
+        while b"listening" not in (tmp_path / "router.log").read_bytes():
+            assert router.poll() is None, f"router exited: {(tmp_path / 'router.log').read_text()}"
+            assert time.monotonic() < deadline, "router did not start listening"
+            time.sleep(0.05)
         est.start()
         sim = subprocess.run(
             netns_python(

@@ -64,6 +64,10 @@ pub struct Args {
     /// closed with the difference reported as missing.
     #[arg(long, default_value_t = 2.0)]
     pub end_of_run_wait_s: f64,
+    /// How long (s) to keep retrying to open the session when the endpoints to connect to
+    /// do not answer yet (a router started after the estimator).
+    #[arg(long, default_value_t = 30.0)]
+    pub open_timeout_s: f64,
     /// Publish estimates in batches rather than one network message each (throughput over
     /// latency).
     #[arg(long)]
@@ -120,6 +124,9 @@ impl Args {
         relnav_wire::TargetId::new(&self.id).map_err(|e| format!("--id {:?}: {e}", self.id))?;
         if !(self.end_of_run_wait_s.is_finite() && self.end_of_run_wait_s >= 0.0) {
             return Err(format!("--end-of-run-wait-s must be >= 0, got {}", self.end_of_run_wait_s));
+        }
+        if !(self.open_timeout_s.is_finite() && self.open_timeout_s >= 0.0) {
+            return Err(format!("--open-timeout-s must be >= 0, got {}", self.open_timeout_s));
         }
         if self.max_targets == 0 {
             return Err("--max-targets must be at least 1".into());

@@ -95,8 +95,19 @@ fn lock(core: &Mutex<Core>) -> std::sync::MutexGuard<'_, Core> {
 
 /// Open the session, serve until a signal or a shutdown end-of-run, close cleanly.
 pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
-    let config = args.zenoh_config()?;
-    let session = zenoh::open(config).await.map_err(|e| format!("cannot open the Zenoh session: {e}"))?;
+    // A client (or a peer told to connect) cannot open until the other end listens: retry
+    // for a while, so that start-up order does not matter.
+    let deadline = Instant::now() + Duration::from_secs_f64(args.open_timeout_s);
+    let session = loop {
+        match zenoh::open(args.zenoh_config()?).await {
+            Ok(s) => break s,
+            Err(e) if Instant::now() < deadline => {
+                warn!("cannot open the Zenoh session yet ({e}); retrying");
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+            Err(e) => return Err(format!("cannot open the Zenoh session: {e}")),
+        }
+    };
     info!(zid = %session.zid(), mode = ?args.mode, listen = ?args.listen, connect = ?args.connect, "zenoh session open");
 
     let core = Arc::new(Mutex::new(Core {
