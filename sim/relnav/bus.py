@@ -20,6 +20,12 @@ A run of one target goes:
    with the final ``finished`` status once it has received all of them (counters: received,
    rejected per reason, lost from sequence gaps, missing, gated, filter errors).
 
+In code (what ``relnav run --bus`` needs)::
+
+    with bus.estimator_bus() as b:            # starts relnav-estimator on loopback (or connect=[...])
+        run = b.run("target0", bus.PoseStream.from_measurements(meas, force, torque), setup)
+    mekf = run.as_run_filter("mekf")          # the arrays relnav.run_filter returns
+
 ``EstimatorProcess`` starts and stops the binary (by pid, always, also when a test fails);
 ``Router`` is a Zenoh session in router mode, the hub of a distributed run
 (``docs/distributed.md``); ``python -m relnav.bus router|replay`` runs either from a shell.
