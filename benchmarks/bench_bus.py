@@ -14,7 +14,8 @@ Throughput: poses are put open-loop at a fixed rate (per target, all targets int
 a rate is *sustained* if every pose is answered, the estimator reports nothing lost or
 missing, and the backlog does not grow (the p99 latency stays under 20 ms). Also reported:
 the flow-controlled rate (at most ``window`` poses in flight per target), which is what
-``Bus.run(pace="flow")`` achieves.
+``Bus.run(pace="flow")`` achieves. Each step records the CPU share of the estimator process
+and of this (simulator) process, to show which side saturates first.
 
     .venv/bin/python benchmarks/bench_bus.py            # full run (~2 minutes)
     .venv/bin/python benchmarks/bench_bus.py --quick    # a smoke run
@@ -139,26 +140,35 @@ def latency(b: bus.Bus, pong: Pong, rate_hz: float, seconds: float, blocks: int)
     return out
 
 
-def sustained(b: bus.Bus, targets: int, rates_hz: list[float], seconds: float) -> dict:
+def proc_cpu_s(pid: int) -> float:
+    """User + system CPU time of a process (s)."""
+    import os
+
+    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def sustained(b: bus.Bus, est_pid: int, targets: int, rates_hz: list[float], seconds: float) -> dict:
     setup = default_setup()
     results = []
     best = 0.0
     for rate in rates_hz:
         n = max(20, int(rate * seconds))
         streams = {f"s{i}": white_pose_stream(n, dt_s=1.0 / rate, seed=i)[0] for i in range(targets)}
-        t0 = time.perf_counter()
+        t0, c_est, c_py = time.perf_counter(), proc_cpu_s(est_pid), time.process_time()
         try:
             runs = b.run_many({t: (s, setup) for t, s in streams.items()}, pace="realtime", rate_hz=rate, timeout_s=120)
         except bus.BusError as e:
             results.append({"rate_hz": rate, "ok": False, "error": str(e)})
             break
         wall = time.perf_counter() - t0
+        cpu = {"estimator_cpu_share": (proc_cpu_s(est_pid) - c_est) / wall, "simulator_cpu_share": (time.process_time() - c_py) / wall}
         lat = np.concatenate([r.latency_s("ukf") for r in runs.values()])
         lost = sum(r.status["lost"] + r.status["missing"] for r in runs.values())
         answered = sum(len(r.tracks["ukf"].seq) for r in runs.values())
         p99_ms = float(np.percentile(lat, 99) * 1e3)
         ok = lost == 0 and answered == n * targets and p99_ms < 20.0
-        results.append({"rate_hz": rate, "aggregate_hz": rate * targets, "ok": ok, "lost": lost, "answered": answered, "sent": n * targets, "p99_ms": p99_ms, "wall_s": wall})
+        results.append({"rate_hz": rate, "aggregate_hz": rate * targets, "ok": ok, "lost": lost, "answered": answered, "sent": n * targets, "p99_ms": p99_ms, "wall_s": wall, **cpu})
         if ok:
             best = rate
         else:
@@ -196,7 +206,7 @@ def main() -> int:
                 ladder1 = [500, 1000, 2000, 3000, 4000, 5000, 6000, 8000, 10000]
                 ladder50 = [10, 20, 40, 60, 80, 100, 120, 150, 200]
                 s = 1.0 if args.quick else 3.0
-                results["throughput"] = [sustained(b, 1, ladder1, s), sustained(b, 50, ladder50, s)]
+                results["throughput"] = [sustained(b, est.pid, 1, ladder1, s), sustained(b, est.pid, 50, ladder50, s)]
         finally:
             pong.close()
     print(f"machine: {results['machine']}")
