@@ -19,7 +19,7 @@ import relnav
 from relnav.camera import image_indices, pose_jacobian, project, refine_pose
 from relnav.scenario import ConfigError, load_scenario, scenario_from_dict
 
-NO_NOISE = {"camera.pixel_sigma_px": 0.0, "camera.type1_rate": 0.0, "camera.type2_rate": 0.0}
+NO_NOISE = {"camera.model": "fiducial", "camera.pixel_sigma_px": 0.0, "camera.type1_rate": 0.0, "camera.type2_rate": 0.0}
 
 
 @dataclass
@@ -231,7 +231,7 @@ def test_markers_facing_away_are_never_used(case):
     in front of it and inside the image, checked independently; markers on faces turned
     away exist in every image and none is ever used."""
     if case == "paper":
-        sc = load_scenario("configs/spin_x.toml", {"camera.type2_rate": 0.0})
+        sc = load_scenario("configs/spin_x.toml", {"camera.model": "fiducial", "camera.type2_rate": 0.0})
     else:
         sc = scenario(TUMBLE, {"type2_rate": 0.0})
     truth = propagated(sc)
@@ -288,7 +288,7 @@ def test_target_out_of_view_in_paper_scenario():
     """In the paper's scenario the target approaches the camera at 0.1 m/s; its markers
     leave the 640x480 image at about 0.29 m (t = 7.1 s) and it reaches the camera at t = 10 s.
     The camera stops measuring exactly when fewer than four markers of a face are inside."""
-    sc = load_scenario("configs/spin_x.toml", {"camera.type2_rate": 0.0})
+    sc = load_scenario("configs/spin_x.toml", {"camera.model": "fiducial", "camera.type2_rate": 0.0})
     truth = propagated(sc)
     m = relnav.simulate_measurements(sc, truth, seed=0)
     cosang, inside = independent_visibility(sc, truth, np.arange(truth.t.size))

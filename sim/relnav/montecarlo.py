@@ -1,0 +1,335 @@
+"""Monte Carlo campaigns: many seeded runs of one scenario, in parallel, resumable.
+
+``relnav montecarlo CONFIG --trials N --out DIR`` runs trials with seeds ``seed .. seed+N-1``
+on a Dask ``distributed`` cluster: a local one with ``--workers W`` processes by default,
+or an existing one with ``--scheduler ADDRESS`` (``dask scheduler`` / ``dask worker`` on
+other hosts; see ``docs/distributed.md``). Each trial writes ``DIR/trials/trial_<seed>.npz``
+atomically; a trial whose file exists is not run again, so an interrupted campaign resumes
+where it stopped and ``--trials`` can be raised later. The aggregate (``summary.json``,
+``campaign.npz`` and the figures) is recomputed from the trial files.
+
+What a trial keeps (``TRIAL_KEYS``), per filter ``f``:
+
+* ``f_rms13`` (13,): RMS over ``t ≥ t_conv`` of each state difference (quaternion sign
+  aligned to truth), the paper's "state number 1–13" of fig. 15;
+* ``f_rms12`` (12,): the same for the error state;
+* ``f_sq12`` (T, 12): squared error-state errors on the recorded grid (every
+  ``RECORD_EVERY``-th truth step), for RMS against time and the PCRB;
+* ``f_nees``, ``f_nis`` (T,): NEES and NIS on that grid.
+
+The PCRB is computed at aggregation from ``PCRB_TRIALS`` of the trials' truth trajectories
+and camera covariances, regenerated from their seeds (they are deterministic), with the
+true noise intensities.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from relnav.metrics import ERROR_NAMES, STATE_NAMES, chi2_band, mean_confidence, paired_difference, rms, state_difference
+from relnav.scenario import Scenario, scenario_from_dict
+
+#: Keep every n-th truth step in the per-step arrays.
+RECORD_EVERY = 5
+#: Trials whose truth goes into the PCRB expectation.
+PCRB_TRIALS = 50
+
+
+def convergence_time_s(scenario: Scenario) -> float:
+    """Statistics exclude the initial transient: the first 5 s (or half of a shorter run)."""
+    return min(5.0, scenario.timing.duration_s / 2)
+
+
+def trial_path(out_dir: Path, seed: int) -> Path:
+    return Path(out_dir) / "trials" / f"trial_{seed:08d}.npz"
+
+
+def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict[str, Any]:
+    """Run one trial and write its file (the Dask task; arguments are plain data)."""
+    from relnav.runs import run_once
+
+    scenario = scenario_from_dict(raw, source=source)
+    t0 = time.perf_counter()
+    res = run_once(scenario, seed=seed)
+    t_conv = convergence_time_s(scenario)
+    sel = res.t_s >= t_conv
+    rec = slice(0, None, RECORD_EVERY)
+    arrays: dict[str, np.ndarray] = {"t_s": res.t_s[rec]}
+    for kind, tr in res.tracks.items():
+        e12 = res.errors(kind)
+        d13 = state_difference(tr.states, res.truth.x)
+        arrays[f"{kind}_rms13"] = rms(d13[sel], axis=0)
+        arrays[f"{kind}_rms12"] = rms(e12[sel], axis=0)
+        arrays[f"{kind}_sq12"] = np.square(e12[rec]).astype(np.float32)
+        arrays[f"{kind}_nees"] = res.nees(kind)[rec].astype(np.float32)
+        arrays[f"{kind}_nis"] = tr.nis[rec].astype(np.float32)
+    arrays["valid_images"] = np.array(int(np.sum(res.meas.valid)))
+    arrays["outliers"] = np.array(int(np.sum(res.meas.outlier)))
+    path = trial_path(Path(out_dir), seed)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+    return {"seed": seed, "seconds": time.perf_counter() - t0}
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    seeds: list[int]
+    ran: int
+    reused: int
+    seconds: float
+    summary: dict[str, Any]
+
+
+def run_campaign(
+    scenario: Scenario,
+    out_dir: Path,
+    trials: int,
+    *,
+    seed: int = 0,
+    workers: int = 2,
+    scheduler: str | None = None,
+    progress: bool = True,
+    figures: bool = True,
+    command: str = "",
+) -> CampaignResult:
+    """Run the missing trials on Dask, then aggregate all ``trials`` of them."""
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    out = Path(out_dir)
+    (out / "trials").mkdir(parents=True, exist_ok=True)
+    _check_same_scenario(out, scenario)
+    seeds = [seed + i for i in range(trials)]
+    todo = [s for s in seeds if not trial_path(out, s).exists()]
+    t0 = time.perf_counter()
+    if todo:
+        cluster = None
+        if scheduler:
+            client = Client(scheduler, timeout="30s")
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=40)
+            client = Client(cluster)
+        try:
+            futures = [client.submit(run_trial, scenario.raw, scenario.source, s, str(out.resolve()), pure=False, key=f"trial-{s}")
+                       for s in todo]
+            bar = _progress(len(todo), progress, "trials")
+            for fut in as_completed(futures):
+                fut.result()  # re-raises a trial's error here, with its traceback in the worker log
+                bar(1)
+            bar(0, close=True)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    seconds = time.perf_counter() - t0
+    summary = aggregate(scenario, out, seeds, figures=figures, command=command)
+    summary["campaign"] = {
+        "trials": trials,
+        "ran_now": len(todo),
+        "reused": trials - len(todo),
+        "seconds_now": seconds,
+        "trials_per_second_now": (len(todo) / seconds) if todo and seconds > 0 else None,
+        "workers": "scheduler " + scheduler if scheduler else workers,
+        "machine": machine_description(),
+    }
+    _write_json(out / "summary.json", summary)
+    return CampaignResult(seeds, len(todo), trials - len(todo), seconds, summary)
+
+
+def _check_same_scenario(out: Path, scenario: Scenario) -> None:
+    """A campaign directory belongs to one scenario: resuming with another is an error."""
+    marker = out / "scenario.json"
+    text = json.dumps(scenario.raw, sort_keys=True, default=_json_default)
+    if marker.exists():
+        if json.loads(marker.read_text(encoding="utf-8")) != json.loads(text):
+            raise FileExistsError(
+                f"{out}: holds a campaign of a different scenario (see {marker}); use another --out"
+            )
+    else:
+        tmp = marker.with_suffix(".tmp")
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, marker)
+
+
+def _progress(total: int, enabled: bool, unit: str) -> Callable[..., None]:
+    if not enabled:
+        return lambda n, close=False: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit=unit, mininterval=1.0, dynamic_ncols=True)
+
+    def step(n: int, close: bool = False) -> None:
+        if n:
+            bar.update(n)
+        if close:
+            bar.close()
+
+    return step
+
+
+def load_trials(out: Path, seeds: Sequence[int]) -> dict[str, np.ndarray]:
+    """Stack the trial files of ``seeds`` (each key gains a leading trial axis)."""
+    stacks: dict[str, list[np.ndarray]] = {}
+    for s in seeds:
+        p = trial_path(out, s)
+        try:
+            with np.load(p) as z:
+                for k in z.files:
+                    stacks.setdefault(k, []).append(z[k])
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{p}: unreadable trial file ({e}); delete it to rerun that trial") from None
+    return {k: np.stack(v) for k, v in stacks.items()}
+
+
+def pcrb_sigma(scenario: Scenario, seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """√diag of the PCRB on the truth grid (T, 12), from the truth of ``seeds``."""
+    from relnav import _relnav
+    from relnav.runs import filter_inputs, image_steps
+    from relnav.camera import simulate_measurements
+    from relnav.truth import simulate_truth
+
+    f_true = np.diag(scenario.disturbance.force_intensity_n2_s * scenario.disturbance.enabled)
+    tau_true = np.diag(scenario.disturbance.torque_intensity_n2m2_s * scenario.disturbance.enabled)
+    # a zero intensity would make the bound singular; the floor is far below any filter's
+    floor = 1e-30
+    f_true = f_true + floor * np.eye(3)
+    tau_true = tau_true + floor * np.eye(3)
+    p0 = scenario.filter.p0()
+    info_sum = None
+    for s in seeds:
+        truth = simulate_truth(scenario, seed=s)
+        meas = simulate_measurements(scenario, truth, seed=s)
+        fi = filter_inputs(scenario, truth, meas, image_steps(truth, meas))
+        start = int(np.flatnonzero(fi.valid)[0]) if scenario.filter.init == "measurement" else 0
+        info = _relnav.pcrb_information(
+            np.ascontiguousarray(truth.x), truth.dt_s, truth.mass_kg, truth.inertia_kg_m2, f_true, tau_true, p0,
+            np.ascontiguousarray(fi.cov / scenario.filter.meas_cov_scale), np.ascontiguousarray(fi.valid), start=start,
+            force_body_n=np.ascontiguousarray(truth.thrust_force_body_n),
+            torque_body_nm=np.ascontiguousarray(truth.thrust_torque_body_nm),
+        )
+        info_sum = info if info_sum is None else info_sum + info
+    assert info_sum is not None
+    mean_info = info_sum / len(seeds)
+    t = truth.t
+    sig = np.full((len(t), 12), np.nan)
+    ok = np.array([np.all(np.isfinite(m)) and np.any(m) for m in mean_info])
+    sig[ok] = np.sqrt(np.diagonal(np.linalg.inv(mean_info[ok]), axis1=1, axis2=2))
+    return t, sig
+
+
+def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: bool = True, command: str = "") -> dict[str, Any]:
+    """Campaign statistics from the trial files; writes ``campaign.npz`` and figures."""
+    from relnav import plots
+
+    z = load_trials(out, seeds)
+    n = len(seeds)
+    kinds = [k for k in ("mekf", "ukf") if f"{k}_rms13" in z]
+    t = z["t_s"][0]
+    t_conv = convergence_time_s(scenario)
+    after = t >= t_conv
+    rows13 = []
+    mean13, low13, high13 = {}, {}, {}
+    for k in kinds:
+        mean13[k], low13[k], high13[k] = mean_confidence(z[f"{k}_rms13"])
+    diff = paired_difference(z["mekf_rms13"], z["ukf_rms13"]) if len(kinds) == 2 else None
+    for i, s in enumerate(STATE_NAMES):
+        row: dict[str, Any] = {"state": f"{i + 1} {s}"}
+        for k in kinds:
+            row[f"{k}_rms"] = float(mean13[k][i])
+        if diff is not None:
+            row["mekf-ukf"] = float(diff.mean[i])
+            row["95% CI low"] = float(diff.low[i])
+            row["95% CI high"] = float(diff.high[i])
+            row["verdict"] = ("UKF better" if diff.low[i] > 0 else "MEKF better" if diff.high[i] < 0 else "no difference")
+        rows13.append(row)
+    # consistency: average NEES / NIS over trials at each recorded step
+    nees_band = chi2_band(12, n)
+    nis_band = chi2_band(6, n)
+    cons = []
+    avg_nees, avg_nis = {}, {}
+    for k in kinds:
+        avg_nees[k] = np.nanmean(z[f"{k}_nees"].astype(float), axis=0)
+        avg_nis[k] = np.nanmean(z[f"{k}_nis"].astype(float), axis=0)
+        a = avg_nees[k][after]
+        b = avg_nis[k][after]
+        cons.append({
+            "filter": k,
+            "mean NEES": float(np.nanmean(a)),
+            "steps in NEES band (%)": float(100 * np.mean((a >= nees_band[0]) & (a <= nees_band[1]))),
+            "mean NIS": float(np.nanmean(b)),
+            "steps in NIS band (%)": float(100 * np.nanmean(((b >= nis_band[0]) & (b <= nis_band[1]))[np.isfinite(b)])),
+        })
+    # RMS against time and the PCRB
+    rms_t = {k: np.sqrt(np.mean(z[f"{k}_sq12"].astype(float), axis=0)) for k in kinds}
+    t_full, sig_full = pcrb_sigma(scenario, list(seeds[: min(PCRB_TRIALS, n)]))
+    sig = sig_full[::RECORD_EVERY]
+    pcrb_rows = []
+    for i, e in enumerate(ERROR_NAMES):
+        row = {"error state": e, "sqrt PCRB (mean after t_conv)": float(np.nanmean(sig[after, i]))}
+        for k in kinds:
+            row[f"{k} RMS / sqrt PCRB"] = float(np.nanmean(rms_t[k][after, i] / sig[after, i]))
+        pcrb_rows.append(row)
+    summary = {
+        "title": f"Monte Carlo campaign of {scenario.name}: {n} trials",
+        "description": scenario.description,
+        "command": command,
+        "scenario": scenario.name,
+        "trials": n,
+        "seeds": [int(seeds[0]), int(seeds[-1])],
+        "convergence_time_s": t_conv,
+        "camera_model": scenario.camera.model,
+        "tables": {
+            "RMS error per state (t >= t_conv), mean over trials, and the paired MEKF - UKF difference": rows13,
+            f"consistency after t_conv (NEES band {nees_band[0]:.2f}..{nees_band[1]:.2f}, NIS band {nis_band[0]:.2f}..{nis_band[1]:.2f})": cons,
+            f"RMS error against the posterior Cramer-Rao bound ({min(PCRB_TRIALS, n)} truth trajectories)": pcrb_rows,
+        },
+    }
+    tmp = out / ".campaign.tmp.npz"
+    np.savez(tmp, t_s=t, pcrb_sigma=sig, nees_band=np.array(nees_band), nis_band=np.array(nis_band),
+             **{f"{k}_rms_t": rms_t[k] for k in kinds}, **{f"{k}_avg_nees": avg_nees[k] for k in kinds},
+             **{f"{k}_avg_nis": avg_nis[k] for k in kinds}, **{f"{k}_rms13": z[f"{k}_rms13"] for k in kinds})
+    os.replace(tmp, out / "campaign.npz")
+    if figures:
+        plots.mc_rms_per_state(mean13, low13, high13, out)
+        plots.mc_consistency(t, avg_nees, nees_band, out, name="NEES", dof=12)
+        plots.mc_consistency(t, avg_nis, nis_band, out, name="NIS", dof=6)
+        plots.mc_pcrb(t, rms_t, sig, out)
+    _write_json(out / "summary.json", summary)
+    return summary
+
+
+def machine_description() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return str(o)
+
+
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1, default=_json_default), encoding="utf-8")
+    os.replace(tmp, path)
