@@ -8,7 +8,17 @@ State layout everywhere: ``x = [r(3), v(3), q(4: w, x, y, z), omega(3)]``, see
 ``docs/conventions.md``.
 """
 
-from relnav._relnav import __version__, propagate
+from relnav._relnav import (
+    Mekf,
+    Ukf,
+    __version__,
+    chi2_quantile,
+    init_from_measurement,
+    interval_inputs,
+    nees,
+    propagate,
+    run_filter,
+)
 from relnav.camera import Measurements, simulate_measurements
 from relnav.scenario import ConfigError, load_scenario
 from relnav.truth import TruthRun, simulate_truth, simulate_truth_batch
@@ -16,6 +26,13 @@ from relnav.truth import TruthRun, simulate_truth, simulate_truth_batch
 __all__ = [
     "__version__",
     "propagate",
+    "Mekf",
+    "Ukf",
+    "run_filter",
+    "nees",
+    "chi2_quantile",
+    "init_from_measurement",
+    "interval_inputs",
     "Measurements",
     "simulate_measurements",
     "ConfigError",

@@ -98,3 +98,178 @@ def wire_message_len(kind: str) -> int:
 
 def wire_field_offsets(kind: str) -> list[tuple[str, int, int]]:
     """``(field, offset, length)`` of each field of ``kind``, offsets from the message start (header is bytes 0..8)."""
+
+# --- filters (relnav-core filter/mekf/ukf; docs/filters.md) -----------------------------
+
+class Mekf:
+    """The multiplicative EKF of relnav-core (docs/filters.md)."""
+
+    def __init__(
+        self,
+        x0: npt.NDArray[np.float64],
+        P0: npt.NDArray[np.float64],
+        mass_kg: float,
+        inertia_kg_m2: npt.NDArray[np.float64],
+        force_psd_n2_s: float | npt.NDArray[np.float64],
+        torque_psd_n2m2_s: float | npt.NDArray[np.float64],
+        gate_probability: float | None = None,
+        max_dt_s: float = 0.01,
+        t0_s: float = 0.0,
+    ) -> None:
+        """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
+        Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) scalar, (3,) or (3, 3)."""
+    def predict(
+        self,
+        dt_s: float,
+        force_body_n: npt.NDArray[np.float64] | None = None,
+        torque_body_nm: npt.NDArray[np.float64] | None = None,
+    ) -> int:
+        """Predict by ``dt_s`` in substeps of at most ``max_dt_s``; returns the substep count."""
+    def predict_to(
+        self,
+        t_s: float,
+        force_body_n: npt.NDArray[np.float64] | None = None,
+        torque_body_nm: npt.NDArray[np.float64] | None = None,
+    ) -> int:
+        """Predict to the absolute time ``t_s``; returns the substep count."""
+    def update(
+        self, r_m: npt.NDArray[np.float64], q: npt.NDArray[np.float64], R: npt.NDArray[np.float64]
+    ) -> tuple[float, bool]:
+        """Update at the current time with ``r_m`` (3,), ``q`` (4,) [w,x,y,z], ``R`` (6, 6) on
+        ``[r (m), dtheta (rad)]``; returns ``(nis, accepted)``."""
+    def process(
+        self,
+        t_s: float,
+        r_m: npt.NDArray[np.float64],
+        q: npt.NDArray[np.float64],
+        R: npt.NDArray[np.float64],
+        force_body_n: npt.NDArray[np.float64] | None = None,
+        torque_body_nm: npt.NDArray[np.float64] | None = None,
+    ) -> tuple[float, bool]:
+        """Predict to ``t_s`` with the inputs held, then update; returns ``(nis, accepted)``."""
+    def nees(self, x_true: npt.NDArray[np.float64]) -> float:
+        """NEES of the current estimate against ``x_true`` (13,)."""
+    @property
+    def state(self) -> npt.NDArray[np.float64]:
+        """The estimate (13,)."""
+    @property
+    def covariance(self) -> npt.NDArray[np.float64]:
+        """The error covariance (12, 12) on ``[dr, dv, dtheta, domega]``."""
+    @property
+    def time_s(self) -> float:
+        """Time of the estimate (s)."""
+    @property
+    def kind(self) -> str:
+        """``"mekf"`` or ``"ukf"``."""
+
+class Ukf:
+    """The multiplicative UKF (USQUE) of relnav-core (docs/filters.md)."""
+
+    def __init__(
+        self,
+        x0: npt.NDArray[np.float64],
+        P0: npt.NDArray[np.float64],
+        mass_kg: float,
+        inertia_kg_m2: npt.NDArray[np.float64],
+        force_psd_n2_s: float | npt.NDArray[np.float64],
+        torque_psd_n2m2_s: float | npt.NDArray[np.float64],
+        gate_probability: float | None = None,
+        max_dt_s: float = 0.01,
+        t0_s: float = 0.0,
+    ) -> None:
+        """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
+        Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) scalar, (3,) or (3, 3)."""
+    def predict(
+        self,
+        dt_s: float,
+        force_body_n: npt.NDArray[np.float64] | None = None,
+        torque_body_nm: npt.NDArray[np.float64] | None = None,
+    ) -> int:
+        """Predict by ``dt_s`` in substeps of at most ``max_dt_s``; returns the substep count."""
+    def predict_to(
+        self,
+        t_s: float,
+        force_body_n: npt.NDArray[np.float64] | None = None,
+        torque_body_nm: npt.NDArray[np.float64] | None = None,
+    ) -> int:
+        """Predict to the absolute time ``t_s``; returns the substep count."""
+    def update(
+        self, r_m: npt.NDArray[np.float64], q: npt.NDArray[np.float64], R: npt.NDArray[np.float64]
+    ) -> tuple[float, bool]:
+        """Update at the current time with ``r_m`` (3,), ``q`` (4,) [w,x,y,z], ``R`` (6, 6) on
+        ``[r (m), dtheta (rad)]``; returns ``(nis, accepted)``."""
+    def process(
+        self,
+        t_s: float,
+        r_m: npt.NDArray[np.float64],
+        q: npt.NDArray[np.float64],
+        R: npt.NDArray[np.float64],
+        force_body_n: npt.NDArray[np.float64] | None = None,
+        torque_body_nm: npt.NDArray[np.float64] | None = None,
+    ) -> tuple[float, bool]:
+        """Predict to ``t_s`` with the inputs held, then update; returns ``(nis, accepted)``."""
+    def nees(self, x_true: npt.NDArray[np.float64]) -> float:
+        """NEES of the current estimate against ``x_true`` (13,)."""
+    @property
+    def state(self) -> npt.NDArray[np.float64]:
+        """The estimate (13,)."""
+    @property
+    def covariance(self) -> npt.NDArray[np.float64]:
+        """The error covariance (12, 12) on ``[dr, dv, dtheta, domega]``."""
+    @property
+    def time_s(self) -> float:
+        """Time of the estimate (s)."""
+    @property
+    def kind(self) -> str:
+        """``"mekf"`` or ``"ukf"``."""
+
+def run_filter(
+    kind: str,
+    t_s: npt.NDArray[np.float64],
+    r_m: npt.NDArray[np.float64],
+    q: npt.NDArray[np.float64],
+    R: npt.NDArray[np.float64],
+    mass_kg: float,
+    inertia_kg_m2: npt.NDArray[np.float64],
+    force_psd_n2_s: float | npt.NDArray[np.float64],
+    torque_psd_n2m2_s: float | npt.NDArray[np.float64],
+    P0: npt.NDArray[np.float64],
+    x0: npt.NDArray[np.float64] | None = None,
+    t0_s: float | None = None,
+    omega0_b_rad_s: npt.NDArray[np.float64] | None = None,
+    force_body_n: npt.NDArray[np.float64] | None = None,
+    torque_body_nm: npt.NDArray[np.float64] | None = None,
+    valid: npt.NDArray[np.bool_] | None = None,
+    gate_probability: float | None = None,
+    max_dt_s: float = 0.01,
+) -> dict[str, npt.NDArray[Any]]:
+    """Run ``kind`` ("mekf" | "ukf") over N measurements (GIL released).
+
+    ``t_s`` (N,), ``r_m`` (N, 3), ``q`` (N, 4), ``R`` (6, 6) or (N, 6, 6); inputs (N, 3), row k
+    held over the interval ending at ``t_s[k]``; ``valid`` (N,) False = missed frame. Without
+    ``x0`` the filter starts from row 0's measurement. Returns ``states`` (N, 13),
+    ``covariances`` (N, 12, 12), ``nis`` (N,) (NaN where no update ran), ``accepted`` (N,),
+    ``updated`` (N,)."""
+
+def nees(
+    states: npt.NDArray[np.float64], covariances: npt.NDArray[np.float64], truth: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
+    """NEES per row: ``states`` (N, 13), ``covariances`` (N, 12, 12), ``truth`` (N, 13)."""
+
+def chi2_quantile(p: float, dof: float) -> float:
+    """Chi-square inverse CDF (the filters' gate: ``chi2_quantile(p, 6)``)."""
+
+def init_from_measurement(
+    r_m: npt.NDArray[np.float64], q: npt.NDArray[np.float64], omega_b_rad_s: npt.NDArray[np.float64] | None = None
+) -> npt.NDArray[np.float64]:
+    """The filters' initial state from a measured pose: ``[r, 0, q, omega or 0]`` (13,)."""
+
+def interval_inputs(
+    t_steps: npt.NDArray[np.float64],
+    u_steps: npt.NDArray[np.float64],
+    t_images: npt.NDArray[np.float64],
+    valid: npt.NDArray[np.bool_] | None = None,
+) -> npt.NDArray[np.float64]:
+    """Per-image inputs (M, 3) for ``run_filter`` and the bus: ``u_steps`` (N-1, 3) is held over
+    ``[t_steps[k], t_steps[k+1])``; each image gets the mean over the interval since the
+    previous valid image (impulse-preserving, so missed frames keep every pulse)."""

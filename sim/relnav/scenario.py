@@ -513,6 +513,118 @@ class Camera:
                       white_r, white_th, baseline, layout)
 
 
+FILTER_KINDS = ("mekf", "ukf")
+
+
+@dataclass(frozen=True)
+class FilterSettings:
+    """The estimators' settings (``[filter]``; ``docs/configuration.md``, ``docs/filters.md``).
+
+    The process noise the filters assume is either given (``force_psd_n2_s``,
+    ``torque_psd_n2m2_s``) or a multiple of the truth's ``[disturbance]`` intensities
+    (``force_psd_scale``, ``torque_psd_scale``; the paper's second noise study used 2).
+    """
+
+    #: which filters to run
+    kinds: tuple[str, ...]
+    #: ``"measurement"`` (r, q from the first measurement, v = 0, omega = ``init_omega_b_rad_s``)
+    #: or ``"truth"`` (the scenario's ``[initial]`` state)
+    init: str
+    init_omega_b_rad_s: np.ndarray
+    #: 1-sigma of P0 per error group, per axis
+    p0_sigma_r_m: np.ndarray
+    p0_sigma_v_m_s: np.ndarray
+    p0_sigma_theta_rad: np.ndarray
+    p0_sigma_omega_rad_s: np.ndarray
+    #: explicit diag(Wc1) (N^2 s, observer axes), or None: ``force_psd_scale`` x the truth's
+    force_psd_n2_s: np.ndarray | None
+    #: explicit diag(Wc2) (N^2 m^2 s, body axes), or None: ``torque_psd_scale`` x the truth's
+    torque_psd_n2m2_s: np.ndarray | None
+    force_psd_scale: float
+    torque_psd_scale: float
+    #: chi-square gate probability on the NIS (6 dof), None: no gating (the paper)
+    gate_probability: float | None
+    #: the filters use ``meas_cov_scale`` x the camera's reported R
+    meas_cov_scale: float
+    #: longest prediction substep, s
+    max_dt_s: float
+
+    @staticmethod
+    def default() -> "FilterSettings":
+        return FilterSettings.read(Table({}, "filter", "<defaults>"))
+
+    @staticmethod
+    def read(t: Table) -> "FilterSettings":
+        kinds_raw = t._take("kinds", list(FILTER_KINDS))
+        if (not isinstance(kinds_raw, list) or not kinds_raw
+                or any(k not in FILTER_KINDS for k in kinds_raw) or len(set(kinds_raw)) != len(kinds_raw)):
+            raise t.fail("kinds", kinds_raw, "a non-empty list of distinct filter names from 'mekf', 'ukf'")
+        init = t.str("init", "measurement", choices=("measurement", "truth"))
+        w0 = t.array("init_omega_b_rad_s", (3,), [0.0, 0.0, 0.0], unit="rad/s")
+        sig = {}
+        for name, default, unit in (("p0_sigma_r_m", 0.01, "m"), ("p0_sigma_v_m_s", 0.2, "m/s"),
+                                    ("p0_sigma_theta_rad", 0.05, "rad"), ("p0_sigma_omega_rad_s", 0.3, "rad/s")):
+            sig[name] = _positive3(t, name, default, unit)
+        f_psd = _optional_psd3(t, "force_psd_n2_s", "N^2 s")
+        tau_psd = _optional_psd3(t, "torque_psd_n2m2_s", "N^2 m^2 s")
+        for explicit, scale_key in ((f_psd, "force_psd_scale"), (tau_psd, "torque_psd_scale")):
+            if explicit is not None and scale_key in t._data:
+                raise t.fail(scale_key, t._data[scale_key], "no scale when the PSD itself is given")
+        f_scale = t.float("force_psd_scale", 1.0, min=0.0)
+        tau_scale = t.float("torque_psd_scale", 1.0, min=0.0)
+        gate = None
+        if "gate_probability" in t._data:
+            gate = t.float("gate_probability", unit="")
+            if not 0.0 < gate < 1.0:
+                raise t.fail("gate_probability", gate, "a probability strictly between 0 and 1 (omit the key for no gating)")
+        meas_scale = t.float("meas_cov_scale", 1.0, positive=True)
+        max_dt = t.float("max_dt_s", 0.01, unit="s", positive=True)
+        t.finish()
+        return FilterSettings(tuple(kinds_raw), init, w0, sig["p0_sigma_r_m"], sig["p0_sigma_v_m_s"],
+                              sig["p0_sigma_theta_rad"], sig["p0_sigma_omega_rad_s"], f_psd, tau_psd,
+                              f_scale, tau_scale, gate, meas_scale, max_dt)
+
+    def p0(self) -> np.ndarray:
+        """P0 (12, 12), diagonal, on ``[dr, dv, dtheta, domega]``."""
+        s = np.concatenate([self.p0_sigma_r_m, self.p0_sigma_v_m_s, self.p0_sigma_theta_rad, self.p0_sigma_omega_rad_s])
+        return np.diag(s**2)
+
+    def psds(self, disturbance: "Disturbance") -> tuple[np.ndarray, np.ndarray]:
+        """``(force_psd_n2_s, torque_psd_n2m2_s)`` (3, 3) for the filters, given the truth's drafts.
+
+        The truth's torque intensity is in observer axes, the filters' in body axes: the same
+        matrix when it is isotropic (the default); give ``torque_psd_n2m2_s`` otherwise.
+        """
+        on = disturbance.enabled
+        f = self.force_psd_n2_s if self.force_psd_n2_s is not None else (
+            self.force_psd_scale * disturbance.force_intensity_n2_s * on)
+        tau = self.torque_psd_n2m2_s if self.torque_psd_n2m2_s is not None else (
+            self.torque_psd_scale * disturbance.torque_intensity_n2m2_s * on)
+        return np.diag(np.asarray(f, dtype=float)), np.diag(np.asarray(tau, dtype=float))
+
+
+def _positive3(t: Table, name: str, default: float, unit: str) -> np.ndarray:
+    """A positive number (the same on every axis) or a 3-element array of positive numbers."""
+    value = t._data.get(name, default)
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        v = t.float(name, default, unit=unit, positive=True)
+        return np.full(3, v)
+    arr = t.array(name, (3,), unit=unit)
+    if np.any(arr <= 0):
+        raise t.fail(name, arr.tolist(), f"a positive number or 3 positive numbers in {unit}")
+    return arr
+
+
+def _optional_psd3(t: Table, name: str, unit: str) -> np.ndarray | None:
+    """An optional non-negative number (isotropic) or 3-element diagonal."""
+    if name not in t._data:
+        return None
+    value = t._data[name]
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return np.full(3, t.float(name, unit=unit, min=0.0))
+    return t.array(name, (3,), unit=unit, nonnegative=True)
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A validated scenario. Built by :func:`load_scenario`."""
@@ -529,6 +641,8 @@ class Scenario:
     raw: dict[str, Any] = field(repr=False, compare=False)
     #: the camera and the target's fiducials (``[camera]``, all keys optional)
     camera: Camera = field(default_factory=lambda: Camera.default())
+    #: the estimators (``[filter]``, all keys optional)
+    filter: FilterSettings = field(default_factory=lambda: FilterSettings.default())
 
 
 def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any] | None, source: str) -> dict[str, Any]:
@@ -604,6 +718,7 @@ def scenario_from_dict(
     thrusters = Thrusters.read(top.table("thrusters"), timing)
     disturbance = Disturbance.read(top.table("disturbance"))
     camera = Camera.read(top.table("camera"))
+    filter_settings = FilterSettings.read(top.table("filter"))
     top.finish()
     return Scenario(
         name=name,
@@ -616,4 +731,5 @@ def scenario_from_dict(
         disturbance=disturbance,
         raw=data,
         camera=camera,
+        filter=filter_settings,
     )

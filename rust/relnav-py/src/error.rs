@@ -2,7 +2,7 @@
 
 use pyo3::exceptions::PyValueError;
 use pyo3::PyErr;
-use relnav_core::ModelError;
+use relnav_core::{FilterError, ModelError};
 use relnav_wire::WireError;
 
 /// Every error a binding can return. Converted to `ValueError` at the boundary.
@@ -14,6 +14,14 @@ pub enum BindingError {
     Argument(String),
     /// A malformed bus message, as judged by relnav-wire.
     Wire(WireError),
+    /// A filter (or bound) refused its input or its covariance failed the health check.
+    Filter(FilterError),
+}
+
+impl From<FilterError> for BindingError {
+    fn from(e: FilterError) -> Self {
+        Self::Filter(e)
+    }
 }
 
 impl From<WireError> for BindingError {
@@ -34,6 +42,7 @@ impl From<BindingError> for PyErr {
             BindingError::Model(m) => PyValueError::new_err(m.to_string()),
             BindingError::Argument(s) => PyValueError::new_err(s),
             BindingError::Wire(w) => PyValueError::new_err(format!("{w} [{}]", w.reason())),
+            BindingError::Filter(f) => PyValueError::new_err(f.to_string()),
         }
     }
 }

@@ -7,6 +7,8 @@
 mod convert;
 /// The one Rust → Python error conversion.
 mod error;
+/// `Mekf`, `Ukf`, `run_filter`, `nees`, `chi2_quantile`, `init_from_measurement`.
+mod filters;
 /// `propagate`.
 mod propagate;
 /// The bus message encoder/decoder (`wire_*`).
@@ -19,5 +21,6 @@ fn _relnav(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(propagate::propagate, m)?)?;
     wire::register(m)?;
+    filters::register(m)?;
     Ok(())
 }

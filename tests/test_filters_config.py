@@ -1,0 +1,73 @@
+"""The ``[filter]`` section of a scenario: defaults, the PSD rules, and errors naming the key."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import relnav
+from relnav.scenario import ConfigError, scenario_from_dict
+
+
+def load(filter_table: dict | None = None, **extra) -> relnav.scenario.Scenario:
+    raw = {"scenario": {"name": "t"}, **extra}
+    if filter_table is not None:
+        raw["filter"] = filter_table
+    return scenario_from_dict(raw, source="t.toml")
+
+
+def test_defaults() -> None:
+    f = load().filter
+    assert f.kinds == ("mekf", "ukf") and f.init == "measurement" and f.gate_probability is None
+    assert f.meas_cov_scale == 1.0 and f.max_dt_s == 0.01
+    np.testing.assert_allclose(np.sqrt(np.diag(f.p0())), [0.01] * 3 + [0.2] * 3 + [0.05] * 3 + [0.3] * 3)
+    sc = load()
+    fpsd, tpsd = f.psds(sc.disturbance)
+    np.testing.assert_array_equal(fpsd, np.diag(sc.disturbance.force_intensity_n2_s))
+    np.testing.assert_array_equal(tpsd, np.diag(sc.disturbance.torque_intensity_n2m2_s))
+
+
+def test_psd_scale_explicit_and_disabled_drafts() -> None:
+    sc = load({"force_psd_scale": 2.0, "torque_psd_n2m2_s": [1e-9, 2e-9, 3e-9]})
+    fpsd, tpsd = sc.filter.psds(sc.disturbance)
+    np.testing.assert_allclose(fpsd, 2.0 * np.diag(sc.disturbance.force_intensity_n2_s))
+    np.testing.assert_array_equal(np.diag(tpsd), [1e-9, 2e-9, 3e-9])
+    sc = load({"force_psd_n2_s": 3e-8}, disturbance={"enabled": False})
+    fpsd, tpsd = sc.filter.psds(sc.disturbance)
+    np.testing.assert_array_equal(np.diag(fpsd), [3e-8] * 3)
+    np.testing.assert_array_equal(tpsd, 0.0 * np.eye(3))  # scaled from drafts that are off
+
+
+def test_p0_sigmas_scalar_or_per_axis() -> None:
+    f = load({"p0_sigma_theta_rad": [0.1, 0.2, 0.3], "p0_sigma_r_m": 0.5, "gate_probability": 0.999, "init": "truth"}).filter
+    np.testing.assert_allclose(np.sqrt(np.diag(f.p0()))[6:9], [0.1, 0.2, 0.3])
+    np.testing.assert_allclose(np.sqrt(np.diag(f.p0()))[0:3], [0.5] * 3)
+    assert f.gate_probability == 0.999 and f.init == "truth"
+
+
+def test_override_from_command_line_form() -> None:
+    sc = scenario_from_dict({"scenario": {"name": "t"}}, source="t.toml", overrides={"filter.gate_probability": "0.99", "filter.kinds": '["ukf"]'})
+    assert sc.filter.gate_probability == 0.99 and sc.filter.kinds == ("ukf",)
+
+
+@pytest.mark.parametrize(
+    "table, message",
+    [
+        ({"gate_probability": 1.5}, r"filter.gate_probability = 1.5: expected a probability strictly between 0 and 1"),
+        ({"gate_probability": 0}, r"filter.gate_probability = 0.0: expected a probability"),
+        ({"kinds": ["ekf"]}, r"filter.kinds = \['ekf'\]: expected a non-empty list"),
+        ({"kinds": []}, r"filter.kinds = \[\]"),
+        ({"kinds": ["mekf", "mekf"]}, r"filter.kinds"),
+        ({"init": "guess"}, r"filter.init = 'guess': expected one of 'measurement', 'truth'"),
+        ({"p0_sigma_r_m": 0.0}, r"filter.p0_sigma_r_m = 0.0: expected a positive number in m"),
+        ({"p0_sigma_v_m_s": [0.1, -0.1, 0.1]}, r"filter.p0_sigma_v_m_s"),
+        ({"force_psd_n2_s": -1e-8}, r"filter.force_psd_n2_s = -1e-08: expected a number >= 0.0"),
+        ({"torque_psd_n2m2_s": 1e-9, "torque_psd_scale": 2.0}, r"filter.torque_psd_scale = 2.0: expected no scale when the PSD itself is given"),
+        ({"meas_cov_scale": 0.0}, r"filter.meas_cov_scale = 0.0: expected a positive number"),
+        ({"max_dt_s": -0.01}, r"filter.max_dt_s = -0.01: expected a positive number in s"),
+        ({"gate": 0.99}, r"unknown key\(s\) filter.gate"),
+    ],
+)
+def test_bad_values_name_the_key(table: dict, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        load(table)
