@@ -51,28 +51,42 @@ struct Core {
 }
 
 impl Core {
-    fn publish(&mut self, outs: Vec<Outgoing>) {
-        for o in outs {
-            let key = (o.target, o.channel);
-            if !self.publishers.contains_key(&key) {
-                let k = format!("{}/{}/estimate/{}", self.prefix, o.target, o.channel.leaf());
-                match self
-                    .session
-                    .declare_publisher(k.clone())
-                    .congestion_control(CongestionControl::Block)
-                    .express(self.express)
-                    .wait()
-                {
-                    Ok(p) => {
-                        self.publishers.insert(key, p);
-                    }
-                    Err(e) => {
-                        error!(key = k, "cannot declare publisher: {e}");
-                        continue;
-                    }
+    /// The publisher of `(target, channel)`, declared on first use.
+    fn publisher(&mut self, target: TargetId, channel: OutChannel) -> Option<&Publisher<'static>> {
+        let key = (target, channel);
+        if !self.publishers.contains_key(&key) {
+            let k = format!("{}/{}/estimate/{}", self.prefix, target, channel.leaf());
+            match self
+                .session
+                .declare_publisher(k.clone())
+                .congestion_control(CongestionControl::Block)
+                .express(self.express)
+                .wait()
+            {
+                Ok(p) => {
+                    self.publishers.insert(key, p);
+                }
+                Err(e) => {
+                    error!(key = k, "cannot declare publisher: {e}");
+                    return None;
                 }
             }
-            if let Err(e) = self.publishers[&key].put(o.bytes).wait() {
+        }
+        self.publishers.get(&key)
+    }
+
+    fn publish(&mut self, outs: Vec<Outgoing>) {
+        for o in outs {
+            if o.channel == OutChannel::Status {
+                // A status answers a configure (or ends a run): declare the target's estimate
+                // publishers now, before its first pose, so that the first estimates do not
+                // pay for the declarations.
+                for k in relnav_wire::FilterKind::ALL {
+                    self.publisher(o.target, OutChannel::Estimate(k));
+                }
+            }
+            let Some(p) = self.publisher(o.target, o.channel) else { continue };
+            if let Err(e) = p.put(o.bytes).wait() {
                 error!(target = %o.target, channel = o.channel.leaf(), "put failed: {e}");
             }
         }
