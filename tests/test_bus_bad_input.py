@@ -7,6 +7,7 @@ import struct
 
 import numpy as np
 
+import relnav
 from relnav import _relnav as w
 from bus_support import connected_bus, default_setup, running_estimator, white_pose_stream
 
@@ -105,3 +106,10 @@ def test_thousands_of_bad_payloads_change_nothing(tmp_path):
         assert np.array_equal(a.states, d.states) and np.array_equal(a.covariances, d.covariances), f"{f}: bad input changed an estimate"
         assert np.array_equal(a.nis, d.nis) and np.array_equal(a.accepted, d.accepted)
         assert np.array_equal(a.states, c.states), f"{f}: the run after the bad one differs"
+        ref = relnav.run_filter(
+            f, stream.t_s, stream.r_m, stream.q, stream.cov, setup.mass_kg, setup.inertia_kg_m2,
+            setup.force_psd_n2_s, setup.torque_psd_n2m2_s, setup.p0, x0=setup.x0, t0_s=setup.t0_s,
+        )
+        assert np.array_equal(d.states, ref["states"]) and np.array_equal(d.covariances, ref["covariances"]), (
+            f"{f}: the run with bad input differs from the in-process filter"
+        )
