@@ -46,3 +46,19 @@ def test_kinematics_convention_matches_rust_propagator():
     traj = relnav.propagate(x0, 0.01, 300, 1.0, np.eye(3) * 0.02)
     expected = quat.quat_mul(x0[6:10], quat.quat_from_rotvec(w * 3.0))
     np.testing.assert_allclose(quat.align_sign(traj[-1, 6:10], expected), expected, atol=1e-10)
+
+
+def test_sign_continuous_matches_a_sequential_reference():
+    rng = np.random.default_rng(11)
+    # a slowly turning attitude with random sign flips and invalid rows
+    base = quat.quat_from_rotvec(np.cumsum(rng.normal(scale=0.05, size=(400, 3)), axis=0))
+    q = base * rng.choice([-1.0, 1.0], size=(400, 1))
+    valid = rng.random(400) > 0.2
+    q[~valid] = np.nan
+    got = quat.sign_continuous(q, valid)
+    prev = np.array([1.0, 0.0, 0.0, 0.0])
+    for i in np.flatnonzero(valid):  # the obvious loop, as the reference
+        expected = q[i] if q[i] @ prev >= 0 else -q[i]
+        np.testing.assert_array_equal(got[i], expected)
+        prev = expected
+    assert np.all(np.isnan(got[~valid]))

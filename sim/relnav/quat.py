@@ -124,14 +124,21 @@ def attitude_error(q_meas: np.ndarray, q_true: np.ndarray) -> np.ndarray:
 
 def sign_continuous(q: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Flip rows of ``q`` so that each valid row has ``q · q_prev >= 0`` with the previous
-    valid row; the first valid row is given ``w >= 0``."""
+    valid row; the first valid row is given ``w >= 0``.
+
+    Vectorised: with ``s_i = sign(q_i · q_{i-1})`` between consecutive valid rows (and
+    ``s_0 = sign(w_0)``), the flip of row ``i`` is the running product ``s_0 s_1 ... s_i``.
+    """
     out = q.copy()
-    prev: np.ndarray | None = None
-    for i in np.flatnonzero(valid):
-        ref = prev if prev is not None else np.array([1.0, 0.0, 0.0, 0.0])
-        if float(out[i] @ ref) < 0.0:
-            out[i] = -out[i]
-        prev = out[i]
+    idx = np.flatnonzero(valid)
+    if idx.size == 0:
+        return out
+    v = q[idx]
+    dots = np.empty(idx.size)
+    dots[0] = v[0, 0]
+    dots[1:] = np.sum(v[1:] * v[:-1], axis=1)
+    flips = np.cumprod(np.where(dots < 0.0, -1.0, 1.0))
+    out[idx] = v * flips[:, None]
     return out
 
 
