@@ -60,14 +60,13 @@ FILTERS = ("mekf", "ukf")
 
 
 def _sleep_until(t_wall: float) -> None:
-    """Wait until ``time.perf_counter()`` reaches ``t_wall`` without spinning on the GIL: a
-    spinning thread would hold it for the whole switch interval (5 ms) and delay Zenoh's
-    callbacks, which need it to deliver the estimates."""
-    while True:
-        left = t_wall - time.perf_counter()
-        if left <= 0:
-            return
-        time.sleep(left - 50e-6 if left > 100e-6 else 0)
+    """Wait until ``time.perf_counter()`` reaches ``t_wall`` by sleeping, never spinning: a
+    spinning thread would hold the GIL for the whole switch interval (5 ms) and delay
+    Zenoh's callbacks, which need it to deliver the estimates. The kernel's timer slack
+    (~50-100 us late) is the price; latencies are measured from the actual send times."""
+    left = t_wall - time.perf_counter()
+    if left > 0:
+        time.sleep(left)
 
 
 class BusError(RuntimeError):
