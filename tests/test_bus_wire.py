@@ -153,3 +153,23 @@ def test_wire_stubs_match_the_module():
     for name, params in stubbed.items():
         got = list(inspect.signature(getattr(w, name)).parameters)
         assert got == params, f"{name}: module parameters {got}, stub {params}"
+
+
+def test_one_zenoh_version_on_both_sides():
+    """The Rust crate and the Python package are pinned to the same Zenoh release, and the
+    installed Python package and the locked crate are that release."""
+    import re
+    import tomllib
+    from importlib.metadata import version
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    cargo = tomllib.loads((root / "Cargo.toml").read_text())["workspace"]["dependencies"]["zenoh"]["version"]
+    py = [d for d in tomllib.loads((root / "pyproject.toml").read_text())["project"]["dependencies"] if d.startswith("eclipse-zenoh")]
+    assert cargo.startswith("="), f"the zenoh crate must be pinned exactly, got {cargo!r}"
+    pinned = cargo.lstrip("=")
+    assert py == [f"eclipse-zenoh=={pinned}"], f"pyproject pins {py}, Cargo.toml {cargo}"
+    assert version("eclipse-zenoh") == pinned, f"installed eclipse-zenoh {version('eclipse-zenoh')}, pinned {pinned}"
+    lock = (root / "Cargo.lock").read_text()
+    locked = re.findall(r'name = "zenoh"\nversion = "([^"]+)"', lock)
+    assert locked == [pinned], f"Cargo.lock has zenoh {locked}, pinned {pinned}"
