@@ -273,3 +273,21 @@ def interval_inputs(
     """Per-image inputs (M, 3) for ``run_filter`` and the bus: ``u_steps`` (N-1, 3) is held over
     ``[t_steps[k], t_steps[k+1])``; each image gets the mean over the interval since the
     previous valid image (impulse-preserving, so missed frames keep every pulse)."""
+
+def pcrb_information(
+    x_true: npt.NDArray[np.float64],
+    dt_s: float,
+    mass_kg: float,
+    inertia_kg_m2: npt.NDArray[np.float64],
+    force_psd_n2_s: npt.NDArray[np.float64],
+    torque_psd_n2m2_s: npt.NDArray[np.float64],
+    p0: npt.NDArray[np.float64],
+    meas_cov: npt.NDArray[np.float64],
+    meas_valid: npt.NDArray[np.bool_],
+    start: int = 0,
+    force_body_n: npt.NDArray[np.float64] | None = None,
+    torque_body_nm: npt.NDArray[np.float64] | None = None,
+) -> npt.NDArray[np.float64]:
+    """PCRB information ``J_k`` (N, 12, 12) along one truth trajectory ``x_true`` (N, 13)
+    (covariance form, ``relnav_core::pcrb``); rows before ``start`` are zero. The noise
+    intensities (3, 3) are the TRUE ones; ``meas_cov`` (N, 6, 6) is used where ``meas_valid``."""

@@ -9,6 +9,8 @@ mod convert;
 mod error;
 /// `Mekf`, `Ukf`, `run_filter`, `nees`, `chi2_quantile`, `init_from_measurement`.
 mod filters;
+/// `pcrb_information`.
+mod pcrb;
 /// `propagate`.
 mod propagate;
 /// The bus message encoder/decoder (`wire_*`).
@@ -20,6 +22,7 @@ use pyo3::prelude::*;
 fn _relnav(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(propagate::propagate, m)?)?;
+    m.add_function(wrap_pyfunction!(pcrb::pcrb_information, m)?)?;
     wire::register(m)?;
     filters::register(m)?;
     Ok(())
