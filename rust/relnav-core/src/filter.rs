@@ -635,7 +635,8 @@ pub fn interval_mean_inputs(
         return Err(FilterError::Model(ModelError::InputLength { what: "interval_mean_inputs arrays", got: u_steps.len(), expected: t_steps.len().saturating_sub(1) }));
     }
     for w in t_steps.windows(2) {
-        if !(w[1] > w[0]) {
+        // NaN fails too
+        if w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater) {
             return Err(FilterError::TimeWentBackwards { filter_s: w[0], requested_s: w[1] });
         }
     }
@@ -1589,6 +1590,7 @@ mod tests {
                     let tail = |n: usize| fdt.powi(n as i32 + 1) * INV_FACT[n + 1] * fdt.exp();
                     let tol_phi = 1e-13 + tail(PHI_ORDER);
                     let tol_qd = 1e-11 + 4.0 * tail(QD_ORDER) * (QD_ORDER + 1) as f64;
+                    eprintln!("|ω| = {:.2}, dt = {dt}: Φ error {e_phi:.2e}, Qd relative error {e_qd:.2e}", omega.norm());
                     assert!(e_phi < tol_phi, "Φ vs Van Loan at ‖F‖dt = {fdt:.3e}: max error {e_phi:.3e} (tol {tol_phi:.1e})");
                     assert!(e_qd < tol_qd, "Qd vs Van Loan at ‖F‖dt = {fdt:.3e}: max relative error {e_qd:.3e} (tol {tol_qd:.1e})");
                     let qd_only = process_noise(&body, &s, &u, &noise, dt);

@@ -7,7 +7,7 @@
 //! `a` is a three-parameter error about `q̂`: `q_true = q̂ ⊗ δq(a)`. The paper uses the
 //! modified Rodrigues parameters `p = δq_v / (1 + δq_w)` (section 5.1); relnav uses
 //! `a = 4p`, i.e. the generalized Rodrigues parameters with `a = 1, f = 4`, which are MRPs
-//! scaled so that `a ≈ δθ` (the rotation vector) to third order. The scaling is a linear change
+//! scaled so that `a = 4 tan(|δθ|/4) δθ/|δθ| = δθ + O(|δθ|³)` (`δθ` the rotation vector). The scaling is a linear change
 //! of the error coordinates, under which the Kalman filter is invariant; it just makes `P`
 //! come out directly in the interface's `δθ` units (the paper's MRP covariances are `1/16`
 //! of these in the attitude block). The error is reset to zero after every update, which
@@ -35,12 +35,13 @@
 //! r̂ += δr,  v̂ += δv,  q̂ ← q̂ ⊗ δq(a),  ω̂ += δω,  a ← 0            reset, eq. 19
 //! ```
 //!
-//! The paper's own update (eq. 44, `(I − KH)P`) lost positive definiteness in its author's
-//! runs; the Joseph form is a sum of PSD terms for any gain. The reset leaves `P` as it is
+//! The paper's own update (eq. 44, `(I − KH)P`) gave its author numerical stability issues
+//! (the sentence is cut in the extracted text); the Joseph form is a sum of PSD terms for any
+//! gain. The reset leaves `P` as it is
 //! (its Jacobian is `I − ½[a×]`, a second-order correction that is the usual practice to drop).
 //!
 //! The cost of a 100 Hz step is dominated by `Φ P Φᵀ` and the Joseph update (see
-//! `benches/filters.rs`); `Φ` and `Qd` take a handful of 3×3 products.
+//! `benches/filters.rs`); `Φ` and `Qd` take a few dozen 3×3 products (`filter::transition_and_noise`).
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
 use crate::filter::{

@@ -13,15 +13,16 @@
 //! χ₀     = x̂;  χ_j = x̂ ⊞ σ_j:  r̂+δr, v̂+δv, q̂ ⊗ δq(g), ω̂+δω        sigma states (25)
 //! χ_i⁻   = RK4(χ_i, u, dt)                                             full nonlinear dynamics, each
 //! g_i    = GRP(q₀⁻* ⊗ q_i⁻)                                            about the propagated centre
-//! x̂⁻     = Σ W_i χ_i⁻ (r, v, ω);  q̂⁻ = q₀⁻ ⊗ δq(Σ W_i g_i)            eq. 50 with a centre point
-//! e_i    = [r_i − r̂⁻, v_i − v̂⁻, GRP(q̂⁻* ⊗ q_i⁻), ω_i − ω̂⁻]          re-expressed about the mean
+//! ḡ      = Σ W_i g_i;  x̂⁻ = Σ W_i χ_i⁻ (r, v, ω);  q̂⁻ = q₀⁻ ⊗ δq(ḡ)     eq. 50 with a centre point
+//! e_i    = [r_i − r̂⁻, v_i − v̂⁻, g_i − ḡ, ω_i − ω̂⁻]
 //! P⁻     = Σ W_i e_i e_iᵀ + Qd                                         eq. 51
 //! ```
 //!
-//! with weights `W₀ = λ/(n+λ)`, `W_i = 1/(2(n+λ))`. The attitude deviations are re-expressed
-//! about the mean quaternion `q̂⁻` itself (not only about the propagated centre, as the
-//! original USQUE does), so that `P⁻` is the second moment of the error about the estimate
-//! that is reported; the cost is 25 extra quaternion products.
+//! with weights `W₀ = λ/(n+λ)`, `W_i = 1/(2(n+λ))`. As in USQUE, the attitude deviations
+//! are taken about the propagated centre `q₀⁻`; the reported mean `q̂⁻` differs from it by
+//! `ḡ`, which is second order in σ (the propagated sigma set is symmetric about the centre
+//! to first order), so re-expressing the deviations about `q̂⁻` would change `P⁻` only at
+//! that order, for 25 more quaternion products per step.
 //!
 //! `Qd` is the same discretised process noise as the MEKF's (`filter::process_noise`),
 //! added after the transform: the noise is additive white acceleration, so it need not be
@@ -40,8 +41,9 @@
 //! `λ = −9`, `W₀ = −3`: `P⁻` is then a difference of PSD terms and can lose positive
 //! definiteness, and the scaled transform with a small `α` makes `W₀ ≈ −10⁶` with severe
 //! cancellation. relnav takes `λ = 1`: every weight is positive (`W₀ = 1/13`,
-//! `W_i = 1/26`), so `P⁻` is a sum of PSD terms plus `Qd ≻ 0` and stays positive
-//! definite by construction. The price is sigma points at `√13 ≈ 3.6 σ` instead of
+//! `W_i = 1/26`), so `P⁻` is a sum of PSD terms plus `Qd ⪰ 0`; the 24 directions span the
+//! error space and the propagation is invertible, so `P⁻` is positive definite whenever `P`
+//! was, by construction. The price is sigma points at `√13 ≈ 3.6 σ` instead of
 //! `√3 σ`, i.e. an over-weighted fourth moment; over a 10 ms step the dynamics are mildly
 //! nonlinear, so this costs nothing measurable (the Monte Carlo NEES tests show it).
 //! The attitude spread `3.6 σ_θ` must stay below π (GRPs wrap at 180° of error).
@@ -51,8 +53,8 @@ use nalgebra::{SMatrix, Vector3};
 use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, Quat};
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::filter::{
-    check_finite, check_initial, cholesky, zero, correct_shared, health_factor, process_noise, symmetrize, Filter, FilterConfig, FilterError, FilterKind,
-    Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F,
+    check_finite, check_initial, cholesky, correct_shared, health_factor, process_noise, symmetrize, Filter, FilterConfig, FilterError, FilterKind,
+    Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F, zero,
 };
 use crate::propagate::rk4_step;
 
