@@ -704,6 +704,7 @@ class Bus:
         extra: Mapping[str, Mapping[int, Sequence[Any]]] | None = None,
         timeout_s: float = 30.0,
         shutdown: bool = False,
+        max_in_flight: int = 4096,
     ) -> dict[str, BusRun]:
         """Run several targets at once, interleaving their poses.
 
@@ -713,6 +714,8 @@ class Bus:
         ``k / rate_hz`` if ``rate_hz`` is given), with no window. ``extra[target][k]``: payloads
         put right after pose ``k`` (bytes on the pose key, or ``("control", bytes)``), for
         bad-input tests. ``shutdown``: the last end-of-run asks the estimator to exit.
+        ``max_in_flight``: in real-time pacing, a target with that many poses unanswered
+        waits (the run then falls behind real time rather than queueing without bound).
         """
         if pace not in ("flow", "realtime"):
             raise ValueError(f"pace must be 'flow' or 'realtime', got {pace!r}")
@@ -729,7 +732,7 @@ class Bus:
             if pace == "flow":
                 self._send_flow(trs, window, timeout_s)
             else:
-                self._send_paced(trs, speed, rate_hz)
+                self._send_paced(trs, speed, rate_hz, max_in_flight, timeout_s)
             out = {}
             for i, tr in enumerate(trs):
                 out[tr.target] = self._finish(tr, timeout_s, shutdown and i == len(trs) - 1)
@@ -763,7 +766,7 @@ class Bus:
                 low = max(1, window // 2)
                 self._wait(tr.collector, lambda: tr.next_k - tr.collector.done <= window - low, timeout_s, f"waiting for the estimate of pose {k - window}")
 
-    def _send_paced(self, trs: list[_TargetRun], speed: float, rate_hz: float | None) -> None:
+    def _send_paced(self, trs: list[_TargetRun], speed: float, rate_hz: float | None, max_in_flight: int, timeout_s: float) -> None:
         if not (speed > 0):
             raise ValueError(f"speed must be > 0, got {speed}")
         events: list[tuple[float, int, int]] = []
@@ -785,7 +788,12 @@ class Bus:
             _sleep_until(t0 + rel)
             if k % 256 == 0:
                 self._check("publishing poses")
-            self._put_pose(trs[i], k)
+            tr = trs[i]
+            if k - tr.collector.done >= max_in_flight:
+                # The estimator is this far behind: stop adding to the queues (the run falls
+                # behind real time instead of piling up payloads without bound).
+                self._wait(tr.collector, lambda: k - tr.collector.done < max_in_flight, timeout_s, f"waiting for the estimator to catch up at pose {k}")
+            self._put_pose(tr, k)
 
     def shutdown_estimator(self, target: str = "shutdown", timeout_s: float = 10.0) -> None:
         """Ask the estimator to exit (an end-of-run with ``shutdown`` for a target with no run)."""
