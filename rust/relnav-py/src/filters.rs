@@ -295,14 +295,28 @@ pub fn run_filter<'py>(
     drop(cov_at);
 
     struct Out {
-        states: Vec<StateVector>,
-        covs: Vec<ErrorMatrix>,
+        /// (n, 13) row-major
+        states: Vec<f64>,
+        /// (n, 12, 12) row-major
+        covs: Vec<f64>,
         nis: Vec<f64>,
         accepted: Vec<bool>,
         updated: Vec<bool>,
     }
+    impl Out {
+        fn push<F: Filter>(&mut self, f: &F) {
+            self.states.extend_from_slice(f.state().to_vector().as_slice());
+            self.covs.extend_from_slice(f.covariance().transpose().as_slice());
+        }
+    }
     let out = py.detach(move || -> BindingResult<Out> {
-        let mut o = Out { states: Vec::with_capacity(n), covs: Vec::with_capacity(n), nis: vec![f64::NAN; n], accepted: vec![false; n], updated: vec![false; n] };
+        let mut o = Out {
+            states: Vec::with_capacity(n * STATE_DIM),
+            covs: Vec::with_capacity(n * ERROR_DIM * ERROR_DIM),
+            nis: vec![f64::NAN; n],
+            accepted: vec![false; n],
+            updated: vec![false; n],
+        };
         let row_err = |k: usize, e: core::FilterError| BindingError::Argument(format!("run_filter row {k} (t_s = {}): {e}", times[k]));
         let (mut f, first) = match start {
             Some(s) => (AnyFilter::new_kind(kind, &cfg, &s, &p0, t0_s.unwrap_or(times[0]))?, 0),
@@ -312,8 +326,7 @@ pub fn run_filter<'py>(
             }
         };
         if first == 1 {
-            o.states.push(f.state().to_vector());
-            o.covs.push(f.covariance());
+            o.push(&f);
         }
         for k in first..n {
             let u = Inputs::body(fb[k], tb[k]);
@@ -323,22 +336,21 @@ pub fn run_filter<'py>(
                     o.nis[k] = rep.nis;
                     o.accepted[k] = rep.accepted;
                     o.updated[k] = true;
-                    o.states.push(f.state().to_vector());
-                    o.covs.push(f.covariance());
+                    o.push(&f);
                 }
                 None => {
                     let mut g = f.clone();
                     g.predict_to(times[k], &u).map_err(|e| row_err(k, e))?;
-                    o.states.push(g.state().to_vector());
-                    o.covs.push(g.covariance());
+                    o.push(&g);
                 }
             }
         }
         Ok(o)
     })?;
+    let shape_err = |e: numpy::ndarray::ShapeError| BindingError::Argument(format!("run_filter output: {e}"));
     let d = PyDict::new(py);
-    d.set_item("states", Array2::from_shape_fn((n, STATE_DIM), |(k, i)| out.states[k][i]).into_pyarray(py))?;
-    d.set_item("covariances", Array3::from_shape_fn((n, ERROR_DIM, ERROR_DIM), |(k, i, j)| out.covs[k][(i, j)]).into_pyarray(py))?;
+    d.set_item("states", Array2::from_shape_vec((n, STATE_DIM), out.states).map_err(shape_err)?.into_pyarray(py))?;
+    d.set_item("covariances", Array3::from_shape_vec((n, ERROR_DIM, ERROR_DIM), out.covs).map_err(shape_err)?.into_pyarray(py))?;
     d.set_item("nis", Array1::from_vec(out.nis).into_pyarray(py))?;
     d.set_item("accepted", Array1::from_vec(out.accepted).into_pyarray(py))?;
     d.set_item("updated", Array1::from_vec(out.updated).into_pyarray(py))?;
