@@ -28,6 +28,7 @@ import json
 import os
 import platform
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -226,6 +227,23 @@ def pcrb_sigma(scenario: Scenario, seeds: Sequence[int]) -> tuple[np.ndarray, np
     return t, sig
 
 
+#: A paired difference smaller than this fraction of the RMS is called "the same" even when
+#: its interval excludes zero: identical arithmetic up to rounding gives intervals of
+#: width 1e-19 that exclude zero and mean nothing for navigation.
+PRACTICAL_FRACTION = 1e-3
+
+
+def verdict(low: float, high: float, mean: float, scale: float) -> str:
+    """MEKF − UKF paired difference → words (``PRACTICAL_FRACTION`` explains "the same")."""
+    if abs(mean) < PRACTICAL_FRACTION * abs(scale) and max(abs(low), abs(high)) < 2 * PRACTICAL_FRACTION * abs(scale):
+        return "same (< 0.1 %)"
+    if low > 0:
+        return "UKF better"
+    if high < 0:
+        return "MEKF better"
+    return "no significant difference"
+
+
 def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: bool = True, command: str = "") -> dict[str, Any]:
     """Campaign statistics from the trial files; writes ``campaign.npz`` and figures."""
     from relnav import plots
@@ -249,7 +267,8 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
             row["mekf-ukf"] = float(diff.mean[i])
             row["95% CI low"] = float(diff.low[i])
             row["95% CI high"] = float(diff.high[i])
-            row["verdict"] = ("UKF better" if diff.low[i] > 0 else "MEKF better" if diff.high[i] < 0 else "no difference")
+            row["relative (%)"] = float(100 * diff.mean[i] / mean13["ukf"][i])
+            row["verdict"] = verdict(diff.low[i], diff.high[i], diff.mean[i], mean13["ukf"][i])
         rows13.append(row)
     # consistency: average NEES / NIS over trials at each recorded step
     nees_band = chi2_band(12, n)
@@ -257,8 +276,11 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
     cons = []
     avg_nees, avg_nis = {}, {}
     for k in kinds:
-        avg_nees[k] = np.nanmean(z[f"{k}_nees"].astype(float), axis=0)
-        avg_nis[k] = np.nanmean(z[f"{k}_nis"].astype(float), axis=0)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            # steps where no trial had an update (the start) average to NaN, by design
+            warnings.simplefilter("ignore", category=RuntimeWarning)
+            avg_nees[k] = np.nanmean(z[f"{k}_nees"].astype(float), axis=0)
+            avg_nis[k] = np.nanmean(z[f"{k}_nis"].astype(float), axis=0)
         a = avg_nees[k][after]
         b = avg_nis[k][after]
         cons.append({
