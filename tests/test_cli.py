@@ -95,7 +95,7 @@ def test_animate_writes_a_gif(run_dir: Path, tmp_path: Path):
 def test_run_refuses_to_overwrite(run_dir: Path):
     before = (run_dir / "run.parquet").stat().st_mtime_ns
     p = relnav("run", "configs/spin_x.toml", "--out", str(run_dir), *SHORT)
-    assert_one_line_error(p, "already holds results")
+    assert_one_line_error(p, "already holds results", "--force")
     assert (run_dir / "run.parquet").stat().st_mtime_ns == before
 
 

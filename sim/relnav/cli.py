@@ -76,7 +76,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from relnav.runs import print_summary, run_once, write_run
 
     sc = load_scenario(args.config, parse_set(args.set))
-    _refuse_existing_run(Path(args.out))
+    _refuse_existing_run(Path(args.out), args.force)
     if args.bus or args.connect:
         from relnav.bus import BusError, estimator_bus
 
@@ -93,9 +93,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _refuse_existing_run(out: Path) -> None:
-    if (out / "run.parquet").exists() or (out / "campaign.npz").exists():
-        raise FileExistsError(f"--out {out}: already holds results; choose another directory or delete it")
+def _refuse_existing_run(out: Path, force: bool = False) -> None:
+    if (out / "campaign.npz").exists() or (out / "trials").exists():
+        raise FileExistsError(f"--out {out}: holds a Monte Carlo campaign; choose another directory")
+    if (out / "run.parquet").exists() and not force:
+        raise FileExistsError(f"--out {out}: already holds results; choose another directory, or --force to replace them")
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
@@ -132,7 +134,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     overrides = parse_set(args.set)
     sc = load_scenario(args.config, overrides) if args.config else scenario_from_dict({}, source="<defaults>", overrides=overrides)
     log = read_log(args.log)
-    _refuse_existing_run(Path(args.out))
+    _refuse_existing_run(Path(args.out), args.force)
     cols = replay(sc, log)
     diff = {s: float(np.sqrt(np.nanmean((cols[f"mekf_{s}"] - cols[f"ukf_{s}"]) ** 2))) for s in STATE_LABELS}
     summary = {
@@ -224,6 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode with --connect")
     sp.add_argument("--target", default="spheres", help="target id on the bus")
     sp.add_argument("--no-figures", action="store_true", help="skip the figures")
+    sp.add_argument("--force", action="store_true", help="replace the results of an earlier run in --out")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key, e.g. camera.model=white")
     sp.set_defaults(func=cmd_run)
 
@@ -243,6 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("log", help="CSV log: t_s,rx,ry,rz,qw,qx,qy,qz[,eta2]")
     sp.add_argument("--out", required=True, help="directory for run.parquet, summary.json and figures")
     sp.add_argument("--config", help="scenario TOML with the filter, body and camera settings (default: built-in)")
+    sp.add_argument("--force", action="store_true", help="replace the results of an earlier replay in --out")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     sp.set_defaults(func=cmd_replay)
 
