@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import subprocess
 import sys
 import threading
@@ -38,20 +37,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 from relnav import bus  # noqa: E402
+from relnav.results import machine_description
 from bus_support import default_setup, white_pose_stream  # noqa: E402
-
-
-def machine() -> str:
-    model = "unknown CPU"
-    try:
-        for line in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines():
-            if line.startswith("Model name"):
-                model = line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import os
-
-    return f"{model}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
 
 
 def pct(a: np.ndarray) -> dict[str, float]:
@@ -193,7 +180,7 @@ def main() -> int:
 
     log_dir = Path(tempfile.mkdtemp(prefix="bench_bus_"))
     ep = bus.tcp_endpoint()
-    results: dict = {"machine": machine()}
+    results: dict = {"machine": machine_description()}
     with bus.EstimatorProcess(listen=[ep], log_path=log_dir / "estimator.log", extra_args=["--log", "warn"]) as est:
         pong = Pong(log_dir)
         try:

@@ -23,10 +23,7 @@ still face-on target, against range and pixel noise).
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
-import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +35,7 @@ from scipy import stats
 from scipy.spatial.transform import Rotation
 
 import relnav
+from relnav.results import machine_description
 from relnav.scenario import load_scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,16 +45,6 @@ ROOT = Path(__file__).resolve().parents[1]
 class Truth:
     t: np.ndarray
     x: np.ndarray
-
-
-def machine() -> str:
-    try:
-        model = next(line.split(":", 1)[1].strip() for line in subprocess.run(
-            ["lscpu"], capture_output=True, text=True, check=True).stdout.splitlines() if line.startswith("Model name"))
-    except (OSError, subprocess.CalledProcessError, StopIteration):
-        model = platform.processor() or "unknown CPU"
-    return (f"{model}, {os.cpu_count()} cores (nproc), Python {platform.python_version()}, "
-            f"numpy {np.__version__}, OpenCV {cv2.__version__}")
 
 
 def propagated(sc) -> Truth:
@@ -138,7 +126,7 @@ def main() -> None:
         for name, (fn, _) in variants.items():
             times[name].append(timed(fn))
 
-    print(f"machine: {machine()}")
+    print(f"machine: {machine_description()}")
     print(f"median of {args.rounds} interleaved rounds; paper: 701 images (7 s, one face); "
           f"tumble: 1001 images (10 s, 4-12 markers)")
     print("default camera: 5 % Type I, 5 % Type II (dropped images cost almost nothing); "

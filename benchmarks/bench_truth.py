@@ -19,10 +19,7 @@ simulate_truth / raw rollout.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
-import subprocess
 import time
 from pathlib import Path
 from typing import Callable
@@ -32,18 +29,10 @@ import numpy as np
 from mujoco import rollout
 
 import relnav
+from relnav.results import machine_description
 from relnav.truth import _Plan, draft_wrench_obs, simulate_truth_batch
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def machine() -> str:
-    try:
-        model = next(line.split(":", 1)[1].strip() for line in subprocess.run(
-            ["lscpu"], capture_output=True, text=True, check=True).stdout.splitlines() if line.startswith("Model name"))
-    except (OSError, subprocess.CalledProcessError, StopIteration):
-        model = platform.processor() or "unknown CPU"
-    return f"{model}, {os.cpu_count()} cores (nproc), Python {platform.python_version()}, MuJoCo {mujoco.__version__}"
 
 
 def timed(fn: Callable[[], object]) -> float:
@@ -114,7 +103,7 @@ def main() -> None:
     if pool is not None:
         pool.close()
 
-    print(f"machine: {machine()}")
+    print("machine: " + machine_description(f"MuJoCo {mujoco.__version__}"))
     print(f"scenario: {sc.name}, {steps} RK4 steps of {sc.timing.dt_s} s, drafts on; "
           f"median of {args.rounds} interleaved rounds; batch threads: {args.threads}")
     print(f"{'variant':<40} {'median':>11} {'steps/s':>12}")

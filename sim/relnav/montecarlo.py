@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import time
 import warnings
 from dataclasses import dataclass
@@ -36,6 +35,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from relnav.metrics import ERROR_NAMES, STATE_NAMES, chi2_band, mean_confidence, paired_difference, rms, state_difference
+from relnav.results import json_default, machine_description
 from relnav.scenario import Scenario, scenario_from_dict
 
 #: Keep every n-th truth step in the per-step arrays.
@@ -149,7 +149,7 @@ def run_campaign(
 def _check_same_scenario(out: Path, scenario: Scenario) -> None:
     """A campaign directory belongs to one scenario: resuming with another is an error."""
     marker = out / "scenario.json"
-    text = json.dumps(scenario.raw, sort_keys=True, default=_json_default)
+    text = json.dumps(scenario.raw, sort_keys=True, default=json_default)
     if marker.exists():
         if json.loads(marker.read_text(encoding="utf-8")) != json.loads(text):
             raise FileExistsError(
@@ -329,29 +329,7 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
     return summary
 
 
-def machine_description() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.bool_):
-        return bool(o)
-    return str(o)
-
-
 def _write_json(path: Path, data: Any) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1, default=_json_default), encoding="utf-8")
+    tmp.write_text(json.dumps(data, indent=1, default=json_default), encoding="utf-8")
     os.replace(tmp, path)

@@ -9,10 +9,13 @@ from __future__ import annotations
 
 import contextlib
 import os
+import platform
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
+
+import numpy as np
 
 
 @contextlib.contextmanager
@@ -30,3 +33,28 @@ def atomic_output_dir(dest: Path) -> Iterator[Path]:
     for f in tmp.iterdir():
         os.replace(f, dest / f.name)
     tmp.rmdir()
+
+
+def json_default(o: Any) -> Any:
+    """``json.dumps(default=...)`` for numpy values."""
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    return str(o)
+
+
+def machine_description(*extra: str) -> str:
+    """The machine a number came from: cores, CPU model, OS, Python (and ``extra`` parts)."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    parts = [f"{os.cpu_count()} cores", cpu, f"{platform.system()} {platform.release()}", f"Python {platform.python_version()}"]
+    return ", ".join(parts + list(extra))

@@ -446,29 +446,19 @@ def write_run(res: RunResult, out_dir: Path, *, command: str = "", figures: bool
     """Write ``run.parquet``, ``summary.json``, ``scenario.json`` and the figures into
     ``out_dir`` atomically; returns the summary."""
     from relnav import plots
-    from relnav.results import atomic_output_dir
+    from relnav.results import atomic_output_dir, json_default
 
     cols = run_table(res)
     s = summary(res, command)
     with atomic_output_dir(Path(out_dir)) as tmp:
         write_parquet(cols, tmp / "run.parquet")
-        (tmp / "summary.json").write_text(json.dumps(s, indent=1, default=_json_default), encoding="utf-8")
-        (tmp / "scenario.json").write_text(json.dumps(res.scenario.raw, indent=1, default=_json_default), encoding="utf-8")
+        (tmp / "summary.json").write_text(json.dumps(s, indent=1, default=json_default), encoding="utf-8")
+        (tmp / "scenario.json").write_text(json.dumps(res.scenario.raw, indent=1, default=json_default), encoding="utf-8")
         np.savetxt(tmp / "fiducials_body_m.csv", res.scenario.camera.layout.markers_b_m, delimiter=",",
                    header="x_m,y_m,z_m", comments="")
         if figures:
             plots.run_figures(cols, tmp)
     return s
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.bool_):
-        return bool(o)
-    return str(o)
 
 
 def campaign_seeds(base_seed: int, trials: int) -> Sequence[int]:
