@@ -26,16 +26,14 @@ Timings are per 100 Hz step (predict 10 ms + update), medians over repeats:
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
-import subprocess
 import time
 
 import numpy as np
 from filterpy.kalman import JulierSigmaPoints, UnscentedKalmanFilter
 
 import relnav
+from relnav.results import machine_description
 
 MASS = 4.616
 J = np.array([[0.0230, -0.0003, 0.0002], [-0.0003, 0.0242, -0.0001], [0.0002, -0.0001, 0.0214]])
@@ -46,17 +44,6 @@ FORCE_PSD, TORQUE_PSD = 1e-8, 1e-10
 SIG_R, SIG_TH = 0.002, 0.02
 R = np.diag([SIG_R**2] * 3 + [SIG_TH**2] * 3)
 P0 = np.diag([0.01**2] * 3 + [0.2**2] * 3 + [0.05**2] * 3 + [0.3**2] * 3)
-
-
-def machine() -> str:
-    model = "unknown CPU"
-    try:
-        for line in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines():
-            if line.startswith("Model name"):
-                model = line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, load {os.getloadavg()[0]:.2f}"
 
 
 # --- quaternion helpers (scalar first, Hamilton) ---------------------------------------
@@ -264,7 +251,9 @@ def main() -> None:
     d = np.concatenate([fpx[:, 0:6] - ref[:, 0:6], dq, fpx[:, 10:13] - ref[:, 10:13]], axis=1)
     worst = float(np.max(np.abs(d) / sd))
 
-    print(f"machine: {machine()}")
+    import filterpy
+
+    print("machine: " + machine_description(f"filterpy {filterpy.__version__}"))
     print(f"data: paper scenario (spin_x), white noise, {steps} steps at 100 Hz (filterpy: {fp_steps})")
     print(f"{'per 100 Hz step (predict 10 ms + update)':44s} {'median':>12s}")
     print(f"{'relnav MEKF (run_filter)':44s} {mekf_batch * 1e6:10.2f} µs")
