@@ -14,7 +14,7 @@ truth step: a camera image at that step is a measurement (``valid``), any other 
 reported as a prediction made on a copy of the filter, so the filter itself only ever sees
 the measurements, exactly as the estimator process does. A filter holds one thruster input
 over each interval between measurements; it is given the mean of the truth's per-step
-thruster inputs over that interval (``interval_mean_inputs``): the same impulse.
+thruster inputs over that interval (``relnav.interval_inputs``): the same impulse.
 """
 
 from __future__ import annotations
@@ -120,30 +120,6 @@ class FilterInputs:
     torque_body_nm: np.ndarray
 
 
-def interval_mean_inputs(per_step: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Row inputs for the filters from per-step inputs (``per_step[j]`` held over step j → j+1).
-
-    A filter holds one input over the whole interval from its previous measurement to the
-    next, so row ``k`` gets the mean of the per-step inputs since the last valid row before
-    it: the same impulse as the truth received (exact for the body-frame force while the
-    attitude changes little over the gap). With a measurement at every step this is exactly
-    ``per_step[k - 1]``. Rows before any valid row get zero.
-    """
-    n = len(valid)
-    csum = np.zeros((n, per_step.shape[1]))
-    csum[1:] = np.cumsum(per_step, axis=0)
-    idx = np.arange(n)
-    last = np.maximum.accumulate(np.where(valid, idx, -1))
-    prev = np.empty(n, dtype=np.int64)
-    prev[0] = -1
-    prev[1:] = last[:-1]
-    out = np.zeros_like(csum)
-    has = prev >= 0
-    span = (idx - prev)[has]
-    out[has] = (csum[idx[has]] - csum[prev[has]]) / span[:, None]
-    return out
-
-
 def filter_inputs(scenario: Scenario, truth: TruthRun, meas: Measurements, steps: np.ndarray) -> FilterInputs:
     n = len(truth.t)
     r = np.full((n, 3), np.nan)
@@ -156,8 +132,11 @@ def filter_inputs(scenario: Scenario, truth: TruthRun, meas: Measurements, steps
     q[steps[v]] = meas.q[v]
     cov[steps[v]] = meas.cov[v] * scenario.filter.meas_cov_scale
     valid[steps[v]] = True
-    f = interval_mean_inputs(truth.thrust_force_body_n, valid)
-    tau = interval_mean_inputs(truth.thrust_torque_body_nm, valid)
+    # one input per inter-measurement interval: the mean over it (relnav-core's
+    # interval_mean_inputs), which keeps every thruster pulse across missed frames
+    t = np.ascontiguousarray(truth.t)
+    f = _relnav.interval_inputs(t, np.ascontiguousarray(truth.thrust_force_body_n), t, valid)
+    tau = _relnav.interval_inputs(t, np.ascontiguousarray(truth.thrust_torque_body_nm), t, valid)
     # rows without a measurement still need finite placeholders for the binding
     r[~valid] = 0.0
     q[~valid] = [1.0, 0.0, 0.0, 0.0]
