@@ -53,12 +53,25 @@ def trial_path(out_dir: Path, seed: int) -> Path:
     return Path(out_dir) / "trials" / f"trial_{seed:08d}.npz"
 
 
+_scenario_cache: dict[str, Scenario] = {}
+
+
+def _scenario_cached(raw: dict[str, Any], source: str) -> Scenario:
+    """A worker validates a campaign's scenario once (and so compiles its model once)."""
+    key = source + "\0" + json.dumps(raw, sort_keys=True, default=json_default)
+    sc = _scenario_cache.get(key)
+    if sc is None:
+        _scenario_cache.clear()
+        sc = _scenario_cache[key] = scenario_from_dict(raw, source=source)
+    return sc
+
+
 def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict[str, Any]:
     """Run one trial and write its file (the Dask task; arguments are plain data)."""
     from relnav.runs import run_once
 
-    scenario = scenario_from_dict(raw, source=source)
     t0 = time.perf_counter()
+    scenario = _scenario_cached(raw, source)
     res = run_once(scenario, seed=seed)
     t_conv = convergence_time_s(scenario)
     sel = res.t_s >= t_conv

@@ -196,10 +196,22 @@ def _rollout(plan: _Plan, controls: np.ndarray, nthread: int) -> np.ndarray:
     return state
 
 
+#: The plan of the last scenario simulated (``Scenario`` is frozen, so a plan built for the
+#: same object stays valid): a Monte Carlo worker compiles the model once, not per trial.
+_last_plan: tuple[Scenario, _Plan] | None = None
+
+
+def _plan_for(scenario: Scenario) -> _Plan:
+    global _last_plan
+    if _last_plan is None or _last_plan[0] is not scenario:
+        _last_plan = (scenario, _Plan(scenario))
+    return _last_plan[1]
+
+
 def simulate_truth(scenario: Scenario, seed: int = 0) -> TruthRun:
     """Run MuJoCo over ``scenario`` (its thruster schedule, its drafts drawn with ``seed``)."""
     seed = _check_seed(seed)
-    plan = _Plan(scenario)
+    plan = _plan_for(scenario)
     f_obs, tau_obs = draft_wrench_obs(scenario, seed)
     state = _rollout(plan, plan.controls(f_obs, tau_obs)[None], 0)
     return plan.run(plan.states(state[0]), f_obs, tau_obs, seed)
@@ -212,7 +224,7 @@ def simulate_truth_batch(scenario: Scenario, seeds: Sequence[int], nthread: int 
     seeds = [_check_seed(s) for s in seeds]
     if not seeds:
         return []
-    plan = _Plan(scenario)
+    plan = _plan_for(scenario)
     drafts = [draft_wrench_obs(scenario, s) for s in seeds]
     controls = np.stack([plan.controls(f, tau) for f, tau in drafts])
     xs = plan.states(_rollout(plan, controls, nthread))
