@@ -89,7 +89,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         res = run_once(sc, seed=args.seed)
     s = write_run(res, Path(args.out), command=_command_line(), figures=not args.no_figures)
     print_summary(s)
-    print(f"\nwrote {Path(args.out) / 'run.parquet'}, summary.json and figures in {args.out}")
+    figs = "" if args.no_figures else " and figures"
+    print(f"\nwrote {Path(args.out) / 'run.parquet'}, summary.json{figs} in {args.out}")
     return 0
 
 
