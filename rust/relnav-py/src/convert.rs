@@ -1,6 +1,6 @@
 //! numpy ↔ nalgebra conversions with shape checks that name the argument.
 
-use nalgebra::{Matrix3, SVector, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use numpy::{PyReadonlyArray1, PyReadonlyArray2};
 
 use crate::error::{BindingError, BindingResult};
@@ -21,6 +21,15 @@ pub fn matrix3(name: &str, a: &PyReadonlyArray2<'_, f64>) -> BindingResult<Matri
         return Err(BindingError::Argument(format!("{name} must have shape (3, 3), got {:?}", m.shape())));
     }
     Ok(Matrix3::from_fn(|i, j| m[[i, j]]))
+}
+
+/// A (N, N) float64 array as a fixed-size matrix.
+pub fn square<const N: usize>(name: &str, a: &PyReadonlyArray2<'_, f64>) -> BindingResult<SMatrix<f64, N, N>> {
+    let m = a.as_array();
+    if m.shape() != [N, N] {
+        return Err(BindingError::Argument(format!("{name} must have shape ({N}, {N}), got {:?}", m.shape())));
+    }
+    Ok(SMatrix::<f64, N, N>::from_fn(|i, j| m[[i, j]]))
 }
 
 /// An optional (rows, 3) array as a list of vectors; `None` gives `rows` zeros.

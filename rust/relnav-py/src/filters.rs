@@ -3,7 +3,7 @@
 //! `init_from_measurement`). Conversion and delegation only: every filter step is
 //! `relnav_core::filter::Filter::process` / `predict_to`, the same calls the estimator makes.
 
-use nalgebra::{Matrix3, Quaternion, SMatrix, Vector3};
+use nalgebra::{Matrix3, Quaternion, Vector3};
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn};
 use pyo3::prelude::*;
@@ -11,7 +11,7 @@ use pyo3::types::PyDict;
 use relnav_core::filter::{self as core, AnyFilter, Filter, FilterConfig, FilterKind, Matrix6, Measurement};
 use relnav_core::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector, ERROR_DIM, STATE_DIM};
 
-use crate::convert::{matrix3, vector};
+use crate::convert::{matrix3, square, vector};
 use crate::error::{BindingError, BindingResult};
 
 /// A noise intensity given as a scalar (`s I`), a (3,) diagonal or a (3, 3) matrix.
@@ -28,15 +28,6 @@ fn psd3(name: &str, obj: &Bound<'_, PyAny>) -> BindingResult<Matrix3<f64>> {
         [3, 3] => Ok(Matrix3::from_fn(|i, j| a[[i, j]])),
         other => Err(BindingError::Argument(format!("{name} must be a number, a (3,) or a (3, 3) array, got shape {other:?}"))),
     }
-}
-
-/// A (N, N) float64 array as a fixed-size matrix.
-fn square<const N: usize>(name: &str, a: &PyReadonlyArray2<'_, f64>) -> BindingResult<SMatrix<f64, N, N>> {
-    let m = a.as_array();
-    if m.shape() != [N, N] {
-        return Err(BindingError::Argument(format!("{name} must have shape ({N}, {N}), got {:?}", m.shape())));
-    }
-    Ok(SMatrix::<f64, N, N>::from_fn(|i, j| m[[i, j]]))
 }
 
 /// An optional (3,) input vector (`None`: zero).

@@ -8,7 +8,7 @@ use relnav_core::filter::Matrix6;
 use relnav_core::pcrb::{information_along, BoundModel};
 use relnav_core::{ErrorMatrix, Inputs, RigidBody, StateVector, STATE_DIM};
 
-use crate::convert::{matrix3, rows3};
+use crate::convert::{matrix3, rows3, square};
 use crate::error::{BindingError, BindingResult};
 
 /// PCRB information `J_k` (N, 12, 12) along one truth trajectory (covariance form).
@@ -43,11 +43,7 @@ pub fn pcrb_information<'py>(
     let truth: Vec<StateVector> = x.outer_iter().map(|r| StateVector::from_iterator(r.iter().copied())).collect();
     let body = RigidBody::new(mass_kg, matrix3("inertia_kg_m2", &inertia_kg_m2)?)?;
     let model = BoundModel::new(body, matrix3("force_psd_n2_s", &force_psd_n2_s)?, matrix3("torque_psd_n2m2_s", &torque_psd_n2m2_s)?)?;
-    let p0a = p0.as_array();
-    if p0a.shape() != [12, 12] {
-        return Err(BindingError::Argument(format!("p0 must have shape (12, 12), got {:?}", p0a.shape())));
-    }
-    let p0m = ErrorMatrix::from_fn(|i, j| p0a[[i, j]]);
+    let p0m: ErrorMatrix = square::<12>("p0", &p0)?;
     let rc = meas_cov.as_array();
     if rc.shape() != [n, 6, 6] {
         return Err(BindingError::Argument(format!("meas_cov must have shape ({n}, 6, 6), got {:?}", rc.shape())));
