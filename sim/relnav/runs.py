@@ -83,8 +83,10 @@ class RunResult:
     def nees(self, kind: str) -> np.ndarray:
         """(N,) NEES of ``kind`` against truth (NaN before initialisation)."""
         tr = self.tracks[kind]
-        out = np.full(len(self.t_s), np.nan)
         ok = np.all(np.isfinite(tr.states), axis=1)
+        if np.all(ok):  # the usual case: no copies of the (N, 12, 12) covariances
+            return _relnav.nees(tr.states, tr.covariances, np.ascontiguousarray(self.truth.x))
+        out = np.full(len(self.t_s), np.nan)
         if np.any(ok):
             out[ok] = _relnav.nees(
                 np.ascontiguousarray(tr.states[ok]),
@@ -167,6 +169,11 @@ def _first_valid(fi: FilterInputs, scenario: Scenario) -> int:
 
 
 def _track_from(n: int, start: int, out: Mapping[str, np.ndarray], valid: np.ndarray) -> FilterTrack:
+    upd = np.asarray(out["updated"], dtype=bool)
+    if start == 0:  # the filter covers every row: its arrays as they are
+        acc = np.full(n, np.nan)
+        acc[upd] = np.asarray(out["accepted"], dtype=float)[upd]
+        return FilterTrack(out["states"], out["covariances"], out["nis"], acc)
     states = np.full((n, 13), np.nan)
     covs = np.full((n, 12, 12), np.nan)
     nis = np.full(n, np.nan)
@@ -174,9 +181,9 @@ def _track_from(n: int, start: int, out: Mapping[str, np.ndarray], valid: np.nda
     states[start:] = out["states"]
     covs[start:] = out["covariances"]
     nis[start:] = out["nis"]
-    upd = np.zeros(n, dtype=bool)
-    upd[start:] = np.asarray(out["updated"], dtype=bool)
-    acc[upd] = np.asarray(out["accepted"], dtype=float)[upd[start:]]
+    upd_n = np.zeros(n, dtype=bool)
+    upd_n[start:] = upd
+    acc[upd_n] = np.asarray(out["accepted"], dtype=float)[upd]
     return FilterTrack(states, covs, nis, acc)
 
 
