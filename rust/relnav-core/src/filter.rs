@@ -478,6 +478,54 @@ impl FilterConfig {
     }
 }
 
+/// Consecutive gated rejections after which a filter takes itself to be locked out.
+///
+/// A χ² gate trusts the filter's own prediction to judge the measurements. If an outlier
+/// slips through (or the start is poor) the prediction can drift so far that every good
+/// measurement then fails the gate, and the filter coasts away for good (seen in the
+/// `robust` campaign: 5 % of trials diverged, with 15 % Type I at ×25 variance). After this
+/// many rejections in a row (0.1 s at 100 Hz) the estimate, not the camera, is the likely
+/// culprit: each further measurement is applied ungated, with the predicted covariance
+/// first inflated by `max(1, NIS / 6)` (so that the innovation is consistent with it), until
+/// one falls inside the gate again.
+pub const GATE_LOCKOUT_REJECTIONS: u32 = 10;
+
+/// The NIS gate of one filter, with lock-out recovery ([`GATE_LOCKOUT_REJECTIONS`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Gate {
+    threshold: Option<f64>,
+    rejected_in_a_row: u32,
+}
+
+impl Gate {
+    /// A gate at `threshold` (None: no gating).
+    pub(crate) fn new(threshold: Option<f64>) -> Self {
+        Self { threshold, rejected_in_a_row: 0 }
+    }
+
+    /// Whether the last [`GATE_LOCKOUT_REJECTIONS`] updates all failed the gate.
+    pub(crate) fn locked_out(&self) -> bool {
+        self.threshold.is_some() && self.rejected_in_a_row >= GATE_LOCKOUT_REJECTIONS
+    }
+
+    /// The threshold for the next update: none while locked out.
+    pub(crate) fn threshold(&self) -> Option<f64> {
+        if self.locked_out() {
+            None
+        } else {
+            self.threshold
+        }
+    }
+
+    /// Count an update's NIS against the configured threshold.
+    pub(crate) fn record(&mut self, nis: f64) {
+        self.rejected_in_a_row = match self.threshold {
+            Some(g) if nis > g => self.rejected_in_a_row.saturating_add(1),
+            _ => 0,
+        };
+    }
+}
+
 // ---------------------------------------------------------------------------------------
 // The interface
 // ---------------------------------------------------------------------------------------
@@ -1256,12 +1304,8 @@ pub struct LinearUpdate {
     pub accepted: bool,
 }
 
-/// The Kalman update with the linear pose measurement (the paper's eqs. 42–44):
-/// `S = H P Hᵀ + R`, `NIS = νᵀ S⁻¹ ν`, gate, `K = P Hᵀ S⁻¹`, `δx = K ν`, and the Joseph form
-/// `P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ` (valid for any gain, and a sum of PSD terms),
-/// evaluated as `A P + (K R − (A P) Hᵀ) Kᵀ` with `A P = P − K (H P)`, `H` never formed;
-/// then symmetrised.
-pub fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f64>) -> Result<LinearUpdate, FilterError> {
+/// `P Hᵀ`, `S⁻¹ = (H P Hᵀ + R)⁻¹` and the NIS `νᵀ S⁻¹ ν` of a pose innovation.
+pub(crate) fn innovation_statistics(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6) -> Result<(SMatrix<f64, 12, 6>, Matrix6, f64), FilterError> {
     // P Hᵀ (12×6) and H P Hᵀ (6×6): column/row selection.
     let mut pht: SMatrix<f64, 12, 6> = zero();
     for (j, &c) in H_ROWS.iter().enumerate() {
@@ -1280,6 +1324,16 @@ pub fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f6
     if !nis.is_finite() {
         return Err(FilterError::NonFinite { what: "NIS", index: 0, value: nis });
     }
+    Ok((pht, s_inv, nis))
+}
+
+/// The Kalman update with the linear pose measurement (the paper's eqs. 42–44):
+/// `S = H P Hᵀ + R`, `NIS = νᵀ S⁻¹ ν`, gate, `K = P Hᵀ S⁻¹`, `δx = K ν`, and the Joseph form
+/// `P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ` (valid for any gain, and a sum of PSD terms),
+/// evaluated as `A P + (K R − (A P) Hᵀ) Kᵀ` with `A P = P − K (H P)`, `H` never formed;
+/// then symmetrised.
+pub fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f64>) -> Result<LinearUpdate, FilterError> {
+    let (pht, s_inv, nis) = innovation_statistics(p, nu, r)?;
     if let Some(g) = gate {
         if nis > g {
             return Ok(LinearUpdate { dx: zero(), p: *p, nis, accepted: false });
@@ -1325,10 +1379,21 @@ pub(crate) struct Corrected {
 
 /// The update both filters share (`m` validated, at time `t_s`): innovation with the sign
 /// flip, [`linear_update`], [`reset`], health check of the resulting P.
-pub(crate) fn correct_shared(state: &RigidState, p: &ErrorMatrix, t_s: f64, m: &Measurement, gate: Option<f64>) -> Result<Corrected, FilterError> {
+pub(crate) fn correct_shared(state: &RigidState, p: &ErrorMatrix, t_s: f64, m: &Measurement, gate: &mut Gate) -> Result<Corrected, FilterError> {
     let nu = innovation(state, m);
-    let up = linear_update(p, &nu, &m.cov, gate)?;
-    let report = UpdateReport { t_s, nis: up.nis, accepted: up.accepted, gate_threshold: gate, innovation: nu };
+    let threshold = gate.threshold();
+    let up = if gate.locked_out() {
+        // Lock-out recovery (GATE_LOCKOUT_REJECTIONS): the prediction is the suspect, so its
+        // covariance is inflated until this innovation is consistent (NIS = m), then the
+        // measurement is applied ungated.
+        let (_, _, nis) = innovation_statistics(p, &nu, &m.cov)?;
+        let inflate = (nis / MEAS_DIM as f64).max(1.0);
+        linear_update(&(p * inflate), &nu, &m.cov, None)?
+    } else {
+        linear_update(p, &nu, &m.cov, threshold)?
+    };
+    gate.record(up.nis);
+    let report = UpdateReport { t_s, nis: up.nis, accepted: up.accepted, gate_threshold: threshold, innovation: nu };
     let new_state = if up.accepted { reset(state, &up.dx) } else { *state };
     check_finite("state after update", &new_state.to_vector())?;
     let chol = health_factor("P after update", &up.p)?;
@@ -1840,6 +1905,42 @@ mod scenario_tests {
         }
         let frac = inside as f64 / total as f64;
         assert!(frac > 0.98, "{name}: fraction of errors inside ±3σ should be ~0.997, got {frac:.4}");
+    }
+
+    /// A filter started 5 cm off with a confident P0 fails the gate on every good
+    /// measurement; without lock-out recovery it would coast away for ever. It must reject
+    /// exactly GATE_LOCKOUT_REJECTIONS, then take measurements ungated until they fall inside
+    /// the gate again, and converge.
+    fn recovers_from_gate_lockout<F: Filter>(name: &str) {
+        let cfg = config().with_gate(Some(0.999)).unwrap();
+        let truth = paper_x0();
+        let start = RigidState { r_m: truth.r_m + Vector3::new(0.05, 0.0, 0.0), ..truth };
+        let mut f = F::new(&cfg, &start, &p0(1e-4, 1e-3, 0.05, 0.01), 0.0).unwrap();
+        let mut rng = Rng::new(11);
+        let mut s = truth;
+        let body = spheres();
+        let mut accepted = Vec::new();
+        for k in 1..=300 {
+            s = RigidState::from_vector(&crate::propagate::rk4_step(&body, &s.to_vector(), &Inputs::default(), 0.01));
+            let m = measure(&s, k as f64 * 0.01, &meas_cov(), &mut rng);
+            accepted.push(f.process(&m, &Inputs::default()).unwrap().accepted);
+        }
+        let first = accepted.iter().position(|&a| a).unwrap();
+        assert_eq!(first, GATE_LOCKOUT_REJECTIONS as usize, "{name}: should reject exactly the lock-out count first, took {first}");
+        let err = (f.state().r_m - s.r_m).norm();
+        assert!(err < 5.0 * SIGMA_R, "{name}: should have recovered, position error {err:.3e} m");
+        let late = accepted[200..].iter().filter(|&&a| a).count();
+        assert!(late >= 95, "{name}: after recovery good measurements pass the gate, {late}/100 did");
+    }
+
+    #[test]
+    fn mekf_recovers_from_gate_lockout() {
+        recovers_from_gate_lockout::<Mekf>("MEKF");
+    }
+
+    #[test]
+    fn ukf_recovers_from_gate_lockout() {
+        recovers_from_gate_lockout::<Ukf>("UKF");
     }
 
     #[test]

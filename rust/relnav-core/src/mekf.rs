@@ -45,7 +45,7 @@
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
 use crate::filter::{
-    check_covariance, check_finite, check_initial, correct_shared, symmetrize, transition_and_noise, Filter, FilterConfig, FilterError, FilterKind,
+    check_covariance, check_finite, check_initial, Gate, correct_shared, symmetrize, transition_and_noise, Filter, FilterConfig, FilterError, FilterKind,
     Measurement, ProcessNoise, UpdateReport,
 };
 use crate::propagate::rk4_step;
@@ -55,7 +55,7 @@ use crate::propagate::rk4_step;
 pub struct Mekf {
     config: FilterConfig,
     noise: ProcessNoise,
-    gate: Option<f64>,
+    gate: Gate,
     state: RigidState,
     p: ErrorMatrix,
     t_s: f64,
@@ -68,7 +68,7 @@ impl Filter for Mekf {
         Ok(Self {
             config: *config,
             noise: ProcessNoise::from_config(config),
-            gate: config.gate_threshold(),
+            gate: Gate::new(config.gate_threshold()),
             state,
             p: symmetrize(p0),
             t_s: t0_s,
@@ -101,7 +101,7 @@ impl Filter for Mekf {
 
     fn correct(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
         // sign flip, residual (eq. 18), eqs. 42–44 in Joseph form, reset (eq. 19), health
-        let c = correct_shared(&self.state, &self.p, self.t_s, m, self.gate)?;
+        let c = correct_shared(&self.state, &self.p, self.t_s, m, &mut self.gate)?;
         self.state = c.state;
         self.p = c.p;
         Ok(c.report)

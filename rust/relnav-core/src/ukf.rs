@@ -53,7 +53,7 @@ use nalgebra::{SMatrix, Vector3};
 use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, Quat};
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::filter::{
-    check_finite, check_initial, cholesky, correct_shared, health_factor, process_noise, symmetrize, Filter, FilterConfig, FilterError, FilterKind,
+    check_finite, check_initial, Gate, cholesky, correct_shared, health_factor, process_noise, symmetrize, Filter, FilterConfig, FilterError, FilterKind,
     Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F, zero,
 };
 use crate::propagate::rk4_step;
@@ -71,7 +71,7 @@ pub const UKF_LAMBDA: f64 = 1.0;
 pub struct Ukf {
     config: FilterConfig,
     noise: ProcessNoise,
-    gate: Option<f64>,
+    gate: Gate,
     state: RigidState,
     p: ErrorMatrix,
     /// Lower Cholesky factor of `p` when known (from the last health check); the next
@@ -127,7 +127,7 @@ impl Filter for Ukf {
         Ok(Self {
             config: *config,
             noise: ProcessNoise::from_config(config),
-            gate: config.gate_threshold(),
+            gate: Gate::new(config.gate_threshold()),
             state,
             p: symmetrize(p0),
             chol: None,
@@ -211,7 +211,7 @@ impl Filter for Ukf {
 
     fn correct(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
         // The measurement is linear in the error coordinates: the shared update is exact.
-        let c = correct_shared(&self.state, &self.p, self.t_s, m, self.gate)?;
+        let c = correct_shared(&self.state, &self.p, self.t_s, m, &mut self.gate)?;
         self.state = c.state;
         self.p = c.p;
         self.chol = Some(c.chol);
