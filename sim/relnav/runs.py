@@ -445,9 +445,3 @@ def write_run(res: RunResult, out_dir: Path, *, command: str = "", figures: bool
         if figures:
             plots.run_figures(cols, tmp)
     return s
-
-
-def campaign_seeds(base_seed: int, trials: int) -> Sequence[int]:
-    """Seeds of a campaign's trials: ``base_seed, base_seed + 1, ...`` (each run seeds its own
-    independent truth and camera streams from it)."""
-    return [base_seed + i for i in range(trials)]
