@@ -79,7 +79,9 @@ def test_thousands_of_bad_payloads_change_nothing(tmp_path):
         n_bad_control += 1
     assert n_bad_pose + n_bad_control >= 3000
 
-    with running_estimator(tmp_path) as (est, ep):
+    # Every refusal logged: the log budget (--log-warnings-per-s, 50 by default) is lifted
+    # here; tests/test_faults_resources.py checks the budget itself.
+    with running_estimator(tmp_path, extra_args=["--log-warnings-per-s", "0"]) as (est, ep):
         with connected_bus(ep) as b:
             clean = b.run("t0", stream, setup)
             dirty = b.run("t0", stream, setup, extra={"t0": extra})

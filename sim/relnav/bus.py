@@ -113,6 +113,19 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port that is free on ``host`` right now (for ``quic/`` endpoints)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def free_endpoint(protocol: str, host: str = "127.0.0.1") -> str:
+    """``<protocol>/<host>:<free port>``: a UDP port for ``quic``, a TCP port otherwise."""
+    port = free_udp_port(host) if protocol == "quic" else free_tcp_port(host)
+    return f"{protocol}/{host}:{port}"
+
+
 def tcp_endpoint(host: str = "127.0.0.1", port: int | None = None) -> str:
     """``tcp/<host>:<port>``, with a free port if none is given."""
     return f"tcp/{host}:{port if port is not None else free_tcp_port(host)}"
@@ -163,17 +176,28 @@ class EstimatorProcess:
         self.env = dict(os.environ, **(env or {}))
         self.proc: subprocess.Popen[bytes] | None = None
         self._log_file: Any = None
+        #: how many times the process was started (``restart`` starts it again)
+        self.starts = 0
 
     def start(self) -> "EstimatorProcess":
         if self.proc is not None:
             raise BusError("estimator already started")
         if self.log_path is not None:
-            self._log_file = open(self.log_path, "wb")
+            # A restarted estimator appends to the log of its earlier lives.
+            self._log_file = open(self.log_path, "ab" if self.starts else "wb")
             out: Any = self._log_file
         else:
             out = subprocess.DEVNULL
         self.proc = subprocess.Popen(self.cmd, stdout=out, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+        self.starts += 1
         return self
+
+    def restart(self, timeout_s: float = 5.0) -> "EstimatorProcess":
+        """Stop the process (if it still runs; a dead one is reaped) and start a new one with
+        the same command line: what ``Bus(on_estimator_loss="restart")`` calls."""
+        self.stop(timeout_s)
+        self.proc = None
+        return self.start()
 
     @property
     def pid(self) -> int:
@@ -228,6 +252,10 @@ class EstimatorProcess:
 # ---------------------------------------------------------------------------------------
 
 
+#: Reconnection schedule of sessions made without a config file (ms; doubling).
+RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
 def zenoh_config(
     mode: str = "peer",
     listen: Sequence[str] = (),
@@ -249,6 +277,10 @@ def zenoh_config(
         c.insert_json5("connect/endpoints", json.dumps(list(connect)))
     c.insert_json5("scouting/multicast/enabled", json.dumps(scouting))
     c.insert_json5("scouting/gossip/enabled", json.dumps(scouting))
+    if not config_file:
+        # Reconnect soon after a router restart or a link drop (Zenoh's default waits up to
+        # 4 s between attempts); a config file decides for itself.
+        c.insert_json5("connect/retry", json.dumps(RECONNECT))
     return c
 
 
@@ -260,13 +292,17 @@ class Router:
         if not listen:
             raise ValueError("a router needs at least one listen endpoint, e.g. tcp/0.0.0.0:7447")
         self.listen = list(listen)
-        self._config = zenoh_config("router", listen=listen, scouting=scouting, config_file=config_file)
+        self._args = dict(listen=list(listen), scouting=scouting, config_file=config_file)
+        zenoh_config("router", **self._args)  # a bad config fails here, not at open
         self.session: Any = None
 
     def open(self) -> "Router":
+        """Open (or, after :meth:`close`, open again: a router restart)."""
         import zenoh
 
-        self.session = zenoh.open(self._config)
+        if self.session is not None:
+            raise BusError("the router is already open")
+        self.session = zenoh.open(zenoh_config("router", **self._args))
         return self
 
     def close(self) -> None:
@@ -348,6 +384,11 @@ class PoseStream:
     def __len__(self) -> int:
         return int(np.asarray(self.t_s).shape[0])
 
+    def slice(self, start: int, stop: int | None = None) -> "PoseStream":
+        """Rows ``start:stop`` (the poses a resumed run sends to a new estimator)."""
+        cut = (lambda a: None if a is None else np.ascontiguousarray(np.asarray(a)[start:stop]))
+        return PoseStream(cut(self.t_s), cut(self.r_m), cut(self.q), cut(self.cov), cut(self.force_body_n), cut(self.torque_body_nm), cut(self.t_pub_s))
+
     @classmethod
     def from_measurements(
         cls, meas: Any, force_body_n: np.ndarray | None = None, torque_body_nm: np.ndarray | None = None
@@ -386,30 +427,59 @@ class FilterTrack:
     failed: np.ndarray  #: (n,) bool
     compute_ns: np.ndarray  #: (n,) int, the estimator's time in predict + update
     received_ns: np.ndarray  #: (n,) int, ``time.perf_counter_ns()`` when it arrived here
+    #: (n,) int, pose-key payloads the estimator had received in its run when it answered
+    #: (a jump by more than one between answered poses: it received poses whose answers
+    #: were lost on the way back)
+    estimator_received: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 @dataclasses.dataclass
 class BusRun:
-    """Everything one target's bus run produced."""
+    """Everything one target's bus run produced.
+
+    After a fault (``Bus(on_estimator_loss="wait"|"restart")``) some poses may have no
+    estimate: ``tracks`` then hold the answered poses only (``seq`` is the pose's index in
+    the stream), ``gaps`` say what happened and ``segments`` list the estimator runs the
+    stream was split into (a replaced estimator starts a new one)."""
 
     target: str
     run_id: int
     tracks: dict[str, FilterTrack]
-    #: the estimator's final status (counters; see docs/wire.md)
+    #: the estimator's final status (counters; see docs/wire.md), summed over the segments,
+    #: plus the bus's own account: ``unanswered`` (poses of the stream without every
+    #: filter's estimate), ``gaps`` and ``segments``
     status: dict[str, Any]
-    #: (n,) ``time.perf_counter_ns()`` just before each pose was put
+    #: (n,) ``time.perf_counter_ns()`` just before each pose was put (0: never put)
     sent_ns: np.ndarray
-    #: payloads put on the pose key (good and extra)
+    #: payloads put on the pose key (good and extra), all segments
     sent: int
+    #: poses in the stream
+    n_poses: int = -1
+    #: one dict per outage (see ``docs/distributed.md``)
+    gaps: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    #: one dict per estimator run: ``run_id``, ``first_index``, ``init``, ``omega0_b_rad_s``,
+    #: ``status`` (its final status, or None if that estimator died)
+    segments: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+
+    def answered(self) -> np.ndarray:
+        """(n,) bool: poses with an estimate from every filter."""
+        n = self.n_poses if self.n_poses >= 0 else max((len(t.seq) for t in self.tracks.values()), default=0)
+        ok = np.ones(n, dtype=bool)
+        for tr in self.tracks.values():
+            have = np.zeros(n, dtype=bool)
+            have[tr.seq] = True
+            ok &= have
+        return ok
 
     def as_run_filter(self, filter: str) -> dict[str, np.ndarray]:
         """One filter's results keyed like ``relnav.run_filter``'s (``states``, ``covariances``,
-        ``nis``, ``accepted``, ``updated``), one row per pose sent; the initialising row of a
-        ``first_measurement`` run has NIS NaN and ``updated`` False, as in-process."""
+        ``nis``, ``accepted``, ``updated``), one row per pose of the stream; the initialising
+        row of a ``first_measurement`` run has NIS NaN and ``updated`` False, as in-process.
+        Poses left unanswered by a fault hold NaN (``updated`` and ``accepted`` False)."""
         tr = self.tracks[filter]
         nis = tr.nis.copy()
         nis[tr.initialised] = np.nan
-        return {
+        out = {
             "t_s": tr.t_s,
             "states": tr.states,
             "covariances": tr.covariances,
@@ -417,6 +487,16 @@ class BusRun:
             "accepted": tr.accepted & ~tr.initialised,
             "updated": ~tr.initialised & ~tr.failed,
         }
+        n = self.n_poses if self.n_poses >= 0 else len(tr.seq)
+        if len(tr.seq) == n and np.array_equal(tr.seq, np.arange(n)):
+            return out
+        full: dict[str, np.ndarray] = {}
+        for k, v in out.items():
+            fill = False if v.dtype == bool else np.nan
+            a = np.full((n,) + v.shape[1:], fill, dtype=v.dtype)
+            a[tr.seq] = v
+            full[k] = a
+        return full
 
     def latency_s(self, filter: str = "ukf") -> np.ndarray:
         """Publish-to-estimate latency per pose (s) for ``filter`` (the UKF's estimate is
@@ -425,17 +505,35 @@ class BusRun:
         return (tr.received_ns - self.sent_ns[tr.seq]) * 1e-9
 
 
+class _EstimatorLost(Exception):
+    """Internal: the estimator's liveliness token went while the bus tolerates that."""
+
+
+def _estimate_offset(field: str) -> int:
+    """Byte offset of a field of the estimate message (docs/wire.md, from relnav-wire)."""
+    for name, off, _ in _wire.wire_field_offsets("estimate"):
+        if name == field:
+            return int(off)
+    raise KeyError(field)
+
+
 class _Collector:
-    """Collects estimates and statuses of one target (called on Zenoh's threads)."""
+    """Collects estimates and statuses of one target (called on Zenoh's threads).
+
+    Estimates are filed by the pose's index in the stream: the sequence number of the
+    current segment plus ``offset`` (the index of that segment's first pose)."""
 
     def __init__(self, target: str, filters: Sequence[str], n: int) -> None:
         self.target = target
         self.filters = tuple(filters)
         self.n = n
         self.cond = threading.Condition()
-        self.estimates: dict[str, dict[int, tuple[bytes, int]]] = {f: {} for f in self.filters}
+        #: filter -> pose index -> (payload, arrival ns, sequence number on the wire)
+        self.estimates: dict[str, dict[int, tuple[bytes, int, int]]] = {f: {} for f in self.filters}
         self.statuses: list[dict[str, Any]] = []
+        self.offset = 0
         self.done = 0  # poses with every filter's estimate in
+        self.settled = 0  # 1 + the highest pose index with every filter's estimate in
         self.errors: list[str] = []
 
     def on_sample(self, sample: Any) -> None:
@@ -456,10 +554,17 @@ class _Collector:
             if status is not None:
                 self.statuses.append(status)
             elif kind == "estimate" and filt in self.estimates and seq is not None:
-                self.estimates[filt][seq] = (data, now)
-                if not all(seq in self.estimates[f] for f in self.filters):
+                g = int(seq) + self.offset
+                if not 0 <= g < self.n:
+                    self.errors.append(f"estimate on {sample.key_expr} for pose {g}, but the stream has {self.n}")
+                    self.cond.notify_all()
+                    return
+                was = all(g in self.estimates[f] for f in self.filters)
+                self.estimates[filt][g] = (data, now, int(seq))
+                if was or not all(g in self.estimates[f] for f in self.filters):
                     return  # nobody waits for half an answer: no wake-up
                 self.done += 1
+                self.settled = max(self.settled, g + 1)
             self.cond.notify_all()
 
     def status_for(self, run_id: int, phases: Iterable[str]) -> dict[str, Any] | None:
@@ -469,17 +574,30 @@ class _Collector:
                 return s
         return None
 
+    def last_state_before(self, k: int) -> np.ndarray | None:
+        """The newest estimated state (first filter) of a pose before index ``k``."""
+        with self.cond:
+            f = self.filters[0]
+            idx = [g for g in self.estimates[f] if g < k]
+            if not idx:
+                return None
+            data = self.estimates[f][max(idx)][0]
+        return np.asarray(_wire.wire_decode(data)["state"], dtype=float)
+
     def track(self, f: str) -> FilterTrack:
         items = sorted(self.estimates[f].items())
         try:
-            d = _wire.wire_decode_estimates([data for _, (data, _) in items])
+            d = _wire.wire_decode_estimates([data for _, (data, _, _) in items])
         except ValueError as e:
             raise BusError(f"malformed {f} estimate of target {self.target}: {e}") from e
         wrong = [i for i, (t, k) in enumerate(zip(d["target"], d["filter"])) if t != self.target or k != f]
-        if wrong or not np.array_equal(d["seq"], [s for s, _ in items]):
+        if wrong or not np.array_equal(d["seq"], [s for _, (_, _, s) in items]):
             raise BusError(f"estimates on {self.target}/{f} carry another target, filter or sequence number")
+        off = _estimate_offset("received")
+        counts = np.array([int.from_bytes(data[off : off + 8], "little") for _, (data, _, _) in items], dtype=np.int64)
         return FilterTrack(
-            seq=d["seq"].astype(np.int64),
+            estimator_received=counts,
+            seq=np.array([g for g, _ in items], dtype=np.int64),
             t_s=d["t_s"],
             states=d["state"],
             covariances=d["covariance"],
@@ -488,7 +606,7 @@ class _Collector:
             initialised=d["initialised"],
             failed=d["failed"],
             compute_ns=d["compute_ns"].astype(np.int64),
-            received_ns=np.array([t for _, (_, t) in items], dtype=np.int64),
+            received_ns=np.array([t for _, (_, t, _) in items], dtype=np.int64),
         )
 
 
@@ -505,13 +623,43 @@ class _TargetRun:
     control_pub: Any = None
     subscriber: Any = None
     next_k: int = 0
+    #: payloads put on the pose key in the current segment (what its end-of-run announces)
     sent: int = 0
+    sent_total: int = 0
     sent_ns: np.ndarray | None = None
+    #: the window counts only poses sent after this index (those before a gap are in doubt)
+    base: int = 0
+    configured: bool = False
+    #: the setup the current segment was configured with
+    seg_setup: FilterSetup | None = None
+    segments: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    gaps: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    #: poses never put (due while the estimator was away)
+    skipped: int = 0
+
+    def outstanding(self, k: int | None = None) -> int:
+        """Poses sent and not yet answered, counted from the window's base."""
+        k = self.next_k if k is None else k
+        return k - max(self.collector.settled, self.base)
+
+
+#: What the bus does when the estimator's liveliness token goes mid-run.
+LOSS_POLICIES = ("fail", "wait", "restart")
 
 
 class Bus:
     """The simulator's side of the bus: one Zenoh session (peer with explicit endpoints by
-    default, or a client of a router)."""
+    default, or a client of a router).
+
+    ``on_estimator_loss``: what a run does when the estimator's liveliness token goes
+    (the process died, or the router or a link went down): ``"fail"`` raises
+    :class:`BusError` at once (the default); ``"wait"`` waits up to ``recovery_timeout_s``
+    for it (or a replacement) to come back; ``"restart"`` calls ``restart()`` first (e.g.
+    :meth:`EstimatorProcess.restart`), then waits. If the same estimator process comes back
+    (a link or router outage) the run goes on where it was; a new process is configured
+    again and re-initialises its filters from the next measurement. Either way the run
+    finishes and reports the gap (:class:`BusRun` ``gaps``, ``status["unanswered"]``).
+    """
 
     def __init__(
         self,
@@ -521,16 +669,34 @@ class Bus:
         mode: str = "peer",
         prefix: str = PREFIX,
         scouting: bool = False,
-        config_file: str | None = None,
+        config_file: str | os.PathLike[str] | None = None,
         express: bool = True,
+        on_estimator_loss: str = "fail",
+        recovery_timeout_s: float = 30.0,
+        restart: Any = None,
+        max_recoveries: int = 10,
     ) -> None:
+        if on_estimator_loss not in LOSS_POLICIES:
+            raise ValueError(f"on_estimator_loss must be one of {LOSS_POLICIES}, got {on_estimator_loss!r}")
+        if on_estimator_loss == "restart" and restart is None:
+            raise ValueError("on_estimator_loss='restart' needs restart=<callable that starts a new estimator>")
+        if not recovery_timeout_s > 0:
+            raise ValueError(f"recovery_timeout_s must be > 0, got {recovery_timeout_s}")
         self.prefix = prefix
         self.express = express
+        self.on_estimator_loss = on_estimator_loss
+        self.recovery_timeout_s = float(recovery_timeout_s)
+        self.max_recoveries = int(max_recoveries)
+        self._restart = restart
         self._config = zenoh_config(mode, listen=listen, connect=connect, scouting=scouting, config_file=config_file)
         self.session: Any = None
         self._gone = threading.Event()
+        self._live = threading.Condition()
+        self._instances: set[str] = set()  # estimator processes (session ids) whose tokens are visible
+        self._instance: str | None = None  # the one the runs are served by
         self._live_sub: Any = None
         self._run_counter = int(time.time() * 1000) & 0xFFFFFFFF
+        self._run_t0 = time.monotonic()
 
     # -- session -------------------------------------------------------------------------
 
@@ -576,7 +742,10 @@ class Bus:
 
     def wait_for_estimator(self, timeout_s: float = 20.0, estimator_id: str | None = None) -> str:
         """Block until an estimator (or the one named) is ready; returns its id. From then on
-        the bus watches its token and a run fails fast if it disappears."""
+        the bus watches its liveliness (the process token ``<prefix>/estimator/<id>/<zid>``)
+        and a run reacts as ``on_estimator_loss`` says if it disappears."""
+        import zenoh
+
         deadline = time.monotonic() + timeout_s
         while True:
             ids = self.estimators(timeout_s=min(1.0, max(0.05, deadline - time.monotonic())))
@@ -587,16 +756,33 @@ class Bus:
                 raise BusError(f"no relnav estimator became ready within {timeout_s} s (liveliness {self.prefix}/estimator/*)")
             time.sleep(0.05)
         eid = found[0]
-        self._gone.clear()
-        import zenoh
 
         def on_live(sample: Any) -> None:
-            if sample.kind == zenoh.SampleKind.DELETE:
-                self._gone.set()
+            inst = str(sample.key_expr).rsplit("/", 1)[-1]
+            with self._live:
+                if sample.kind == zenoh.SampleKind.DELETE:
+                    self._instances.discard(inst)
+                    if inst == self._instance or not self._instances:
+                        self._gone.set()
+                else:
+                    self._instances.add(inst)
+                self._live.notify_all()
 
         if self._live_sub is not None:
             self._live_sub.undeclare()
-        self._live_sub = self.session.liveliness().declare_subscriber(f"{self.prefix}/estimator/{eid}", on_live)
+        with self._live:
+            self._instances.clear()
+            self._instance = None
+        self._gone.clear()
+        self._live_sub = self.session.liveliness().declare_subscriber(f"{self.prefix}/estimator/{eid}/*", on_live, history=True)
+        with self._live:
+            while not self._instances:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise BusError(f"estimator {eid} is up but its process token {self.prefix}/estimator/{eid}/* did not show within {timeout_s} s")
+                self._live.wait(min(left, 0.1))
+            self._instance = sorted(self._instances)[0]
+            self._gone.clear()
         return eid
 
     # -- runs ----------------------------------------------------------------------------
@@ -607,7 +793,9 @@ class Bus:
 
     def _check(self, what: str) -> None:
         if self._gone.is_set():
-            raise BusError(f"the estimator disappeared (liveliness token gone) while {what}")
+            if self.on_estimator_loss == "fail":
+                raise BusError(f"the estimator disappeared (liveliness token gone) while {what}")
+            raise _EstimatorLost(what)
 
     def _wait(self, col: _Collector, pred: Any, timeout_s: float, what: str) -> Any:
         deadline = time.monotonic() + timeout_s
@@ -630,6 +818,8 @@ class Bus:
         col = _Collector(target, setup.filters, len(stream))
         tr = _TargetRun(target, self._new_run_id(), setup, stream.encode(target), stream, extra, col)
         tr.sent_ns = np.zeros(len(stream), dtype=np.int64)
+        tr.seg_setup = setup
+        tr.segments.append(self._segment_info(tr, 0, setup))
         base = f"{self.prefix}/{target}"
         tr.subscriber = self.session.declare_subscriber(f"{base}/estimate/*", col.on_sample)
         block = zenoh.CongestionControl.BLOCK
@@ -637,16 +827,31 @@ class Bus:
         tr.control_pub = self.session.declare_publisher(f"{base}/control", congestion_control=block, express=True)
         return tr
 
-    def _start(self, tr: _TargetRun, timeout_s: float) -> None:
-        # 1. matched: a put before the estimator's subscribers are known here is lost.
+    @staticmethod
+    def _segment_info(tr: _TargetRun, first: int, setup: FilterSetup) -> dict[str, Any]:
+        return {
+            "run_id": int(tr.run_id),
+            "first_index": int(first),
+            "init": setup.init,
+            "omega0_b_rad_s": [float(v) for v in np.asarray(setup.x0, dtype=float)[10:13]],
+            "status": None,
+        }
+
+    def _wait_matched(self, tr: _TargetRun, timeout_s: float) -> None:
+        """A put before the estimator's subscribers are known here is lost: wait for them."""
         deadline = time.monotonic() + timeout_s
         while not (tr.pose_pub.matching_status.matching and tr.control_pub.matching_status.matching):
             self._check("waiting for the estimator's subscribers")
             if time.monotonic() > deadline:
                 raise BusError(f"no estimator subscribes to {self.prefix}/{tr.target}/camera/pose within {timeout_s} s")
             time.sleep(0.01)
+
+    def _start(self, tr: _TargetRun, timeout_s: float) -> None:
+        # 1. matched: a put before the estimator's subscribers are known here is lost.
+        self._wait_matched(tr, timeout_s)
         # 2. configured: repeat the (idempotent) Configure until its status comes back.
-        cfg = tr.setup.encode(tr.target, tr.run_id)
+        setup = tr.seg_setup or tr.setup
+        cfg = setup.encode(tr.target, tr.run_id)
         deadline = time.monotonic() + timeout_s
         while True:
             tr.control_pub.put(cfg)
@@ -657,33 +862,181 @@ class Bus:
                     raise
                 continue
             if s["phase"] == "config_refused":
-                raise BusError(f"the estimator refused the configuration of target {tr.target} (see its log)")
+                raise BusError(f"the estimator refused the configuration of target {tr.target} (see its log; too many targets?)")
+            tr.configured = True
             return
+
+    def _ensure_configured(self, trs: Sequence[_TargetRun], timeout_s: float) -> None:
+        for tr in trs:
+            if not tr.configured:
+                self._start(tr, timeout_s)
 
     def _put_pose(self, tr: _TargetRun, k: int) -> None:
         tr.sent_ns[k] = time.perf_counter_ns()
         tr.pose_pub.put(tr.payloads[k])
         tr.sent += 1
+        tr.sent_total += 1
         for item in tr.extra.get(k, ()):
             if isinstance(item, tuple) and item[0] == "control":
                 tr.control_pub.put(item[1])
             else:
                 tr.pose_pub.put(item)
                 tr.sent += 1
+                tr.sent_total += 1
 
-    def _finish(self, tr: _TargetRun, timeout_s: float, shutdown: bool) -> BusRun:
+    # -- faults --------------------------------------------------------------------------
+
+    def _await_estimator(self, what: str) -> tuple[bool, float, float]:
+        """After the token went: restart if so configured, then wait for an estimator
+        process of the same id. Returns (replaced, t_lost, t_back) (monotonic seconds)."""
+        t_lost = time.monotonic()
+        before = self._instance
+        if self.on_estimator_loss == "restart":
+            try:
+                self._restart()
+            except Exception as e:  # noqa: BLE001 - whatever the hook raised, say so
+                raise BusError(f"the estimator disappeared while {what} and restarting it failed: {e}") from e
+        deadline = t_lost + self.recovery_timeout_s
+        with self._live:
+            while True:
+                if before in self._instances:
+                    inst: str | None = before
+                else:
+                    inst = sorted(self._instances)[0] if self._instances else None
+                if inst is not None:
+                    break
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise BusError(
+                        f"the estimator disappeared while {what} and did not come back within {self.recovery_timeout_s} s"
+                    )
+                self._live.wait(min(left, 0.1))
+            self._instance = inst
+            self._gone.clear()
+        return inst != before, t_lost, time.monotonic()
+
+    def _new_segment(self, tr: _TargetRun, resume: int) -> None:
+        """A new estimator serves the target from pose ``resume`` on: a fresh run id, the
+        filters initialised from that pose (position and attitude; the rate of the last
+        estimate), sequence numbers from 0 again."""
+        tr.run_id = self._new_run_id()
+        if resume > 0:
+            x0 = np.array(tr.setup.x0, dtype=float)
+            last = tr.collector.last_state_before(resume)
+            if last is not None:
+                x0[10:13] = last[10:13]
+            setup = dataclasses.replace(tr.setup, init="first_measurement", x0=x0)
+            tr.payloads[resume:] = tr.stream.slice(resume).encode(tr.target)
+        else:
+            setup = tr.setup  # nothing was sent yet: the run starts over as it was meant to
+        tr.seg_setup = setup
+        with tr.collector.cond:
+            tr.collector.offset = resume
+        tr.segments.append(self._segment_info(tr, resume, setup))
+        tr.sent = 0
+        tr.next_k = resume
+        tr.base = resume
+        tr.configured = False
+
+    def _recover(self, trs: Sequence[_TargetRun], what: str, timeout_s: float, resume_at: Any) -> None:
+        """Wait out an outage (see the class doc) and set every target up to go on;
+        ``resume_at(tr, replaced)`` gives the pose index each target goes on from."""
+        marks = {tr.target: (tr.next_k, tr.collector.settled) for tr in trs}
+        replaced, t_lost, t_back = self._await_estimator(what)
+        for tr in trs:
+            k_loss, settled = marks[tr.target]
+            resume = int(resume_at(tr, replaced))
+            if replaced:
+                self._new_segment(tr, resume)
+            else:
+                tr.next_k = resume
+                tr.base = resume
+            tr.gaps.append({
+                "kind": "estimator_replaced" if replaced else "estimator_back",
+                "while": what,
+                "t_lost_s": round(t_lost - self._run_t0, 6),
+                "t_back_s": round(t_back - self._run_t0, 6),
+                "duration_s": round(t_back - t_lost, 6),
+                "next_index_at_loss": int(k_loss),
+                "answered_up_to_at_loss": int(settled),
+                "resumed_at_index": resume,
+                "run_id_after": int(tr.run_id),
+            })
+        for tr in trs:
+            self._wait_matched(tr, timeout_s)
+
+    def _guarded(self, trs: Sequence[_TargetRun], timeout_s: float, step: Any, resume_at: Any) -> Any:
+        """Run ``step`` and, while the policy allows, recover from an estimator loss and run
+        it again (every step is resumable: it goes on from the targets' state)."""
+        lost: str | None = None
+        for _ in range(self.max_recoveries + 1):
+            try:
+                if lost is not None:
+                    self._recover(trs, lost, timeout_s, resume_at)  # may itself see a new loss
+                    lost = None
+                return step()
+            except _EstimatorLost as e:
+                lost = str(e)
+        raise BusError(f"the estimator was lost more than {self.max_recoveries} times in one run (last while {lost})")
+
+    # -- a run ---------------------------------------------------------------------------
+
+    def _finish(self, tr: _TargetRun, window: int, timeout_s: float, shutdown: bool) -> None:
+        self._ensure_configured([tr], timeout_s)
         n = len(tr.payloads)
-        self._wait(tr.collector, lambda: tr.collector.done >= n, timeout_s, "waiting for the last estimates")
+        if tr.next_k < n:  # poses left after a replacement during the finish
+            self._send_flow([tr], window, timeout_s)
+        col = tr.collector
+        last = tr.next_k  # 1 + the last pose put
+        try:
+            self._wait(col, lambda: col.settled >= last, timeout_s, "waiting for the last estimates")
+        except BusError:
+            # After an outage the last poses may have been lost with no later one to show
+            # it: the end-of-run below makes the estimator count them as missing.
+            if not tr.gaps or col.errors:
+                raise
         tr.control_pub.put(_wire.wire_encode_end_of_run(tr.target, tr.run_id, tr.sent, shutdown))
-        status = self._wait(tr.collector, lambda: tr.collector.status_for(tr.run_id, ("finished",)), timeout_s, "waiting for the end-of-run status")
-        return BusRun(
+        status = self._wait(col, lambda: col.status_for(tr.run_id, ("finished",)), timeout_s, "waiting for the end-of-run status")
+        tr.segments[-1]["status"] = status
+
+    def _result(self, tr: _TargetRun) -> BusRun:
+        col = tr.collector
+        for seg in tr.segments[:-1]:
+            if seg["status"] is None:  # an estimator that died left no final status
+                seg["status"] = col.status_for(seg["run_id"], ("finished",))
+        final = tr.segments[-1]["status"]
+        status = dict(final)
+        if len(tr.segments) > 1:
+            for key in ("received", "rejected", "lost", "missing", "gated_mekf", "gated_ukf", "filter_errors"):
+                status[key] = int(sum(s["status"][key] for s in tr.segments if s["status"] is not None))
+            by: dict[str, int] = {}
+            for s in tr.segments:
+                for r, c in (s["status"] or {}).get("rejected_by_reason", {}).items():
+                    by[r] = by.get(r, 0) + int(c)
+            status["rejected_by_reason"] = by
+        tracks = {f: col.track(f) for f in tr.setup.filters}
+        run = BusRun(
             target=tr.target,
             run_id=tr.run_id,
-            tracks={f: tr.collector.track(f) for f in tr.setup.filters},
+            tracks=tracks,
             status=status,
             sent_ns=tr.sent_ns if tr.sent_ns is not None else np.zeros(0, dtype=np.int64),
-            sent=tr.sent,
+            sent=tr.sent_total,
+            n_poses=len(tr.payloads),
+            gaps=tr.gaps,
+            segments=tr.segments,
         )
+        answered = run.answered()
+        for g, nxt in zip(tr.gaps, tr.gaps[1:] + [None]):
+            hi = nxt["answered_up_to_at_loss"] if nxt else len(answered)
+            lo = g["answered_up_to_at_loss"]
+            # poses after the loss and before the next outage that never got an answer
+            g["unanswered"] = int(np.count_nonzero(~answered[lo:hi]))
+        status["unanswered"] = int(np.count_nonzero(~answered))
+        status["skipped"] = int(tr.skipped)
+        status["gaps"] = tr.gaps
+        status["segments"] = [{k: v for k, v in s.items() if k != "status"} | {"finished": s["status"] is not None} for s in tr.segments]
+        return run
 
     def _cleanup(self, tr: _TargetRun) -> None:
         for ent in (tr.subscriber, tr.pose_pub, tr.control_pub):
@@ -716,6 +1069,11 @@ class Bus:
         bad-input tests. ``shutdown``: the last end-of-run asks the estimator to exit.
         ``max_in_flight``: in real-time pacing, a target with that many poses unanswered
         waits (the run then falls behind real time rather than queueing without bound).
+
+        If the estimator goes away mid-run, ``on_estimator_loss`` decides (class doc). In
+        real-time pacing the poses that fall due while it is away are not sent (they are
+        counted as ``skipped`` and show as a sequence gap, i.e. ``lost``, at the estimator);
+        in flow control a replacement estimator gets the poses from the first unanswered one.
         """
         if pace not in ("flow", "realtime"):
             raise ValueError(f"pace must be 'flow' or 'realtime', got {pace!r}")
@@ -724,18 +1082,28 @@ class Bus:
         if self.session is None:
             raise BusError("the bus is not open")
         trs: list[_TargetRun] = []
+        self._run_t0 = time.monotonic()
+        # Where each target goes on after an outage: from the first pose without an answer
+        # if a new estimator takes over (nothing was lost with it that can be sent again),
+        # else from the next pose (the same estimator counts what it missed).
+        flow_resume = (lambda tr, replaced: tr.collector.settled if replaced else tr.next_k)
         try:
             for target, (stream, setup) in runs.items():
                 trs.append(self._prepare(target, stream, setup, (extra or {}).get(target, {})))
-            for tr in trs:
-                self._start(tr, timeout_s)
+            self._guarded(trs, timeout_s, lambda: self._ensure_configured(trs, timeout_s), flow_resume)
             if pace == "flow":
-                self._send_flow(trs, window, timeout_s)
+                self._guarded(trs, timeout_s, lambda: self._send_flow(trs, window, timeout_s), flow_resume)
             else:
-                self._send_paced(trs, speed, rate_hz, max_in_flight, timeout_s)
+                pacer = self._pacer(trs, speed, rate_hz)
+                self._guarded(
+                    trs, timeout_s, lambda: self._send_paced(trs, pacer, max_in_flight, timeout_s),
+                    lambda tr, replaced: self._paced_resume(pacer, trs, tr),
+                )
             out = {}
             for i, tr in enumerate(trs):
-                out[tr.target] = self._finish(tr, timeout_s, shutdown and i == len(trs) - 1)
+                last = shutdown and i == len(trs) - 1
+                self._guarded([tr], timeout_s, lambda tr=tr, last=last: self._finish(tr, window, timeout_s, last), flow_resume)
+                out[tr.target] = self._result(tr)
             return out
         finally:
             for tr in trs:
@@ -745,15 +1113,16 @@ class Bus:
         """One target's run (see :meth:`run_many`)."""
         return self.run_many({target: (stream, setup)}, **kw)[target]
 
-    def _send_flow(self, trs: list[_TargetRun], window: int, timeout_s: float) -> None:
-        active = [tr for tr in trs if tr.payloads]
+    def _send_flow(self, trs: Sequence[_TargetRun], window: int, timeout_s: float) -> None:
+        self._ensure_configured(trs, timeout_s)
+        active = [tr for tr in trs if tr.next_k < len(tr.payloads)]
         while active:
             progressed = False
             for tr in active:
                 n = len(tr.payloads)
-                col = tr.collector
                 # Send as many as the window allows without waiting.
-                while tr.next_k < n and tr.next_k - col.done < window:
+                while tr.next_k < n and tr.outstanding() < window:
+                    self._check("publishing poses")
                     self._put_pose(tr, tr.next_k)
                     tr.next_k += 1
                     progressed = True
@@ -764,9 +1133,15 @@ class Bus:
                 tr = active[0]
                 k = tr.next_k
                 low = max(1, window // 2)
-                self._wait(tr.collector, lambda: tr.next_k - tr.collector.done <= window - low, timeout_s, f"waiting for the estimate of pose {k - window}")
+                self._wait(tr.collector, lambda: tr.outstanding() <= window - low, timeout_s, f"waiting for the estimate of pose {k - window}")
 
-    def _send_paced(self, trs: list[_TargetRun], speed: float, rate_hz: float | None, max_in_flight: int, timeout_s: float) -> None:
+    @dataclasses.dataclass
+    class _Pacer:
+        events: list[tuple[float, int, int]]
+        t0: float
+        i: int = 0
+
+    def _pacer(self, trs: Sequence[_TargetRun], speed: float, rate_hz: float | None) -> "Bus._Pacer":
         if not (speed > 0):
             raise ValueError(f"speed must be > 0, got {speed}")
         events: list[tuple[float, int, int]] = []
@@ -783,17 +1158,38 @@ class Bus:
                 rel = (t - t[0]) / speed
             events.extend((float(r), i, k) for k, r in enumerate(rel))
         events.sort()
-        t0 = time.perf_counter()
-        for rel, i, k in events:
-            _sleep_until(t0 + rel)
-            if k % 256 == 0:
-                self._check("publishing poses")
+        return Bus._Pacer(events, time.perf_counter())
+
+    def _paced_resume(self, pacer: "Bus._Pacer", trs: Sequence[_TargetRun], tr: _TargetRun) -> int:
+        """After an outage in real-time pacing: drop the events that fell due meanwhile (the
+        camera does not wait for the estimator) and go on from the target's next due pose."""
+        now = time.perf_counter() - pacer.t0
+        ti = trs.index(tr)
+        j = pacer.i
+        while j < len(pacer.events) and pacer.events[j][0] < now:
+            j += 1
+        skipped = sum(1 for e in pacer.events[pacer.i : j] if e[1] == ti)
+        tr.skipped += skipped
+        pending = [e[2] for e in pacer.events[j:] if e[1] == ti]
+        if tr is trs[-1]:
+            pacer.i = j  # every target has had its say: move the schedule on
+        return pending[0] if pending else len(tr.payloads)
+
+    def _send_paced(self, trs: Sequence[_TargetRun], pacer: "Bus._Pacer", max_in_flight: int, timeout_s: float) -> None:
+        self._ensure_configured(trs, timeout_s)
+        ev = pacer.events
+        while pacer.i < len(ev):
+            rel, i, k = ev[pacer.i]
+            _sleep_until(pacer.t0 + rel)
+            self._check("publishing poses")
             tr = trs[i]
-            if k - tr.collector.done >= max_in_flight:
+            if tr.outstanding(k) >= max_in_flight:
                 # The estimator is this far behind: stop adding to the queues (the run falls
                 # behind real time instead of piling up payloads without bound).
-                self._wait(tr.collector, lambda: k - tr.collector.done < max_in_flight, timeout_s, f"waiting for the estimator to catch up at pose {k}")
+                self._wait(tr.collector, lambda: tr.outstanding(k) < max_in_flight, timeout_s, f"waiting for the estimator to catch up at pose {k}")
             self._put_pose(tr, k)
+            tr.next_k = k + 1
+            pacer.i += 1
 
     def shutdown_estimator(self, target: str = "shutdown", timeout_s: float = 10.0) -> None:
         """Ask the estimator to exit (an end-of-run with ``shutdown`` for a target with no run)."""
@@ -820,17 +1216,59 @@ def estimator_bus(
     log_path: str | os.PathLike[str] | None = None,
     timeout_s: float = 20.0,
     prefix: str = PREFIX,
+    config_file: str | os.PathLike[str] | None = None,
+    secure: str | os.PathLike[str] | None = None,
+    secure_transport: str | None = None,
+    on_estimator_loss: str = "fail",
+    recovery_timeout_s: float = 30.0,
+    estimator_args: Sequence[str] = (),
 ) -> Iterator[Bus]:
     """A bus with an estimator ready on it: with ``connect`` endpoints, find the estimator
     there (directly or through a router); without, start one on a free loopback port and
-    stop it (by pid) on the way out, whatever happens."""
+    stop it (by pid) on the way out, whatever happens.
+
+    ``secure``: a lab directory (``python -m relnav.security lab DIR``): the bus connects
+    as the ``camera`` identity over mutual TLS; without ``connect``, a TLS router with the
+    access-control policy is started on loopback (in this process) and the estimator
+    connects to it as ``estimator``; ``secure_transport``: ``"quic"`` or ``"tls"`` for that
+    loopback router (default ``security.DEFAULT_TRANSPORT``). ``config_file``: a Zenoh config for the bus's session.
+    ``on_estimator_loss="restart"`` restarts the estimator this started (see :class:`Bus`)."""
+    import tempfile
+
     est = None
-    if not connect:
-        ep = tcp_endpoint("127.0.0.1")
-        est = EstimatorProcess(listen=[ep], binary=binary, log_path=log_path, prefix=prefix).start()
-        connect, mode = [ep], "peer"
+    router = None
+    tmp = tempfile.TemporaryDirectory(prefix="relnav-bus-") if secure else None
+    restart = None
     try:
-        with Bus(connect=connect, mode=mode, prefix=prefix) as b:
+        if secure:
+            from relnav import security
+
+            lab = security.Lab.load(secure)
+            if connect:
+                if mode != "client":
+                    raise BusError("a secure bus connects to a router: use mode='client'")
+                config_file = security.write_config(Path(tmp.name) / "camera.json5", security.client_config(lab, security.CAMERA, list(connect)))
+            else:
+                ep = free_endpoint(secure_transport or security.DEFAULT_TRANSPORT)
+                rcfg = security.write_config(Path(tmp.name) / "router.json5", security.router_config(lab, [ep], prefix=prefix))
+                ecfg = security.write_config(Path(tmp.name) / "estimator.json5", security.client_config(lab, security.ESTIMATOR, [ep]))
+                config_file = security.write_config(Path(tmp.name) / "camera.json5", security.client_config(lab, security.CAMERA, [ep]))
+                router = Router([ep], config_file=str(rcfg)).open()
+                est = EstimatorProcess(
+                    mode="client", binary=binary, log_path=log_path, prefix=prefix,
+                    extra_args=["--zenoh-config", str(ecfg), *estimator_args],
+                ).start()
+                connect, mode = [], "client"
+        elif not connect:
+            ep = tcp_endpoint("127.0.0.1")
+            est = EstimatorProcess(listen=[ep], binary=binary, log_path=log_path, prefix=prefix, extra_args=estimator_args).start()
+            connect, mode = [ep], "peer"
+        if on_estimator_loss == "restart":
+            if est is None:
+                raise BusError("on_estimator_loss='restart' needs an estimator started here (no connect endpoints)")
+            restart = est.restart
+        with Bus(connect=connect, mode=mode, prefix=prefix, config_file=config_file,
+                 on_estimator_loss=on_estimator_loss, recovery_timeout_s=recovery_timeout_s, restart=restart) as b:
             if est is not None and not est.alive():
                 raise BusError(f"the estimator exited at start (code {est.proc.returncode if est.proc else None}); {est.log_text()[-500:]}")
             b.wait_for_estimator(timeout_s=timeout_s)
@@ -838,6 +1276,10 @@ def estimator_bus(
     finally:
         if est is not None:
             est.stop()
+        if router is not None:
+            router.close()
+        if tmp is not None:
+            tmp.cleanup()
 
 
 # ---------------------------------------------------------------------------------------
@@ -886,12 +1328,14 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if "filters" in cfg:
         cfg["filters"] = tuple(cfg["filters"])
     setup = FilterSetup(**cfg)
-    with Bus(connect=args.connect, mode=args.mode, prefix=args.prefix, config_file=args.zenoh_config) as bus:
+    with Bus(connect=args.connect, mode=args.mode, prefix=args.prefix, config_file=args.zenoh_config,
+             on_estimator_loss=args.on_estimator_loss, recovery_timeout_s=args.recovery_timeout) as bus:
         bus.wait_for_estimator(timeout_s=args.timeout)
         run = bus.run(args.target, stream, setup, pace=args.pace, window=args.window, speed=args.speed, timeout_s=args.timeout, shutdown=args.shutdown)
     _save_run(Path(args.out), run)
     st = run.status
-    print(f"{args.target}: {run.sent} poses sent, {st['received']} received, {st['rejected']} rejected, {st['lost']} lost, {st['missing']} missing")
+    print(f"{args.target}: {run.sent} poses sent, {st['received']} received, {st['rejected']} rejected, {st['lost']} lost, "
+          f"{st['missing']} missing; {st['unanswered']} unanswered, {len(run.gaps)} gaps")
     return 0
 
 
@@ -917,6 +1361,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     q.add_argument("--speed", type=float, default=1.0)
     q.add_argument("--timeout", type=float, default=30.0)
     q.add_argument("--shutdown", action="store_true", help="ask the estimator to exit at the end")
+    q.add_argument("--on-estimator-loss", default="fail", choices=("fail", "wait"),
+                   help="if the estimator's liveliness token goes mid-run: fail, or wait for it (or a replacement)")
+    q.add_argument("--recovery-timeout", type=float, default=30.0, help="longest wait (s) for the estimator to come back")
     q.set_defaults(func=_cmd_replay)
     args = p.parse_args(argv)
     try:

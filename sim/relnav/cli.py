@@ -77,11 +77,13 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args.config, parse_set(args.set))
     _refuse_existing_run(Path(args.out), args.force)
-    if args.bus or args.connect:
+    if args.bus or args.connect or args.secure:
         from relnav.bus import BusError, estimator_bus
 
         try:
-            with estimator_bus(args.connect or (), mode=args.mode) as bus:
+            mode = "client" if args.secure and args.connect else args.mode
+            with estimator_bus(args.connect or (), mode=mode, secure=args.secure, config_file=args.zenoh_config,
+                               on_estimator_loss=args.on_estimator_loss) as bus:
                 res = run_once(sc, seed=args.seed, bus=bus, target=args.target)
         except BusError as e:
             raise RunFailure(f"bus run failed: {e}") from None
@@ -226,6 +228,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="use the estimator reachable at this Zenoh endpoint (e.g. tcp/10.0.0.2:7447) instead of starting one")
     sp.add_argument("--mode", default="peer", choices=("peer", "client"), help="Zenoh mode with --connect")
     sp.add_argument("--target", default="spheres", help="target id on the bus")
+    sp.add_argument("--secure", metavar="LAB",
+                    help="mutual TLS + router ACL with the certificates in LAB (python -m relnav.security lab LAB); "
+                         "without --connect a TLS router and the estimator are started on loopback")
+    sp.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config for the simulator's bus session")
+    sp.add_argument("--on-estimator-loss", default="fail", choices=("fail", "wait", "restart"),
+                    help="if the estimator disappears mid-run: fail (default), wait for it, or restart it (when started here)")
     sp.add_argument("--no-figures", action="store_true", help="skip the figures")
     sp.add_argument("--force", action="store_true", help="replace the results of an earlier run in --out")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key, e.g. camera.model=white")

@@ -68,6 +68,15 @@ pub struct Args {
     /// do not answer yet (a router started after the estimator).
     #[arg(long, default_value_t = 30.0)]
     pub open_timeout_s: f64,
+    /// Close and forget a target after this long (s) without any payload for it (its
+    /// simulator died or moved on): the final status is published and its state and
+    /// publishers are freed. 0: never.
+    #[arg(long, default_value_t = 300.0)]
+    pub state_timeout_s: f64,
+    /// Most warnings logged per second (refused payloads, gaps, ...); the rest are counted
+    /// and summarised once a second. 0: log every one.
+    #[arg(long, default_value_t = 50)]
+    pub log_warnings_per_s: u32,
     /// Publish estimates in batches rather than one network message each (throughput over
     /// latency).
     #[arg(long)]
@@ -83,7 +92,13 @@ fn json_list(items: &[String]) -> String {
 }
 
 impl Args {
-    /// The Zenoh configuration: the file (if any), then mode, endpoints and scouting.
+    /// The state timeout, `None` for never.
+    pub fn state_timeout(&self) -> Option<std::time::Duration> {
+        (self.state_timeout_s > 0.0).then(|| std::time::Duration::from_secs_f64(self.state_timeout_s))
+    }
+
+    /// The Zenoh configuration: the file (if any), then mode, endpoints and scouting (and,
+    /// without a file, a quick reconnection schedule).
     pub fn zenoh_config(&self) -> Result<zenoh::Config, String> {
         let mut c = match &self.zenoh_config {
             Some(p) => zenoh::Config::from_file(p).map_err(|e| format!("--zenoh-config {}: {e}", p.display()))?,
@@ -107,6 +122,11 @@ impl Args {
         if !self.connect.is_empty() {
             set(&mut c, "connect/endpoints", json_list(&self.connect))?;
         }
+        if self.zenoh_config.is_none() {
+            // Reconnect soon after a router restart or a link drop (Zenoh's default waits
+            // up to 4 s between attempts).
+            set(&mut c, "connect/retry", r#"{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}"#.into())?;
+        }
         let on = if self.scouting { "true" } else { "false" };
         set(&mut c, "scouting/multicast/enabled", on.into())?;
         set(&mut c, "scouting/gossip/enabled", on.into())?;
@@ -127,6 +147,9 @@ impl Args {
         }
         if !(self.open_timeout_s.is_finite() && self.open_timeout_s >= 0.0) {
             return Err(format!("--open-timeout-s must be >= 0, got {}", self.open_timeout_s));
+        }
+        if !(self.state_timeout_s.is_finite() && self.state_timeout_s >= 0.0) {
+            return Err(format!("--state-timeout-s must be >= 0, got {}", self.state_timeout_s));
         }
         if self.max_targets == 0 {
             return Err("--max-targets must be at least 1".into());

@@ -8,6 +8,12 @@
 //! (per target and per reason) and logged, and processing goes on. An `EndOfRun` closes the
 //! run once every message the simulator says it sent has arrived (or a wait runs out) and
 //! publishes the final counters.
+//!
+//! Bounded however long it runs: at most `max_targets` targets are known at once (payloads
+//! for more are refused and counted; a `Configure` for one more is answered
+//! `config_refused`); a target silent for longer than the state timeout is closed (its
+//! final status published) and forgotten; warnings are logged at most `warnings_per_s` a
+//! second, the rest counted and summarised once a second.
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -59,6 +65,8 @@ pub struct Outgoing {
     pub channel: OutChannel,
     /// Encoded bytes.
     pub bytes: Vec<u8>,
+    /// Put once without keeping a publisher (an answer to a target that is not kept).
+    pub transient: bool,
 }
 
 /// Process-wide counts, logged at exit.
@@ -74,6 +82,10 @@ pub struct Totals {
     pub bad_keys: u64,
     /// Payloads refused because `max_targets` targets were already known.
     pub refused_targets: u64,
+    /// Targets forgotten after the state timeout (silent that long).
+    pub expired_targets: u64,
+    /// Warnings not logged because of the log budget.
+    pub warnings_suppressed: u64,
 }
 
 /// Per-run counters (reset by a `Configure`).
@@ -112,6 +124,55 @@ struct Run {
 struct TargetState {
     run: Option<Run>,
     counters: Counters,
+    /// When a payload for this target last arrived.
+    last_seen: Option<Instant>,
+}
+
+/// At most `per_s` warnings a second; the others are counted, and the count is logged once
+/// the second is over (so a flood of bad payloads cannot grow the log without bound).
+#[derive(Debug, Clone)]
+struct LogBudget {
+    per_s: u32,
+    window_start: Option<Instant>,
+    used: u32,
+    suppressed: u64,
+}
+
+impl LogBudget {
+    fn new(per_s: u32) -> Self {
+        Self { per_s, window_start: None, used: 0, suppressed: 0 }
+    }
+
+    /// May a warning be logged now? (`per_s == 0`: no limit.)
+    fn allow(&mut self, now: Instant) -> bool {
+        if self.per_s == 0 {
+            return true;
+        }
+        self.roll(now);
+        if self.used < self.per_s {
+            self.used += 1;
+            true
+        } else {
+            self.suppressed += 1;
+            false
+        }
+    }
+
+    /// Start a new one-second window if the current one is over, reporting what it held
+    /// back; returns how many warnings that was.
+    fn roll(&mut self, now: Instant) -> u64 {
+        let start = *self.window_start.get_or_insert(now);
+        if now.duration_since(start) < Duration::from_secs(1) {
+            return 0;
+        }
+        let n = std::mem::take(&mut self.suppressed);
+        if n > 0 {
+            warn!(suppressed = n, per_s = self.per_s, "log budget: {n} similar warnings not logged in the last second");
+        }
+        self.window_start = Some(now);
+        self.used = 0;
+        n
+    }
 }
 
 /// All targets of one estimator process.
@@ -120,8 +181,22 @@ pub struct Engine {
     targets: HashMap<TargetId, TargetState>,
     max_targets: usize,
     end_wait: Duration,
+    /// Forget a target silent for longer than this (`None`: never).
+    state_timeout: Option<Duration>,
     totals: Totals,
     shutdown: bool,
+    log: LogBudget,
+    /// Targets forgotten since the last [`Engine::take_expired`].
+    expired: Vec<TargetId>,
+}
+
+/// May a warning be logged now (counting it as suppressed if not)?
+fn warn_allowed(log: &mut LogBudget, totals: &mut Totals) -> bool {
+    let ok = log.allow(Instant::now());
+    if !ok {
+        totals.warnings_suppressed += 1;
+    }
+    ok
 }
 
 fn core_kind(k: FilterKind) -> CoreKind {
@@ -201,7 +276,42 @@ impl Engine {
     /// An engine serving at most `max_targets` targets; an end-of-run waits at most
     /// `end_wait` for poses still in flight.
     pub fn new(max_targets: usize, end_wait: Duration) -> Self {
-        Self { targets: HashMap::new(), max_targets, end_wait, totals: Totals::default(), shutdown: false }
+        Self {
+            targets: HashMap::with_capacity(max_targets.min(4096)),
+            max_targets,
+            end_wait,
+            state_timeout: None,
+            totals: Totals::default(),
+            shutdown: false,
+            log: LogBudget::new(0),
+            expired: Vec::new(),
+        }
+    }
+
+    /// Close and forget a target after `timeout` without any payload for it (`None`: never).
+    pub fn with_state_timeout(mut self, timeout: Option<Duration>) -> Self {
+        self.state_timeout = timeout;
+        self
+    }
+
+    /// Log at most `per_s` warnings a second (0: every one).
+    pub fn with_warnings_per_s(mut self, per_s: u32) -> Self {
+        self.log = LogBudget::new(per_s);
+        self
+    }
+
+    /// Targets known now (configured or not).
+    pub fn target_count(&self) -> usize {
+        self.targets.len()
+    }
+
+    /// Targets forgotten (state timeout) since the last call: their publishers can go.
+    pub fn take_expired(&mut self) -> Vec<TargetId> {
+        std::mem::take(&mut self.expired)
+    }
+
+    fn warn_allowed(&mut self) -> bool {
+        warn_allowed(&mut self.log, &mut self.totals)
     }
 
     /// Process-wide counts.
@@ -220,15 +330,31 @@ impl Engine {
         let Ok(target) = TargetId::new(key_target) else {
             self.totals.bad_keys += 1;
             self.totals.rejected += 1;
-            warn!(key_target, "rejected payload: key target chunk is not a valid target id");
+            if self.warn_allowed() {
+                warn!(key_target, "rejected payload: key target chunk is not a valid target id");
+            }
             return Vec::new();
         };
         if !self.targets.contains_key(&target) && self.targets.len() >= self.max_targets {
             self.totals.refused_targets += 1;
             self.totals.rejected += 1;
-            warn!(%target, max_targets = self.max_targets, "rejected payload: too many targets");
+            if self.warn_allowed() {
+                warn!(%target, max_targets = self.max_targets, "rejected payload: too many targets");
+            }
+            // A configuration gets an answer, so that its sender fails fast instead of
+            // repeating it until a timeout. Sent on a key that is not kept (transient): the
+            // publishers stay bounded too.
+            if channel == Inbound::Control {
+                if let Ok(Message::Configure(c)) = decode(payload) {
+                    if c.target == target {
+                        let s = status_of(target, c.run_id, RunPhase::ConfigRefused, &Counters::default(), 0);
+                        return vec![Outgoing { target, channel: OutChannel::Status, bytes: s.encode(), transient: true }];
+                    }
+                }
+            }
             return Vec::new();
         }
+        self.targets.entry(target).or_default().last_seen = Some(now);
         let mut out = Vec::new();
         match channel {
             Inbound::Pose => self.on_pose(target, payload, &mut out),
@@ -237,8 +363,10 @@ impl Engine {
         out
     }
 
-    /// Close runs whose end-of-run wait has run out.
+    /// Close runs whose end-of-run wait has run out, and close and forget targets silent
+    /// for longer than the state timeout.
     pub fn poll(&mut self, now: Instant) -> Vec<Outgoing> {
+        self.log.roll(now);
         let due: Vec<TargetId> = self
             .targets
             .iter()
@@ -248,6 +376,28 @@ impl Engine {
         let mut out = Vec::new();
         for t in due {
             self.finish(t, &mut out);
+        }
+        if let Some(timeout) = self.state_timeout {
+            let silent: Vec<(TargetId, Duration)> = self
+                .targets
+                .iter()
+                .filter_map(|(t, s)| {
+                    let quiet = now.saturating_duration_since(s.last_seen?);
+                    (quiet > timeout).then_some((*t, quiet))
+                })
+                .collect();
+            for (t, quiet) in silent {
+                let had_run = self.targets.get(&t).is_some_and(|s| s.run.is_some());
+                if had_run {
+                    warn!(target = %t, silent_s = quiet.as_secs_f64(), "no payload for longer than the state timeout: run closed, state dropped");
+                    self.finish(t, &mut out);
+                } else {
+                    info!(target = %t, silent_s = quiet.as_secs_f64(), "idle target forgotten after the state timeout");
+                }
+                self.targets.remove(&t);
+                self.totals.expired_targets += 1;
+                self.expired.push(t);
+            }
         }
         out
     }
@@ -267,7 +417,9 @@ impl Engine {
         let st = self.targets.entry(target).or_default();
         st.counters.rejected += 1;
         st.counters.by_reason[code] += 1;
-        warn!(%target, reason = relnav_wire::REASON_NAMES[code], "rejected {what}: {detail}");
+        if self.warn_allowed() {
+            warn!(%target, reason = relnav_wire::REASON_NAMES[code], "rejected {what}: {detail}");
+        }
     }
 
     fn on_pose(&mut self, target: TargetId, payload: &[u8], out: &mut Vec<Outgoing>) {
@@ -294,7 +446,7 @@ impl Engine {
             Err(e) => return self.reject(target, "pose", e.code(), &e),
         };
         st.counters.lost += step.lost;
-        if step.lost > 0 {
+        if step.lost > 0 && warn_allowed(&mut self.log, &mut self.totals) {
             warn!(%target, lost = step.lost, seq = pose.seq, "sequence gap: poses lost");
         }
         let (m, u) = measurement(&pose);
@@ -315,7 +467,9 @@ impl Engine {
                 Ok((a, init, nis)) => (a, init, nis, false),
                 Err(e) => {
                     st.counters.filter_errors += 1;
-                    warn!(%target, filter = slot.kind.name(), seq = pose.seq, "filter failed, estimate unchanged: {e}");
+                    if warn_allowed(&mut self.log, &mut self.totals) {
+                        warn!(%target, filter = slot.kind.name(), seq = pose.seq, "filter failed, estimate unchanged: {e}");
+                    }
                     (false, false, 0.0, true)
                 }
             };
@@ -353,7 +507,7 @@ impl Engine {
                 compute_ns,
             };
             self.totals.estimates += 1;
-            out.push(Outgoing { target, channel: OutChannel::Estimate(slot.kind), bytes: e.encode() });
+            out.push(Outgoing { target, channel: OutChannel::Estimate(slot.kind), bytes: e.encode(), transient: false });
         }
         if all_failed {
             // No filter could use it (e.g. an image time far in the future, beyond the
@@ -413,13 +567,15 @@ impl Engine {
                 info!(%target, run_id = c.run_id, filters = c.filters, "configured");
                 st.run = Some(run);
                 let s = status_of(target, c.run_id, RunPhase::Configured, &st.counters, 0);
-                out.push(Outgoing { target, channel: OutChannel::Status, bytes: s.encode() });
+                out.push(Outgoing { target, channel: OutChannel::Status, bytes: s.encode(), transient: false });
             }
             Err(e) => {
                 st.run = None;
-                warn!(%target, run_id = c.run_id, "configuration refused: {e}");
+                if warn_allowed(&mut self.log, &mut self.totals) {
+                    warn!(%target, run_id = c.run_id, "configuration refused: {e}");
+                }
                 let s = status_of(target, c.run_id, RunPhase::ConfigRefused, &st.counters, 0);
-                out.push(Outgoing { target, channel: OutChannel::Status, bytes: s.encode() });
+                out.push(Outgoing { target, channel: OutChannel::Status, bytes: s.encode(), transient: false });
             }
         }
     }
@@ -451,7 +607,7 @@ impl Engine {
             gated_mekf = c.gated[0], gated_ukf = c.gated[1], filter_errors = c.filter_errors, "run finished"
         );
         let s = status_of(target, run.run_id, RunPhase::Finished, &c, missing);
-        out.push(Outgoing { target, channel: OutChannel::Status, bytes: s.encode() });
+        out.push(Outgoing { target, channel: OutChannel::Status, bytes: s.encode(), transient: false });
         self.shutdown |= shutdown;
     }
 }
@@ -735,10 +891,70 @@ mod tests {
         // Two targets known (t0, t1): a third is refused.
         let mut c3 = configure(InitMode::Given);
         c3.target = TargetId::new("t2").unwrap();
-        assert!(e.handle(Inbound::Control, "t2", &c3.encode(), now).is_empty());
+        let outs = e.handle(Inbound::Control, "t2", &c3.encode(), now);
+        assert_eq!(last_status(&outs).phase, RunPhase::ConfigRefused, "answered, so the sender need not wait");
         assert_eq!(e.totals().refused_targets, 1);
+        let mut p = poses(1)[0];
+        p.target = c3.target;
+        assert!(e.handle(Inbound::Pose, "t2", &p.encode(), now).is_empty(), "a pose past the limit: no answer");
+        assert_eq!(e.totals().refused_targets, 2);
         // A key chunk that is no target id.
         assert!(e.handle(Inbound::Pose, "a.b", &[1, 2, 3], now).is_empty());
         assert_eq!(e.totals().bad_keys, 1);
+    }
+
+    /// A target that falls silent is closed (final status out) and forgotten after the state
+    /// timeout, and its slot is free for another target.
+    #[test]
+    fn silent_target_times_out_and_frees_its_slot() {
+        let ps = poses(10);
+        let c = configure(InitMode::Given);
+        let mut e = Engine::new(1, Duration::from_millis(50)).with_state_timeout(Some(Duration::from_secs(2)));
+        let t0 = Instant::now();
+        e.handle(Inbound::Control, "t0", &c.encode(), t0);
+        for p in &ps[..6] {
+            e.handle(Inbound::Pose, "t0", &p.encode(), t0);
+        }
+        // A second target is refused while t0 holds the only slot.
+        let mut c1 = configure(InitMode::Given);
+        c1.target = TargetId::new("t1").unwrap();
+        let outs = e.handle(Inbound::Control, "t1", &c1.encode(), t0);
+        assert_eq!(last_status(&outs).phase, RunPhase::ConfigRefused, "a configuration past the limit is answered");
+        assert!(outs[0].transient, "the refusal does not keep a publisher");
+        assert_eq!(e.totals().refused_targets, 1);
+        assert!(e.poll(t0 + Duration::from_millis(1900)).is_empty(), "not silent long enough yet");
+        assert!(e.take_expired().is_empty());
+        let outs = e.poll(t0 + Duration::from_millis(2100));
+        let s = last_status(&outs);
+        assert_eq!((s.phase, s.received, s.lost), (RunPhase::Finished, 6, 0), "final counters of the silent run");
+        assert_eq!(e.take_expired(), vec![target()]);
+        assert_eq!((e.target_count(), e.totals().expired_targets), (0, 1));
+        // The slot is free: t1 is served now, and t0's late pose is not configured.
+        let outs = e.handle(Inbound::Control, "t1", &c1.encode(), t0 + Duration::from_secs(3));
+        assert_eq!(last_status(&outs).phase, RunPhase::Configured);
+        assert!(e.handle(Inbound::Pose, "t0", &ps[6].encode(), t0 + Duration::from_secs(3)).is_empty());
+        assert_eq!(e.totals().refused_targets, 2, "t0 is a new target now, past the limit");
+    }
+
+    /// A flood of new target ids cannot grow the engine past its limit, and is counted; the
+    /// warnings it causes are held to the log budget.
+    #[test]
+    fn a_flood_of_target_ids_is_refused_and_counted() {
+        let mut e = Engine::new(8, Duration::from_millis(50)).with_warnings_per_s(10);
+        let now = Instant::now();
+        let good = poses(1)[0];
+        let n = 20_000u64;
+        for i in 0..n {
+            let name = format!("flood{i}");
+            let mut p = good;
+            p.target = TargetId::new(&name).unwrap();
+            e.handle(Inbound::Pose, &name, &p.encode(), now);
+        }
+        let t = e.totals();
+        assert_eq!(e.target_count(), 8, "no more targets than the limit are kept");
+        assert_eq!(t.refused_targets, n - 8, "every payload past the limit is counted");
+        assert_eq!(t.rejected, n, "the 8 kept ones are not configured, the rest refused");
+        // 20 000 refusals in well under a second: at most 10 logged in any one second.
+        assert!(t.warnings_suppressed >= n - 30, "only {} of {n} warnings suppressed", t.warnings_suppressed);
     }
 }

@@ -77,6 +77,13 @@ impl Core {
 
     fn publish(&mut self, outs: Vec<Outgoing>) {
         for o in outs {
+            if o.transient {
+                let k = format!("{}/{}/estimate/{}", self.prefix, o.target, o.channel.leaf());
+                if let Err(e) = self.session.put(&k, o.bytes).congestion_control(CongestionControl::Block).wait() {
+                    error!(key = k, "put failed: {e}");
+                }
+                continue;
+            }
             if o.channel == OutChannel::Status {
                 // A status answers a configure (or ends a run): declare the target's estimate
                 // publishers now, before its first pose, so that the first estimates do not
@@ -98,6 +105,13 @@ impl Core {
         }
         let outs = self.engine.handle(channel, key_target, payload, Instant::now());
         self.publish(outs);
+    }
+
+    /// Drop the publishers of targets the engine has forgotten.
+    fn drop_expired(&mut self) {
+        for t in self.engine.take_expired() {
+            self.publishers.retain(|(target, _), _| *target != t);
+        }
     }
 }
 
@@ -125,7 +139,9 @@ pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
     info!(zid = %session.zid(), mode = ?args.mode, listen = ?args.listen, connect = ?args.connect, "zenoh session open");
 
     let core = Arc::new(Mutex::new(Core {
-        engine: Engine::new(args.max_targets, Duration::from_secs_f64(args.end_of_run_wait_s)),
+        engine: Engine::new(args.max_targets, Duration::from_secs_f64(args.end_of_run_wait_s))
+            .with_state_timeout(args.state_timeout())
+            .with_warnings_per_s(args.log_warnings_per_s),
         session: session.clone(),
         prefix: args.prefix.clone(),
         express: !args.batching,
@@ -166,6 +182,7 @@ pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
                 let mut c = lock(&core);
                 let outs = c.engine.poll(Instant::now());
                 c.publish(outs);
+                c.drop_expired();
                 if c.engine.shutdown_requested() {
                     shutdown.notify_one();
                 }
@@ -173,13 +190,24 @@ pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
         })
     };
 
+    // Two tokens: `<prefix>/estimator/<id>` says an estimator of that name is up;
+    // `<prefix>/estimator/<id>/<zid>` says which process it is, so that a simulator that
+    // loses sight of it can tell a link that came back (same process, runs still open) from
+    // a replacement (a new process: runs must be configured again). The instance token
+    // goes first, so whoever sees the first sees the second.
+    let instance_key = format!("{}/estimator/{}/{}", args.prefix, args.id, session.zid());
+    let instance = session
+        .liveliness()
+        .declare_token(&instance_key)
+        .await
+        .map_err(|e| format!("cannot declare the liveliness token {instance_key}: {e}"))?;
     let token_key = format!("{}/estimator/{}", args.prefix, args.id);
     let token = session
         .liveliness()
         .declare_token(&token_key)
         .await
         .map_err(|e| format!("cannot declare the liveliness token {token_key}: {e}"))?;
-    info!(token = token_key, "ready");
+    info!(token = token_key, instance = instance_key, "ready");
 
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
         .map_err(|e| format!("cannot install the SIGTERM handler: {e}"))?;
@@ -191,8 +219,10 @@ pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
     // Stop taking input, close the open runs and publish their statuses.
     lock(&core).stopping = true;
     timer.abort();
-    if let Err(e) = token.undeclare().await {
-        warn!("liveliness token undeclare failed: {e}");
+    for t in [token, instance] {
+        if let Err(e) = t.undeclare().await {
+            warn!("liveliness token undeclare failed: {e}");
+        }
     }
     for s in subscribers {
         if let Err(e) = s.undeclare().await {
@@ -205,8 +235,9 @@ pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
         c.publish(outs);
         let t = c.engine.totals();
         info!(
-            received = t.received, rejected = t.rejected, estimates = t.estimates, bad_keys = t.bad_keys,
-            refused_targets = t.refused_targets, "estimator totals"
+            targets = c.engine.target_count(), received = t.received, rejected = t.rejected, estimates = t.estimates, bad_keys = t.bad_keys,
+            refused_targets = t.refused_targets, expired_targets = t.expired_targets,
+            warnings_suppressed = t.warnings_suppressed, "estimator totals"
         );
         c.publishers.clear();
         t
