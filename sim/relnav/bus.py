@@ -981,23 +981,34 @@ class Bus:
 
     # -- a run ---------------------------------------------------------------------------
 
-    def _finish(self, tr: _TargetRun, window: int, timeout_s: float, shutdown: bool) -> None:
-        self._ensure_configured([tr], timeout_s)
-        n = len(tr.payloads)
-        if tr.next_k < n:  # poses left after a replacement during the finish
-            self._send_flow([tr], window, timeout_s)
-        col = tr.collector
-        last = tr.next_k  # 1 + the last pose put
-        try:
-            self._wait(col, lambda: col.settled >= last, timeout_s, "waiting for the last estimates")
-        except BusError:
-            # After an outage the last poses may have been lost with no later one to show
-            # it: the end-of-run below makes the estimator count them as missing.
-            if not tr.gaps or col.errors:
-                raise
-        tr.control_pub.put(_wire.wire_encode_end_of_run(tr.target, tr.run_id, tr.sent, shutdown))
-        status = self._wait(col, lambda: col.status_for(tr.run_id, ("finished",)), timeout_s, "waiting for the end-of-run status")
-        tr.segments[-1]["status"] = status
+    def _finish(self, trs: Sequence[_TargetRun], window: int, timeout_s: float, shutdown: bool) -> None:
+        """Close every target's run: the last estimates, the end-of-run, the final status.
+        Each of the two waits has one deadline for all targets (so that many targets whose
+        last poses were lost in an outage cost ``timeout_s``, not ``timeout_s`` each)."""
+        self._ensure_configured(trs, timeout_s)
+        rest = [tr for tr in trs if tr.next_k < len(tr.payloads)]
+        if rest:  # poses left after a replacement during the finish
+            self._send_flow(rest, window, timeout_s)
+        open_ = [tr for tr in trs if tr.segments[-1]["status"] is None]
+        deadline = time.monotonic() + timeout_s
+        for tr in open_:
+            col = tr.collector
+            last = tr.next_k  # 1 + the last pose put
+            try:
+                self._wait(col, lambda: col.settled >= last, max(0.0, deadline - time.monotonic()), "waiting for the last estimates")
+            except BusError:
+                # After an outage the last poses may have been lost with no later one to
+                # show it: the end-of-run below makes the estimator count them as missing.
+                if not tr.gaps or col.errors:
+                    raise
+        for i, tr in enumerate(open_):
+            last_one = shutdown and i == len(open_) - 1
+            tr.control_pub.put(_wire.wire_encode_end_of_run(tr.target, tr.run_id, tr.sent, last_one))
+        deadline = time.monotonic() + timeout_s
+        for tr in open_:
+            col = tr.collector
+            left = max(0.0, deadline - time.monotonic())
+            tr.segments[-1]["status"] = self._wait(col, lambda: col.status_for(tr.run_id, ("finished",)), left, "waiting for the end-of-run status")
 
     def _result(self, tr: _TargetRun) -> BusRun:
         col = tr.collector
@@ -1099,12 +1110,8 @@ class Bus:
                     trs, timeout_s, lambda: self._send_paced(trs, pacer, max_in_flight, timeout_s),
                     lambda tr, replaced: self._paced_resume(pacer, trs, tr),
                 )
-            out = {}
-            for i, tr in enumerate(trs):
-                last = shutdown and i == len(trs) - 1
-                self._guarded([tr], timeout_s, lambda tr=tr, last=last: self._finish(tr, window, timeout_s, last), flow_resume)
-                out[tr.target] = self._result(tr)
-            return out
+            self._guarded(trs, timeout_s, lambda: self._finish(trs, window, timeout_s, shutdown), flow_resume)
+            return {tr.target: self._result(tr) for tr in trs}
         finally:
             for tr in trs:
                 self._cleanup(tr)

@@ -1,0 +1,268 @@
+"""Soak benchmark: many targets at a camera rate for a long time through a router, secure
+(mutual TLS on QUIC or TLS links, the ACL on the router) against the same load without
+security (plain TCP), in alternating blocks so that machine noise hits both alike.
+
+Two stacks run side by side for the whole benchmark, each a router process
+(``python -m relnav.bus router``) and an estimator process connected to it as a client:
+
+- *secure*: a throwaway lab (``relnav.security.make_lab``), router on ``quic/`` (or
+  ``tls/``, ``--transport``) with mutual TLS and the access-control policy, estimator and
+  simulators with their own certificates;
+- *plain*: router on ``tcp/``, no certificates, no ACL.
+
+The simulators are ``--sim-procs`` processes (one Python process cannot drive 50 targets at
+100 Hz and take 10 000 estimates a second on its own: see README, bus throughput), each
+running ``Bus.run_many(pace="realtime", rate_hz=...)`` for its share of the targets, one
+block (``--block-s`` seconds) at a time. Blocks alternate secure, plain, plain, secure, ...
+until each stack has had ``--minutes`` of load. Reported per stack: poses sent, answered,
+lost (sequence gaps at the estimator), missing, unanswered, outages (gaps); the latency from
+putting a pose to receiving its UKF estimate (p50, p99, max); the estimator's resident
+memory (VmRSS) at the start and the end, and its CPU share; the simulators' CPU share.
+
+    .venv/bin/python benchmarks/bench_soak.py                       # 50 targets, 100 Hz, 10 min each
+    .venv/bin/python benchmarks/bench_soak.py --minutes 1 --block-s 15   # a shorter check
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+from relnav import bus, security  # noqa: E402
+from bus_support import default_setup, white_pose_stream  # noqa: E402
+
+
+def machine() -> str:
+    model = "unknown CPU"
+    try:
+        for line in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines():
+            if line.startswith("Model name"):
+                model = line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
+
+
+def rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise RuntimeError(f"no VmRSS for pid {pid}")
+
+
+def cpu_s(pid: int) -> float:
+    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+# ---------------------------------------------------------------------------------------
+# One simulator process: one block of one stack
+# ---------------------------------------------------------------------------------------
+
+
+def worker(args: argparse.Namespace) -> int:
+    import faulthandler
+
+    # A watchdog: if this block is not done long after it should be, print every thread's
+    # stack (to the orchestrator, which reports it) and exit.
+    faulthandler.dump_traceback_later(args.seconds * 3 + 90, exit=True)
+    n = int(round(args.rate * args.seconds))
+    setup = default_setup()
+    targets = [f"{args.prefix_name}{i}" for i in range(args.first, args.first + args.count)]
+    streams = {t: white_pose_stream(n, dt_s=1.0 / args.rate, seed=args.seed + i)[0] for i, t in enumerate(targets)}
+    c0 = time.process_time()
+    with bus.Bus(mode="client", config_file=args.config, on_estimator_loss="wait", recovery_timeout_s=30, express=not args.batching) as b:
+        b.wait_for_estimator(timeout_s=30)
+        t0 = time.perf_counter()
+        runs = b.run_many({t: (s, setup) for t, s in streams.items()}, pace="realtime", rate_hz=args.rate, timeout_s=60, max_in_flight=200)
+        wall = time.perf_counter() - t0
+    lat = np.concatenate([r.latency_s("ukf") for r in runs.values()])
+    keys = ("received", "rejected", "lost", "missing", "unanswered", "skipped")
+    counts = {k: int(sum(r.status[k] for r in runs.values())) for k in keys}
+    counts["sent"] = int(sum(r.sent for r in runs.values()))
+    counts["poses"] = n * len(targets)
+    counts["answered"] = int(sum(int(r.answered().sum()) for r in runs.values()))
+    counts["gaps"] = int(sum(len(r.gaps) for r in runs.values()))
+    np.savez(args.out, latency_s=lat, counts=json.dumps(counts), wall_s=wall, cpu_s=time.process_time() - c0)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
+# The orchestrator
+# ---------------------------------------------------------------------------------------
+
+
+class Stack:
+    """A router process and an estimator process connected to it."""
+
+    def __init__(self, name: str, tmp: Path, router_cfg: dict, estimator_cfg: dict, sim_cfg: dict, listen: str, batching: bool = False) -> None:
+        self.name = name
+        self.files = {k: security.write_config(tmp / f"{name}-{k}.json5", c) for k, c in (("router", router_cfg), ("estimator", estimator_cfg), ("sim", sim_cfg))}
+        self.router_log = open(tmp / f"{name}-router.log", "wb")
+        self.router = subprocess.Popen(
+            [sys.executable, "-m", "relnav.bus", "router", "--listen", listen, "--zenoh-config", str(self.files["router"])],
+            stdout=self.router_log, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )
+        deadline = time.monotonic() + 30
+        while b"listening" not in (tmp / f"{name}-router.log").read_bytes():
+            if self.router.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"{name} router did not start: {(tmp / f'{name}-router.log').read_text()}")
+            time.sleep(0.05)
+        self.est = bus.EstimatorProcess(
+            mode="client", log_path=tmp / f"{name}-estimator.log",
+            extra_args=["--zenoh-config", str(self.files["estimator"]), "--log", "warn", "--max-targets", "256"] + (["--batching"] if batching else []),
+        ).start()
+        self.latency: list[np.ndarray] = []
+        self.counts: dict[str, int] = {}
+        self.wall_s = 0.0
+        self.sim_cpu_s = 0.0
+        self.est_cpu_s = 0.0
+        self.rss: list[tuple[float, int]] = []
+
+    def add(self, res: dict) -> None:
+        for k, v in res["counts"].items():
+            self.counts[k] = self.counts.get(k, 0) + v
+
+    def close(self) -> None:
+        self.est.stop()
+        self.router.terminate()
+        try:
+            self.router.wait(10)
+        except subprocess.TimeoutExpired:
+            self.router.kill()
+            self.router.wait(10)
+        self.router_log.close()
+
+
+def run_block(stack: Stack, args: argparse.Namespace, tmp: Path, block: int) -> None:
+    per = [args.targets // args.sim_procs + (1 if i < args.targets % args.sim_procs else 0) for i in range(args.sim_procs)]
+    procs = []
+    first = 0
+    c_est = cpu_s(stack.est.pid)
+    t0 = time.monotonic()
+    for i, count in enumerate(per):
+        out = tmp / f"{stack.name}-b{block}-w{i}.npz"
+        cmd = [sys.executable, __file__, "worker", "--config", str(stack.files["sim"]), "--first", str(first), "--count", str(count),
+               "--rate", str(args.rate), "--seconds", str(args.block_s), "--seed", str(1000 * block + first), "--out", str(out)]
+        cmd += ["--batching"] if args.batching else []
+        procs.append((subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT), out))
+        first += count
+    for p, out in procs:
+        try:
+            so, _ = p.communicate(timeout=args.block_s * 3 + 150)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            so, _ = p.communicate(timeout=10)
+            raise RuntimeError(f"{stack.name} block {block}: a simulator timed out:\n{so.decode(errors='replace')[-3000:]}")
+        if p.returncode != 0:
+            raise RuntimeError(f"{stack.name} block {block}: a simulator failed:\n{so.decode(errors='replace')[-3000:]}")
+        with np.load(out) as z:
+            stack.latency.append(z["latency_s"])
+            stack.add({"counts": json.loads(str(z["counts"]))})
+            stack.sim_cpu_s += float(z["cpu_s"])
+        out.unlink()
+    wall = time.monotonic() - t0
+    stack.wall_s += wall
+    stack.est_cpu_s += cpu_s(stack.est.pid) - c_est
+    stack.rss.append((round(stack.wall_s, 1), rss_kib(stack.est.pid)))
+
+
+def summary(stack: Stack) -> dict:
+    lat = np.concatenate(stack.latency) * 1e3 if stack.latency else np.zeros(0)
+    return {
+        "counts": stack.counts,
+        "latency_ms": {
+            "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max()), "n": int(lat.size),
+        } if lat.size else {},
+        "load_s": round(stack.wall_s, 1),
+        "estimator_rss_kib_start_end": [stack.rss[0][1], stack.rss[-1][1]] if stack.rss else [],
+        "estimator_rss_kib_by_block": stack.rss,
+        "estimator_cpu_share": round(stack.est_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
+        "simulators_cpu_share": round(stack.sim_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd")
+    w = sub.add_parser("worker", help=argparse.SUPPRESS)
+    w.add_argument("--config", required=True)
+    w.add_argument("--first", type=int, required=True)
+    w.add_argument("--count", type=int, required=True)
+    w.add_argument("--rate", type=float, required=True)
+    w.add_argument("--seconds", type=float, required=True)
+    w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--prefix-name", default="soak")
+    w.add_argument("--out", required=True)
+    w.add_argument("--batching", action="store_true")
+    ap.add_argument("--targets", type=int, default=50)
+    ap.add_argument("--rate", type=float, default=100.0, help="poses per second per target")
+    ap.add_argument("--minutes", type=float, default=10.0, help="load per stack")
+    ap.add_argument("--block-s", type=float, default=20.0, help="length of one block (one Bus.run_many per simulator)")
+    ap.add_argument("--sim-procs", type=int, default=2, help="simulator processes sharing the targets")
+    ap.add_argument("--transport", choices=security.SECURE_PROTOCOLS, default=security.DEFAULT_TRANSPORT)
+    ap.add_argument("--no-plain", action="store_true", help="only the secure stack")
+    ap.add_argument("--batching", action="store_true",
+                    help="let Zenoh batch small messages on every link (estimator --batching, Bus(express=False)): fewer packets, a little more latency")
+    ap.add_argument("--out", type=Path, help="write the results as JSON here")
+    args = ap.parse_args(argv)
+    if args.cmd == "worker":
+        return worker(args)
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_soak_"))
+    lab = security.make_lab(tmp / "lab")
+    sec_ep = bus.free_endpoint(args.transport)
+    plain_ep = bus.free_endpoint("tcp")
+    plain = lambda mode, **kw: {  # noqa: E731
+        "mode": mode, "listen": {"endpoints": kw.get("listen", [])}, "connect": {"endpoints": kw.get("connect", [])},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+    }
+    stacks: list[Stack] = []
+    try:
+        stacks.append(Stack(
+            "secure", tmp, security.router_config(lab, [sec_ep]), security.client_config(lab, security.ESTIMATOR, [sec_ep]),
+            security.client_config(lab, security.CAMERA, [sec_ep]), sec_ep, args.batching,
+        ))
+        if not args.no_plain:
+            stacks.append(Stack("plain", tmp, plain("router", listen=[plain_ep]), plain("client", connect=[plain_ep]), plain("client", connect=[plain_ep]), plain_ep, args.batching))
+        blocks = max(1, int(round(args.minutes * 60 / args.block_s)))
+        print(f"machine: {machine()}; {args.targets} targets at {args.rate:g} Hz, {blocks} blocks of {args.block_s:g} s per stack "
+              f"({args.sim_procs} simulator processes), secure transport {args.transport}", flush=True)
+        t_start = time.monotonic()
+        for b in range(blocks):
+            order = stacks if b % 2 == 0 else stacks[::-1]
+            for st in order:
+                run_block(st, args, tmp, b)
+                c = st.counts
+                print(f"  block {b + 1}/{blocks} {st.name:6s}: sent {c['sent']}, answered {c['answered']}, lost {c['lost']}, "
+                      f"missing {c['missing']}, unanswered {c['unanswered']}, gaps {c['gaps']}, estimator RSS {st.rss[-1][1]} KiB "
+                      f"({time.monotonic() - t_start:.0f} s)", flush=True)
+        results = {"machine": machine(), "targets": args.targets, "rate_hz": args.rate, "block_s": args.block_s, "blocks": blocks,
+                   "sim_procs": args.sim_procs, "secure_transport": args.transport, "batching": args.batching, "stacks": {s.name: summary(s) for s in stacks}}
+    finally:
+        for st in stacks:
+            st.close()
+    print(json.dumps(results, indent=2))
+    if "plain" in results["stacks"]:
+        s, p = results["stacks"]["secure"]["latency_ms"], results["stacks"]["plain"]["latency_ms"]
+        print(f"latency p50 secure/plain {s['p50']:.2f}/{p['p50']:.2f} ms ({s['p50'] / p['p50']:.2f}x), "
+              f"p99 {s['p99']:.2f}/{p['p99']:.2f} ms ({s['p99'] / p['p99']:.2f}x)")
+    if args.out:
+        args.out.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

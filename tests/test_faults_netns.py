@@ -1,0 +1,154 @@
+"""A link cut for 2 s between two network namespaces (the test makes and removes them):
+router and estimator in A, the simulator in B, joined by one veth pair. During a real-time
+run the B end of the link goes down for 2 s; with a 1 s lease the sessions notice, close,
+and reconnect by themselves when the link is back; the run resumes and finishes, and the
+poses lost in the gap are counted on both sides (the estimator's sequence gaps, the
+simulator's unanswered poses)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+from relnav import bus, security
+from bus_support import require_estimator
+from test_faults import wait_for_log, write_replay_inputs
+
+
+def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30, check=check)
+
+
+@pytest.fixture
+def linked_namespaces():
+    """Namespaces A and B on a /30 veth link (link-local addresses); removed afterwards,
+    whatever happened. Skips only where the machine forbids network namespaces."""
+    tag = uuid.uuid4().hex[:6]
+    a, b = f"rnf-a-{tag}", f"rnf-b-{tag}"
+    va, vb = f"rnfa{tag}", f"rnfb{tag}"
+    net = 1 + int(tag, 16) % 250
+    addr_a, addr_b = f"169.254.{net}.5", f"169.254.{net}.6"
+    try:
+        made = ip("netns", "add", a, check=False)
+    except FileNotFoundError:
+        pytest.skip("the `ip` command (iproute2) is not installed")
+    if made.returncode != 0:
+        pytest.skip(f"this machine does not allow network namespaces (`ip netns add` failed: {made.stderr.strip()})")
+    try:
+        ip("netns", "add", b)
+        ip("link", "add", va, "type", "veth", "peer", "name", vb)
+        ip("link", "set", va, "netns", a)
+        ip("link", "set", vb, "netns", b)
+        for ns, dev, addr in ((a, va, addr_a), (b, vb, addr_b)):
+            ip("-n", ns, "addr", "add", f"{addr}/30", "dev", dev)
+            ip("-n", ns, "link", "set", dev, "up")
+            ip("-n", ns, "link", "set", "lo", "up")
+        yield {"a": a, "b": b, "dev_b": vb, "addr_a": addr_a}
+    finally:
+        for ns in (a, b):
+            ip("netns", "del", ns, check=False)
+        left = ip("netns", "list", check=False).stdout
+        assert a not in left and b not in left, f"namespaces not removed: {left}"
+
+
+#: Short leases so that a 2 s cut ends the sessions (with Zenoh's default 10 s lease TCP
+#: would simply retransmit after the cut and nothing would reconnect), quick retries.
+FAST = {
+    "transport": {"link": {"tx": {"lease": 1000, "keep_alive": 4}}},
+    "connect": {"retry": bus.RECONNECT},
+}
+
+
+def config(mode: str, *, listen=(), connect=()) -> dict:
+    c = {
+        "mode": mode,
+        "listen": {"endpoints": list(listen)},
+        "connect": {"endpoints": list(connect)},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+    }
+    return security._merge(c, FAST)
+
+
+def test_link_cut_for_2s_sessions_reconnect_the_run_resumes_and_losses_are_counted(linked_namespaces, tmp_path):
+    require_estimator()
+    ns = linked_namespaces
+    n = 800  # 8 s in real time
+    write_replay_inputs(tmp_path, n, seed=35)
+    ep = f"tcp/{ns['addr_a']}:7447"
+    files = {}
+    for name, c in {
+        "router": config("router", listen=[ep]),
+        "estimator": config("client", connect=[ep]),
+        "simulator": config("client", connect=[ep]),
+    }.items():
+        files[name] = security.write_config(tmp_path / f"{name}.json5", c)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    py = lambda n_s, *a: ["ip", "netns", "exec", n_s, sys.executable, "-m", "relnav.bus", *a]  # noqa: E731
+    router_log = open(tmp_path / "router.log", "wb")
+    router = subprocess.Popen(py(ns["a"], "router", "--listen", ep, "--zenoh-config", str(files["router"])), stdout=router_log, stderr=subprocess.STDOUT, env=env)
+    est = bus.EstimatorProcess(mode="client", netns=ns["a"], log_path=tmp_path / "estimator.log", extra_args=["--zenoh-config", str(files["estimator"])])
+    sim = None
+    cut = {}
+    try:
+        deadline = time.monotonic() + 30
+        while b"listening" not in (tmp_path / "router.log").read_bytes():
+            assert router.poll() is None, f"router exited: {(tmp_path / 'router.log').read_text()}"
+            assert time.monotonic() < deadline, "router did not start listening"
+            time.sleep(0.05)
+        est.start()
+        sim_log = open(tmp_path / "sim.log", "wb")
+        sim = subprocess.Popen(
+            py(ns["b"], "replay", "--connect", ep, "--mode", "client", "--zenoh-config", str(files["simulator"]), "--target", "far",
+               "--poses", str(tmp_path / "poses.npz"), "--setup", str(tmp_path / "setup.json"), "--out", str(tmp_path / "far.npz"),
+               "--pace", "realtime", "--timeout", "20", "--on-estimator-loss", "wait", "--recovery-timeout", "30"),
+            stdout=sim_log, stderr=subprocess.STDOUT, env=env,
+        )
+        wait_for_log(est, "configured target=far", 60)
+        time.sleep(1.5)
+        cut["down"] = time.monotonic()
+        ip("-n", ns["b"], "link", "set", "dev", ns["dev_b"], "down")
+        time.sleep(2.0)
+        ip("-n", ns["b"], "link", "set", "dev", ns["dev_b"], "up")
+        cut["up"] = time.monotonic()
+        code = sim.wait(60)
+        sim_log.close()
+        assert code == 0, f"the simulator did not finish:\n{(tmp_path / 'sim.log').read_text()[-3000:]}\nestimator:\n{est.log_text()[-3000:]}"
+        assert est.alive(), "the estimator rides out the cut"
+        log = est.log_text()
+    finally:
+        if sim is not None and sim.poll() is None:
+            sim.kill()
+            sim.wait(10)
+        est.stop()
+        router.terminate()
+        try:
+            router.wait(10)
+        except subprocess.TimeoutExpired:
+            router.kill()
+            router.wait(10)
+        router_log.close()
+
+    far = bus.load_run_file(tmp_path / "far.npz")
+    st = far["status"]
+    gaps = st["gaps"]
+    assert len(gaps) >= 1 and all(g["kind"] == "estimator_back" for g in gaps), f"the same estimator came back: {gaps}"
+    assert log.count(" ready ") == 1 and len(st["segments"]) == 1, "one estimator process, one run, throughout"
+    seq = far["ukf_seq"]
+    recv = far["ukf_estimator_received"]
+    answered = np.zeros(n, dtype=bool)
+    answered[np.intersect1d(far["mekf_seq"], seq)] = True
+    answers_lost = int(np.sum(np.maximum(np.diff(recv) - 1, 0)))
+    assert st["lost"] > 50, f"2 s without a link at 100 Hz loses poses, and they are counted: {st}"
+    assert st["lost"] == st["skipped"] + st["missing"], f"lost = skipped + missing: {st}"
+    assert st["unanswered"] == int((~answered).sum()) == st["lost"] + answers_lost, f"unanswered = lost + answers lost ({answers_lost}): {st}"
+    assert answered[gaps[-1]["resumed_at_index"]:].all(), "every pose after the link came back is answered"
+    outage = sum(g["duration_s"] for g in gaps)
+    assert 1.0 < outage < 10.0, f"the simulator saw the estimator gone for {outage:.2f} s (cut 2 s, lease 1 s)"
+    assert not far["ukf_initialised"].any(), "no re-initialisation: the estimator kept its run"
