@@ -1,9 +1,12 @@
 """Shared helpers of the bus tests: a real estimator process on loopback, a connected bus,
-and a small synthetic pose stream. Every process started here is stopped by pid."""
+a small synthetic pose stream, and two network namespaces joined by a veth pair. Every
+process started here is stopped by pid; every namespace made here is removed."""
 
 from __future__ import annotations
 
 import contextlib
+import subprocess
+import uuid
 from pathlib import Path
 from typing import Iterator
 
@@ -72,3 +75,40 @@ def default_setup(**kw) -> bus.FilterSetup:
     args = dict(mass_kg=4.616, inertia_kg_m2=SPHERES_J, force_psd_n2_s=1e-8, torque_psd_n2m2_s=1e-10, x0=x0, p0=p0)
     args.update(kw)
     return bus.FilterSetup(**args)
+
+
+def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30, check=check)
+
+
+@contextlib.contextmanager
+def veth_namespaces(prefix: str) -> Iterator[dict[str, str]]:
+    """Namespaces A and B joined by a veth pair on a /30 of link-local addresses
+    (169.254.N.1 in A, .2 in B), removed afterwards whatever happened. Skips only where the
+    machine forbids network namespaces."""
+    tag = uuid.uuid4().hex[:6]
+    a, b = f"{prefix}-a-{tag}", f"{prefix}-b-{tag}"
+    va, vb = f"{prefix}a{tag}", f"{prefix}b{tag}"
+    subnet = 1 + int(tag, 16) % 250
+    addr_a, addr_b = f"169.254.{subnet}.1", f"169.254.{subnet}.2"
+    try:
+        made = ip("netns", "add", a, check=False)
+    except FileNotFoundError:
+        pytest.skip("the `ip` command (iproute2) is not installed")
+    if made.returncode != 0:
+        pytest.skip(f"this machine does not allow network namespaces (`ip netns add` failed: {made.stderr.strip()})")
+    try:
+        ip("netns", "add", b)
+        ip("link", "add", va, "type", "veth", "peer", "name", vb)
+        ip("link", "set", va, "netns", a)
+        ip("link", "set", vb, "netns", b)
+        for ns, dev, addr in ((a, va, addr_a), (b, vb, addr_b)):
+            ip("-n", ns, "addr", "add", f"{addr}/30", "dev", dev)
+            ip("-n", ns, "link", "set", dev, "up")
+            ip("-n", ns, "link", "set", "lo", "up")
+        yield {"a": a, "b": b, "dev_a": va, "dev_b": vb, "addr_a": addr_a, "addr_b": addr_b}
+    finally:
+        for ns in (a, b):
+            ip("netns", "del", ns, check=False)
+        left = ip("netns", "list", check=False).stdout
+        assert a not in left and b not in left, f"namespaces not removed: {left}"

@@ -9,49 +9,20 @@ import os
 import subprocess
 import sys
 import time
-import uuid
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from relnav import bus
-from bus_support import connected_bus, default_setup, require_estimator, running_estimator, white_pose_stream
-
-
-def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30, check=check)
+from bus_support import connected_bus, default_setup, require_estimator, running_estimator, veth_namespaces, white_pose_stream
 
 
 @pytest.fixture
 def two_hosts():
     """Namespaces A (169.254.N.1) and B (169.254.N.2) on a /30 veth link; removed afterwards."""
-    tag = uuid.uuid4().hex[:6]
-    a, b = f"rnv-a-{tag}", f"rnv-b-{tag}"
-    va, vb = f"rnva{tag}", f"rnvb{tag}"
-    subnet = 1 + int(tag, 16) % 250
-    addr_a, addr_b = f"169.254.{subnet}.1", f"169.254.{subnet}.2"
-    try:
-        made = ip("netns", "add", a, check=False)
-    except FileNotFoundError:
-        pytest.skip("the `ip` command (iproute2) is not installed")
-    if made.returncode != 0:
-        pytest.skip(f"this machine does not allow network namespaces (`ip netns add` failed: {made.stderr.strip()})")
-    try:
-        ip("netns", "add", b)
-        ip("link", "add", va, "type", "veth", "peer", "name", vb)
-        ip("link", "set", va, "netns", a)
-        ip("link", "set", vb, "netns", b)
-        for ns, dev, addr in ((a, va, addr_a), (b, vb, addr_b)):
-            ip("-n", ns, "addr", "add", f"{addr}/30", "dev", dev)
-            ip("-n", ns, "link", "set", dev, "up")
-            ip("-n", ns, "link", "set", "lo", "up")
-        yield {"a": a, "b": b, "addr_a": addr_a, "addr_b": addr_b}
-    finally:
-        for ns in (a, b):
-            ip("netns", "del", ns, check=False)
-        leftover = ip("netns", "list", check=False).stdout
-        assert a not in leftover and b not in leftover, f"namespaces not removed: {leftover}"
+    with veth_namespaces("rnv") as hosts:
+        yield hosts
 
 
 def netns_python(ns: str, *args: str) -> list[str]:

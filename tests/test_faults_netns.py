@@ -12,50 +12,21 @@ import os
 import subprocess
 import sys
 import time
-import uuid
 
 import numpy as np
 import pytest
 
 from relnav import bus, security
-from bus_support import require_estimator
+from bus_support import ip, require_estimator, veth_namespaces
 from test_faults import wait_for_log, write_replay_inputs
-
-
-def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30, check=check)
 
 
 @pytest.fixture
 def linked_namespaces():
     """Namespaces A and B on a /30 veth link (link-local addresses); removed afterwards,
     whatever happened. Skips only where the machine forbids network namespaces."""
-    tag = uuid.uuid4().hex[:6]
-    a, b = f"rnf-a-{tag}", f"rnf-b-{tag}"
-    va, vb = f"rnfa{tag}", f"rnfb{tag}"
-    net = 1 + int(tag, 16) % 250
-    addr_a, addr_b = f"169.254.{net}.5", f"169.254.{net}.6"
-    try:
-        made = ip("netns", "add", a, check=False)
-    except FileNotFoundError:
-        pytest.skip("the `ip` command (iproute2) is not installed")
-    if made.returncode != 0:
-        pytest.skip(f"this machine does not allow network namespaces (`ip netns add` failed: {made.stderr.strip()})")
-    try:
-        ip("netns", "add", b)
-        ip("link", "add", va, "type", "veth", "peer", "name", vb)
-        ip("link", "set", va, "netns", a)
-        ip("link", "set", vb, "netns", b)
-        for ns, dev, addr in ((a, va, addr_a), (b, vb, addr_b)):
-            ip("-n", ns, "addr", "add", f"{addr}/30", "dev", dev)
-            ip("-n", ns, "link", "set", dev, "up")
-            ip("-n", ns, "link", "set", "lo", "up")
-        yield {"a": a, "b": b, "dev_b": vb, "addr_a": addr_a}
-    finally:
-        for ns in (a, b):
-            ip("netns", "del", ns, check=False)
-        left = ip("netns", "list", check=False).stdout
-        assert a not in left and b not in left, f"namespaces not removed: {left}"
+    with veth_namespaces("rnf") as hosts:
+        yield hosts
 
 
 #: Short leases so that a 2 s cut ends the sessions (with Zenoh's default 10 s lease TCP
