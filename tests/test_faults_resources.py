@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
 import relnav
 from relnav import _relnav as w
@@ -31,11 +32,16 @@ def test_a_flood_of_target_ids_is_refused_counted_and_logged_within_budget(tmp_p
             first = b.run("t0", stream, setup)  # t0 now holds one of the 4 slots
             flooded = threading.Event()
 
+            # blocking congestion control: every flood payload reaches the estimator (the
+            # default for a put drops under load, and the count below must be exact)
+            block = zenoh.CongestionControl.BLOCK
+
             def flood() -> None:
                 for i in range(n_ids):
                     name = f"flood{i}"
-                    b.session.put(f"relnav/{name}/camera/pose", w.wire_encode_camera_pose(name, 0, 0.01, stream.r_m[0], stream.q[0], stream.cov[0]))
-                    b.session.put(f"relnav/{name}/control", setup.encode(name, 1))
+                    b.session.put(f"relnav/{name}/camera/pose", w.wire_encode_camera_pose(name, 0, 0.01, stream.r_m[0], stream.q[0], stream.cov[0]),
+                                  congestion_control=block)
+                    b.session.put(f"relnav/{name}/control", setup.encode(name, 1), congestion_control=block)
                 flooded.set()
 
             flooder = threading.Thread(target=flood, daemon=True)
