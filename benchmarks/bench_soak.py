@@ -159,20 +159,26 @@ def run_block(stack: Stack, args: argparse.Namespace, tmp: Path, block: int) -> 
         cmd += ["--batching"] if args.batching else []
         procs.append((subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT), out))
         first += count
-    for p, out in procs:
-        try:
-            so, _ = p.communicate(timeout=args.block_s * 3 + 150)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            so, _ = p.communicate(timeout=10)
-            raise RuntimeError(f"{stack.name} block {block}: a simulator timed out:\n{so.decode(errors='replace')[-3000:]}")
-        if p.returncode != 0:
-            raise RuntimeError(f"{stack.name} block {block}: a simulator failed:\n{so.decode(errors='replace')[-3000:]}")
-        with np.load(out) as z:
-            stack.latency.append(z["latency_s"])
-            stack.add({"counts": json.loads(str(z["counts"]))})
-            stack.sim_cpu_s += float(z["cpu_s"])
-        out.unlink()
+    try:
+        for p, out in procs:
+            try:
+                so, _ = p.communicate(timeout=args.block_s * 3 + 150)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                so, _ = p.communicate(timeout=10)
+                raise RuntimeError(f"{stack.name} block {block}: a simulator timed out:\n{so.decode(errors='replace')[-3000:]}")
+            if p.returncode != 0:
+                raise RuntimeError(f"{stack.name} block {block}: a simulator failed:\n{so.decode(errors='replace')[-3000:]}")
+            with np.load(out) as z:
+                stack.latency.append(z["latency_s"])
+                stack.add({"counts": json.loads(str(z["counts"]))})
+                stack.sim_cpu_s += float(z["cpu_s"])
+            out.unlink()
+    finally:  # interrupted or failed: no simulator outlives its block
+        for p, _ in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
     wall = time.monotonic() - t0
     stack.wall_s += wall
     stack.est_cpu_s += cpu_s(stack.est.pid) - c_est
@@ -214,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sim-procs", type=int, default=2, help="simulator processes sharing the targets")
     ap.add_argument("--transport", choices=security.SECURE_PROTOCOLS, default=security.DEFAULT_TRANSPORT)
     ap.add_argument("--no-plain", action="store_true", help="only the secure stack")
+    ap.add_argument("--block-wait-s", type=float, default=None,
+                    help="how long a blocked put may wait for queue space before Zenoh closes the link "
+                         "(transport.link.tx.queue.congestion_control.block.wait_before_close; Zenoh's default is 5 s)")
     ap.add_argument("--batching", action="store_true",
                     help="let Zenoh batch small messages on every link (estimator --batching, Bus(express=False)): fewer packets, a little more latency")
     ap.add_argument("--out", type=Path, help="write the results as JSON here")
@@ -229,14 +238,21 @@ def main(argv: list[str] | None = None) -> int:
         "mode": mode, "listen": {"endpoints": kw.get("listen", [])}, "connect": {"endpoints": kw.get("connect", [])},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
     }
+    extra = {}
+    if args.block_wait_s is not None:
+        extra = {"transport": {"link": {"tx": {"queue": {"congestion_control": {"block": {"wait_before_close": int(args.block_wait_s * 1e6)}}}}}}}
+    secure_router = security.router_config(lab, [sec_ep], extra=extra)
+    secure_est = security.client_config(lab, security.ESTIMATOR, [sec_ep], extra=extra)
+    secure_sim = security.client_config(lab, security.CAMERA, [sec_ep], extra=extra)
+    plain_cfg = lambda mode, **kw: security._merge(plain(mode, **kw), extra)  # noqa: E731
     stacks: list[Stack] = []
     try:
         stacks.append(Stack(
-            "secure", tmp, security.router_config(lab, [sec_ep]), security.client_config(lab, security.ESTIMATOR, [sec_ep]),
-            security.client_config(lab, security.CAMERA, [sec_ep]), sec_ep, args.batching,
+            "secure", tmp, secure_router, secure_est, secure_sim, sec_ep, args.batching,
         ))
         if not args.no_plain:
-            stacks.append(Stack("plain", tmp, plain("router", listen=[plain_ep]), plain("client", connect=[plain_ep]), plain("client", connect=[plain_ep]), plain_ep, args.batching))
+            stacks.append(Stack("plain", tmp, plain_cfg("router", listen=[plain_ep]), plain_cfg("client", connect=[plain_ep]),
+                                plain_cfg("client", connect=[plain_ep]), plain_ep, args.batching))
         blocks = max(1, int(round(args.minutes * 60 / args.block_s)))
         print(f"machine: {machine()}; {args.targets} targets at {args.rate:g} Hz, {blocks} blocks of {args.block_s:g} s per stack "
               f"({args.sim_procs} simulator processes), secure transport {args.transport}", flush=True)
@@ -250,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"missing {c['missing']}, unanswered {c['unanswered']}, gaps {c['gaps']}, estimator RSS {st.rss[-1][1]} KiB "
                       f"({time.monotonic() - t_start:.0f} s)", flush=True)
         results = {"machine": machine(), "targets": args.targets, "rate_hz": args.rate, "block_s": args.block_s, "blocks": blocks,
-                   "sim_procs": args.sim_procs, "secure_transport": args.transport, "batching": args.batching, "stacks": {s.name: summary(s) for s in stacks}}
+                   "sim_procs": args.sim_procs, "secure_transport": args.transport, "batching": args.batching, "block_wait_s": args.block_wait_s, "stacks": {s.name: summary(s) for s in stacks}}
     finally:
         for st in stacks:
             st.close()

@@ -262,3 +262,16 @@ def test_relnav_run_bus_secure(lab, tmp_path):
     st = summary["bus_status"]
     assert st["received"] > 300 and (st["rejected"], st["lost"], st["missing"], st["unanswered"]) == (0, 0, 0, 0), st
     assert st["gaps"] == [], st
+
+
+def test_relnav_run_secure_with_a_missing_lab_is_a_one_line_error(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.run(
+        [sys.executable, "-m", "relnav.cli", "run", str(ROOT / "configs" / "spin_x.toml"), "--out", str(out),
+         "--bus", "--secure", str(tmp_path / "no-such-lab"), "--no-figures"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert p.returncode == 2, f"exit {p.returncode}: {p.stderr[-2000:]}"
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "no ca.crt" in lines[0], p.stderr
+    assert not (out / "run.parquet").exists(), "nothing written"

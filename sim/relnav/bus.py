@@ -1250,7 +1250,14 @@ def estimator_bus(
         if secure:
             from relnav import security
 
-            lab = security.Lab.load(secure)
+            try:
+                lab = security.Lab.load(secure)
+                lab.credential(security.CAMERA)
+                if not connect:
+                    lab.credential(security.ESTIMATOR)
+                    lab.credential(security.ROUTER)
+            except (OSError, KeyError, ValueError) as e:
+                raise BusError(f"secure lab {secure}: {str(e).strip(chr(34))}") from None
             if connect:
                 if mode != "client":
                     raise BusError("a secure bus connects to a router: use mode='client'")
