@@ -112,3 +112,13 @@ def veth_namespaces(prefix: str) -> Iterator[dict[str, str]]:
             ip("netns", "del", ns, check=False)
         left = ip("netns", "list", check=False).stdout
         assert a not in left and b not in left, f"namespaces not removed: {left}"
+
+
+def stop_process(p: subprocess.Popen) -> None:
+    """Stop a process this test started, by pid: SIGTERM, then SIGKILL after 10 s."""
+    p.terminate()
+    try:
+        p.wait(10)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait(10)

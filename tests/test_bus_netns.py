@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from relnav import bus
-from bus_support import connected_bus, default_setup, require_estimator, running_estimator, veth_namespaces, white_pose_stream
+from bus_support import stop_process, connected_bus, default_setup, require_estimator, running_estimator, veth_namespaces, white_pose_stream
 
 
 @pytest.fixture
@@ -73,12 +73,7 @@ def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_pa
         assert est.wait(15) == 0, f"estimator did not stop cleanly:\n{est.log_text()[-3000:]}"
     finally:
         est.stop()
-        router.terminate()
-        try:
-            router.wait(10)
-        except subprocess.TimeoutExpired:
-            router.kill()
-            router.wait(10)
+        stop_process(router)
         router_log.close()
 
     far = bus.load_run_file(tmp_path / "far.npz")

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from relnav import bus, security
-from bus_support import ip, require_estimator, veth_namespaces
+from bus_support import stop_process, ip, require_estimator, veth_namespaces
 from test_faults import wait_for_log, write_replay_inputs
 
 
@@ -98,12 +98,7 @@ def test_link_cut_for_2s_sessions_reconnect_the_run_resumes_and_losses_are_count
             sim.kill()
             sim.wait(10)
         est.stop()
-        router.terminate()
-        try:
-            router.wait(10)
-        except subprocess.TimeoutExpired:
-            router.kill()
-            router.wait(10)
+        stop_process(router)
         router_log.close()
 
     far = bus.load_run_file(tmp_path / "far.npz")
