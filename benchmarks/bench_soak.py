@@ -10,17 +10,27 @@ Two stacks run side by side for the whole benchmark, each a router process
   simulators with their own certificates;
 - *plain*: router on ``tcp/``, no certificates, no ACL.
 
-The simulators are ``--sim-procs`` processes (one Python process cannot drive 50 targets at
-100 Hz and take 10 000 estimates a second on its own: see README, bus throughput), each
-running ``Bus.run_many(pace="realtime", rate_hz=...)`` for its share of the targets, one
-block (``--block-s`` seconds) at a time. Blocks alternate secure, plain, plain, secure, ...
-until each stack has had ``--minutes`` of load. Reported per stack: poses sent, answered,
-lost (sequence gaps at the estimator), missing, unanswered, outages (gaps); the latency from
-putting a pose to receiving its UKF estimate (p50, p99, max); the estimator's resident
-memory (VmRSS) at the start and the end, and its CPU share; the simulators' CPU share.
+The load comes from ``--sim-procs`` processes per block (``--block-s`` seconds), each
+driving its share of the targets (names ``soak<i>``, split evenly):
+
+- ``--load rust`` (the default): ``target/release/relnav-loadgen``, the same v1 protocol as
+  the simulator (configure, poses with sequence numbers, end of run; estimates matched by
+  sequence number) for a few percent of a core; build it with
+  ``cargo build --release -p relnav-estimator``;
+- ``--load python``: ``Bus.run_many(pace="realtime", rate_hz=...)`` in Python processes,
+  the simulator itself; at 50 targets x 100 Hz these need about two cores on their own (one
+  pose round trip costs 0.4 ms of Python CPU), so on a 2-core machine they starve the
+  processes being measured.
+
+Blocks alternate secure, plain, plain, secure, ... until each stack has had ``--minutes``
+of load. Reported per stack: poses due, sent, answered, lost (sequence gaps at the
+estimator), missing, unanswered, outages; the latency from putting a pose to receiving its
+UKF estimate (p50, p99, max, exact over every pose); the estimator's resident memory (VmRSS)
+at the start, the end and after every block; the CPU shares (CPU seconds per second of
+load) of the estimator, the load generators and the router.
 
     .venv/bin/python benchmarks/bench_soak.py                       # 50 targets, 100 Hz, 10 min each
-    .venv/bin/python benchmarks/bench_soak.py --minutes 1 --block-s 15   # a shorter check
+    .venv/bin/python benchmarks/bench_soak.py --minutes 1 --block-s 20   # a shorter check
 """
 
 from __future__ import annotations
@@ -38,6 +48,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+LOADGEN = ROOT / "target" / "release" / "relnav-loadgen"
+#: relnav-loadgen's integer counts summed over processes and blocks
+RUST_COUNTS = ("poses", "sent", "skipped", "put_errors", "answered", "answered_mekf", "unanswered", "duplicates", "unexpected",
+               "final_statuses", "received", "rejected", "lost", "missing", "gated_mekf", "gated_ukf", "filter_errors",
+               "estimator_outages", "late_ticks")
 sys.path.insert(0, str(ROOT / "tests"))
 
 from relnav import bus, security  # noqa: E402
@@ -129,6 +144,8 @@ class Stack:
         self.wall_s = 0.0
         self.sim_cpu_s = 0.0
         self.est_cpu_s = 0.0
+        self.router_cpu_s = 0.0
+        self.max_lateness_ms = 0.0
         self.rss: list[tuple[float, int]] = []
 
     def add(self, res: dict) -> None:
@@ -146,17 +163,48 @@ class Stack:
         self.router_log.close()
 
 
+def load_command(stack: Stack, args: argparse.Namespace, tmp: Path, block: int, worker_i: int, first: int, count: int) -> tuple[list[str], Path]:
+    """The command of one load process of one block, and the file it leaves its result in."""
+    seed = 1000 * block + first
+    if args.load == "rust":
+        out = tmp / f"{stack.name}-b{block}-w{worker_i}.json"
+        cmd = [str(LOADGEN), "--zenoh-config", str(stack.files["sim"]), "--first", str(first), "--targets", str(count),
+               "--rate-hz", str(args.rate), "--seconds", str(args.block_s), "--seed", str(seed), "--out", str(out),
+               "--latency-out", str(out.with_suffix(".f32")), "--setup-timeout-s", "30", "--drain-s", "30"]
+    else:
+        out = tmp / f"{stack.name}-b{block}-w{worker_i}.npz"
+        cmd = [sys.executable, __file__, "worker", "--config", str(stack.files["sim"]), "--first", str(first), "--count", str(count),
+               "--rate", str(args.rate), "--seconds", str(args.block_s), "--seed", str(seed), "--out", str(out)]
+    cmd += ["--batching"] if args.batching else []
+    return cmd, out
+
+
+def collect(stack: Stack, args: argparse.Namespace, out: Path) -> None:
+    """Add one load process's result to its stack (and delete its files)."""
+    if args.load == "rust":
+        res = json.loads(out.read_text())
+        lat_file = out.with_suffix(".f32")
+        stack.latency.append(np.fromfile(lat_file, dtype="<f4").astype(np.float64) * 1e-6)
+        stack.add({"counts": {k: int(res[k]) for k in RUST_COUNTS}})
+        stack.sim_cpu_s += float(res["cpu_s"])
+        stack.max_lateness_ms = max(stack.max_lateness_ms, float(res["max_lateness_ms"]))
+        lat_file.unlink()
+    else:
+        with np.load(out) as z:
+            stack.latency.append(z["latency_s"])
+            stack.add({"counts": json.loads(str(z["counts"]))})
+            stack.sim_cpu_s += float(z["cpu_s"])
+    out.unlink()
+
+
 def run_block(stack: Stack, args: argparse.Namespace, tmp: Path, block: int) -> None:
     per = [args.targets // args.sim_procs + (1 if i < args.targets % args.sim_procs else 0) for i in range(args.sim_procs)]
     procs = []
     first = 0
-    c_est = cpu_s(stack.est.pid)
+    c_est, c_router = cpu_s(stack.est.pid), cpu_s(stack.router.pid)
     t0 = time.monotonic()
     for i, count in enumerate(per):
-        out = tmp / f"{stack.name}-b{block}-w{i}.npz"
-        cmd = [sys.executable, __file__, "worker", "--config", str(stack.files["sim"]), "--first", str(first), "--count", str(count),
-               "--rate", str(args.rate), "--seconds", str(args.block_s), "--seed", str(1000 * block + first), "--out", str(out)]
-        cmd += ["--batching"] if args.batching else []
+        cmd, out = load_command(stack, args, tmp, block, i, first, count)
         procs.append((subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT), out))
         first += count
     try:
@@ -166,15 +214,11 @@ def run_block(stack: Stack, args: argparse.Namespace, tmp: Path, block: int) -> 
             except subprocess.TimeoutExpired:
                 p.kill()
                 so, _ = p.communicate(timeout=10)
-                raise RuntimeError(f"{stack.name} block {block}: a simulator timed out:\n{so.decode(errors='replace')[-3000:]}")
+                raise RuntimeError(f"{stack.name} block {block}: a load process timed out:\n{so.decode(errors='replace')[-3000:]}")
             if p.returncode != 0:
-                raise RuntimeError(f"{stack.name} block {block}: a simulator failed:\n{so.decode(errors='replace')[-3000:]}")
-            with np.load(out) as z:
-                stack.latency.append(z["latency_s"])
-                stack.add({"counts": json.loads(str(z["counts"]))})
-                stack.sim_cpu_s += float(z["cpu_s"])
-            out.unlink()
-    finally:  # interrupted or failed: no simulator outlives its block
+                raise RuntimeError(f"{stack.name} block {block}: a load process failed:\n{so.decode(errors='replace')[-3000:]}")
+            collect(stack, args, out)
+    finally:  # interrupted or failed: no load process outlives its block
         for p, _ in procs:
             if p.poll() is None:
                 p.kill()
@@ -182,6 +226,7 @@ def run_block(stack: Stack, args: argparse.Namespace, tmp: Path, block: int) -> 
     wall = time.monotonic() - t0
     stack.wall_s += wall
     stack.est_cpu_s += cpu_s(stack.est.pid) - c_est
+    stack.router_cpu_s += cpu_s(stack.router.pid) - c_router
     stack.rss.append((round(stack.wall_s, 1), rss_kib(stack.est.pid)))
 
 
@@ -196,7 +241,9 @@ def summary(stack: Stack) -> dict:
         "estimator_rss_kib_start_end": [stack.rss[0][1], stack.rss[-1][1]] if stack.rss else [],
         "estimator_rss_kib_by_block": stack.rss,
         "estimator_cpu_share": round(stack.est_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
-        "simulators_cpu_share": round(stack.sim_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
+        "load_cpu_share": round(stack.sim_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
+        "router_cpu_share": round(stack.router_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
+        **({"load_max_lateness_ms": stack.max_lateness_ms} if stack.max_lateness_ms else {}),
     }
 
 
@@ -217,7 +264,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=100.0, help="poses per second per target")
     ap.add_argument("--minutes", type=float, default=10.0, help="load per stack")
     ap.add_argument("--block-s", type=float, default=20.0, help="length of one block (one Bus.run_many per simulator)")
-    ap.add_argument("--sim-procs", type=int, default=2, help="simulator processes sharing the targets")
+    ap.add_argument("--sim-procs", type=int, default=2, help="load processes sharing the targets")
+    ap.add_argument("--load", choices=("rust", "python"), default="rust",
+                    help="load generator: target/release/relnav-loadgen (default) or the Python simulator (Bus.run_many)")
     ap.add_argument("--transport", choices=security.SECURE_PROTOCOLS, default=security.DEFAULT_TRANSPORT)
     ap.add_argument("--no-plain", action="store_true", help="only the secure stack")
     ap.add_argument("--block-wait-s", type=float, default=None,
@@ -229,6 +278,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.cmd == "worker":
         return worker(args)
+    if args.load == "rust" and not LOADGEN.is_file():
+        ap.error(f"{LOADGEN} not found: build it with `cargo build --release -p relnav-estimator` (or use --load python)")
+    if args.targets < 1 or args.sim_procs < 1 or args.sim_procs > args.targets:
+        ap.error(f"need 1 <= --sim-procs <= --targets, got {args.sim_procs} and {args.targets}")
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_soak_"))
     lab = security.make_lab(tmp / "lab")
@@ -255,28 +308,32 @@ def main(argv: list[str] | None = None) -> int:
                                 plain_cfg("client", connect=[plain_ep]), plain_ep, args.batching))
         blocks = max(1, int(round(args.minutes * 60 / args.block_s)))
         print(f"machine: {machine()}; {args.targets} targets at {args.rate:g} Hz, {blocks} blocks of {args.block_s:g} s per stack "
-              f"({args.sim_procs} simulator processes), secure transport {args.transport}", flush=True)
+              f"({args.sim_procs} {args.load} load processes), secure transport {args.transport}", flush=True)
         t_start = time.monotonic()
         for b in range(blocks):
             order = stacks if b % 2 == 0 else stacks[::-1]
             for st in order:
                 run_block(st, args, tmp, b)
                 c = st.counts
+                outages = c.get("gaps", c.get("estimator_outages"))
                 print(f"  block {b + 1}/{blocks} {st.name:6s}: sent {c['sent']}, answered {c['answered']}, lost {c['lost']}, "
-                      f"missing {c['missing']}, unanswered {c['unanswered']}, gaps {c['gaps']}, estimator RSS {st.rss[-1][1]} KiB "
+                      f"missing {c['missing']}, unanswered {c['unanswered']}, outages {outages}, estimator RSS {st.rss[-1][1]} KiB, "
+                      f"CPU est/load/router {st.est_cpu_s / st.wall_s:.2f}/{st.sim_cpu_s / st.wall_s:.2f}/{st.router_cpu_s / st.wall_s:.2f} "
                       f"({time.monotonic() - t_start:.0f} s)", flush=True)
         results = {"machine": machine(), "targets": args.targets, "rate_hz": args.rate, "block_s": args.block_s, "blocks": blocks,
-                   "sim_procs": args.sim_procs, "secure_transport": args.transport, "batching": args.batching, "block_wait_s": args.block_wait_s, "stacks": {s.name: summary(s) for s in stacks}}
+                   "load": args.load, "sim_procs": args.sim_procs, "secure_transport": args.transport, "batching": args.batching, "block_wait_s": args.block_wait_s, "stacks": {s.name: summary(s) for s in stacks}}
     finally:
         for st in stacks:
             st.close()
     print(json.dumps(results, indent=2))
-    if "plain" in results["stacks"]:
-        s, p = results["stacks"]["secure"]["latency_ms"], results["stacks"]["plain"]["latency_ms"]
+    s, p = (results["stacks"].get(k, {}).get("latency_ms") for k in ("secure", "plain"))
+    if s and p:
         print(f"latency p50 secure/plain {s['p50']:.2f}/{p['p50']:.2f} ms ({s['p50'] / p['p50']:.2f}x), "
               f"p99 {s['p99']:.2f}/{p['p99']:.2f} ms ({s['p99'] / p['p99']:.2f}x)")
     if args.out:
-        args.out.write_text(json.dumps(results, indent=2))
+        tmp_out = args.out.with_name(args.out.name + ".tmp")
+        tmp_out.write_text(json.dumps(results, indent=2))
+        os.replace(tmp_out, args.out)
     return 0
 
 
