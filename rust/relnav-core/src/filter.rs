@@ -1066,6 +1066,7 @@ struct JacobianBlocks {
 }
 
 impl JacobianBlocks {
+    #[inline(always)]
     fn new(body: &RigidBody, state: &RigidState, u: &Inputs) -> Self {
         let f = body.error_jacobian(state, u);
         let c: Matrix3<f64> = f.fixed_view::<3, 3>(3, 6).into();
@@ -1082,7 +1083,7 @@ impl JacobianBlocks {
 
     /// `F X` for a 12×3 block `X`, using the sparsity above (when not `coupled`, `X`'s
     /// `δr, δv` rows are zero and stay zero).
-    #[inline]
+    #[inline(always)]
     fn apply(&self, x: &Col) -> Col {
         let wt = self.w * x[2] + x[3];
         let wo = if self.has_d { self.d * x[2] + self.e * x[3] } else { self.e * x[3] };
@@ -1094,13 +1095,13 @@ impl JacobianBlocks {
     }
 
     /// `[X, F X, F² X, …, F^(K−1) X]`.
-    #[inline]
+    #[inline(always)]
     fn powers<const K: usize>(&self, seed: Col) -> [Col; K] {
         self.powers_upto(seed, K)
     }
 
     /// As [`JacobianBlocks::powers`] but only the first `n ≤ K` are computed (the rest zero).
-    #[inline]
+    #[inline(always)]
     fn powers_upto<const K: usize>(&self, seed: Col, n: usize) -> [Col; K] {
         let mut p = [[zero(); 4]; K];
         p[0] = seed;
@@ -1139,6 +1140,7 @@ const INV_FACT: [f64; 10] = [1.0, 1.0, 0.5, 1.0 / 6.0, 1.0 / 24.0, 1.0 / 120.0, 
 ///   (`K` = [`QD_ORDER`]) in every row block and integrating the product exactly,
 ///   `Qd[a, b] = Σᵢ Σⱼ dt^{i+j+1} / (i! j! (i+j+1)) Bᵢ[a] Qω Bⱼ[b]ᵀ`, gives every block the
 ///   same relative accuracy `(|ω| dt)^(K+1)`.
+#[inline(always)]
 fn noise_from_powers(b: &[Col; QD_POWERS], coupled: bool, noise: &ProcessNoise, dt_s: f64) -> ErrorMatrix {
     const K: usize = QD_ORDER;
     let mut dt_pow = [1.0; 2 * QD_POWERS];
@@ -1195,6 +1197,18 @@ fn noise_from_powers(b: &[Col; QD_POWERS], coupled: bool, noise: &ProcessNoise, 
     qd
 }
 
+/// Copy the lower triangle of a column-major 12×12 array onto its upper triangle, making it
+/// exactly symmetric.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // (i, j) ↔ (j, i) reads clearest with indices
+fn mirror_lower(c: &mut [[f64; 12]; 12]) {
+    for j in 0..12 {
+        for i in (j + 1)..12 {
+            c[i][j] = c[j][i];
+        }
+    }
+}
+
 /// The state transition matrix of one step, stored by its structure: `Φ = T + Φₐ [0 I]`
 /// with `T = [[I, dt I, 0, 0], [0, I, 0, 0], 0, 0]` (the exact `δr, δv` columns) and `Φₐ`
 /// the 12×6 `δθ, δω` columns.
@@ -1216,23 +1230,61 @@ impl Transition {
     }
 
     /// `Φ P Φᵀ`, using the structure: `M = Φ P = T P + Φₐ P[θω, :]`, then
-    /// `M Φᵀ = M Tᵀ + M[:, θω] Φₐᵀ` (two 12×6×12 products instead of two 12×12×12).
+    /// `M Φᵀ = M Tᵀ + M[:, θω] Φₐᵀ`, its lower triangle mirrored so that the result is
+    /// exactly symmetric. When `Φₐ`'s `δr, δv` rows are zero (no body force) the products
+    /// run over its `δθ, δω` rows only. The inner loops are fixed-length axpys down
+    /// contiguous columns, which the compiler vectorises.
     pub fn propagate_covariance(&self, p: &ErrorMatrix) -> ErrorMatrix {
+        if self.att_cols.data.0.iter().all(|col| col[..6].iter().all(|&v| v == 0.0)) {
+            self.propagate_covariance_rows::<6>(p)
+        } else {
+            self.propagate_covariance_rows::<0>(p)
+        }
+    }
+
+    /// [`Transition::propagate_covariance`] with `Φₐ` zero above row `R0`.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // block-index arithmetic reads better with indices
+    fn propagate_covariance_rows<const R0: usize>(&self, p: &ErrorMatrix) -> ErrorMatrix {
         let dt = self.dt_s;
-        let mut m = self.att_cols * p.fixed_rows::<6>(6);
-        for j in 0..12 {
+        let a = &self.att_cols.data.0; // a[c][i] = Φₐ(i, c)
+        // M = T P + Φₐ P[θω, :], column by column (T: δr ← δr + dt δv, δv ← δv, δθω ← 0).
+        let mut m = [[0.0_f64; 12]; 12];
+        for (mj, pj) in m.iter_mut().zip(p.data.0.iter()) {
             for i in 0..3 {
-                m[(i, j)] += p[(i, j)] + dt * p[(3 + i, j)];
-                m[(3 + i, j)] += p[(3 + i, j)];
+                mj[i] = pj[i] + dt * pj[3 + i];
+                mj[3 + i] = pj[3 + i];
+            }
+            for (ac, &s) in a.iter().zip(&pj[6..]) {
+                for (x, &y) in mj[R0..].iter_mut().zip(&ac[R0..]) {
+                    *x += y * s;
+                }
             }
         }
-        let mut out = m.fixed_columns::<6>(6) * self.att_cols.transpose();
-        for j in 0..3 {
-            for i in 0..12 {
-                out[(i, j)] += m[(i, j)] + dt * m[(i, 3 + j)];
-                out[(i, 3 + j)] += m[(i, 3 + j)];
+        // M Φᵀ: column j is M Tᵀ's column j plus Σ_c M[:, 6+c] Φₐ(j, c) (zero for j < R0).
+        let mut out = zero::<12, 12>();
+        let oc = &mut out.data.0;
+        for j in 0..12 {
+            let oj = &mut oc[j];
+            match j {
+                0..=2 => {
+                    for i in 0..12 {
+                        oj[i] = m[j][i] + dt * m[j + 3][i];
+                    }
+                }
+                3..=5 => *oj = m[j],
+                _ => {}
+            }
+            if j >= R0 {
+                for (ac, mc) in a.iter().zip(&m[6..]) {
+                    let f = ac[j];
+                    for (x, &y) in oj.iter_mut().zip(mc) {
+                        *x += y * f;
+                    }
+                }
             }
         }
+        mirror_lower(oc);
         out
     }
 }
@@ -1247,6 +1299,7 @@ impl Transition {
 /// `(|ω| dt)⁵/120` in `Φ` and relative `(|ω| dt)⁴` in `Qd`: ~1e-12 at |ω| = 1 rad/s,
 /// dt = 10 ms (checked against a Van Loan 24×24 matrix exponential in the tests).
 #[allow(clippy::needless_range_loop)] // block-index arithmetic reads better with indices
+#[inline(always)]
 pub fn transition_and_noise(body: &RigidBody, state: &RigidState, u: &Inputs, noise: &ProcessNoise, dt_s: f64) -> (Transition, ErrorMatrix) {
     let blocks = JacobianBlocks::new(body, state, u);
     let a = blocks.powers::<{ PHI_ORDER + 1 }>(seed(2));
@@ -1270,6 +1323,7 @@ pub fn transition_and_noise(body: &RigidBody, state: &RigidState, u: &Inputs, no
 
 /// Discrete process noise `Qd` alone (the UKF's additive noise); identical to the `Qd` of
 /// [`transition_and_noise`]. See [`noise_from_powers`] for the formula.
+#[inline(always)]
 pub fn process_noise(body: &RigidBody, state: &RigidState, u: &Inputs, noise: &ProcessNoise, dt_s: f64) -> ErrorMatrix {
     let blocks = JacobianBlocks::new(body, state, u);
     noise_from_powers(&blocks.powers_upto::<QD_POWERS>(seed(3), blocks.qd_powers_needed()), blocks.coupled, noise, dt_s)
@@ -1304,17 +1358,27 @@ pub struct LinearUpdate {
     pub accepted: bool,
 }
 
-/// `P Hᵀ`, `S⁻¹ = (H P Hᵀ + R)⁻¹` and the NIS `νᵀ S⁻¹ ν` of a pose innovation.
-pub(crate) fn innovation_statistics(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6) -> Result<(SMatrix<f64, 12, 6>, Matrix6, f64), FilterError> {
+/// What the update needs from a pose innovation: `B = P Hᵀ` (12×6), `S = H P Hᵀ + R`,
+/// `S⁻¹` and the NIS `νᵀ S⁻¹ ν`.
+pub(crate) struct InnovationStatistics {
+    pub b: SMatrix<f64, 12, 6>,
+    pub s: Matrix6,
+    pub s_inv: Matrix6,
+    pub nis: f64,
+}
+
+/// [`InnovationStatistics`] of a pose innovation (`H` is a row selection, never formed).
+#[inline(always)]
+pub(crate) fn innovation_statistics(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6) -> Result<InnovationStatistics, FilterError> {
     // P Hᵀ (12×6) and H P Hᵀ (6×6): column/row selection.
-    let mut pht: SMatrix<f64, 12, 6> = zero();
+    let mut b: SMatrix<f64, 12, 6> = zero();
     for (j, &c) in H_ROWS.iter().enumerate() {
-        pht.set_column(j, &p.column(c));
+        b.data.0[j] = p.data.0[c];
     }
     let mut s = *r;
     for (i, &ri) in H_ROWS.iter().enumerate() {
         for j in 0..6 {
-            s[(i, j)] += pht[(ri, j)];
+            s[(i, j)] += b[(ri, j)];
         }
     }
     let s = symmetrize(&s);
@@ -1324,36 +1388,55 @@ pub(crate) fn innovation_statistics(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6) 
     if !nis.is_finite() {
         return Err(FilterError::NonFinite { what: "NIS", index: 0, value: nis });
     }
-    Ok((pht, s_inv, nis))
+    Ok(InnovationStatistics { b, s, s_inv, nis })
+}
+
+/// The Joseph form `P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ` for any gain `K`, given
+/// `B = P Hᵀ` and `S = H P Hᵀ + R`. Multiplied out it is
+/// `P − K Bᵀ − B Kᵀ + K S Kᵀ = P + D Kᵀ − K Bᵀ` with `D = K S − B`; relnav evaluates that
+/// (full columns, which vectorise better than triangles) and mirrors its lower triangle, so
+/// `P⁺` is exactly symmetric. Nothing here assumes `K` is
+/// optimal: a gain error `δK` changes `P⁺` by `δK S δKᵀ` only (second order), which is the
+/// property the Joseph form is chosen for (`D` ≈ 0 for the optimal gain, and carries its
+/// rounding).
+#[inline(always)]
+pub(crate) fn joseph_update(p: &ErrorMatrix, k: &SMatrix<f64, 12, 6>, b: &SMatrix<f64, 12, 6>, s: &Matrix6) -> ErrorMatrix {
+    let d = k * s - b;
+    let (dc, kc, bc) = (&d.data.0, &k.data.0, &b.data.0); // column-major: x[c][i] = X(i, c)
+    let mut out = *p;
+    let oc = &mut out.data.0;
+    for (j, oj) in oc.iter_mut().enumerate() {
+        for c in 0..MEAS_DIM {
+            let (kj, bj) = (kc[c][j], bc[c][j]);
+            for ((x, &dv), &kv) in oj.iter_mut().zip(&dc[c]).zip(&kc[c]) {
+                *x += dv * kj - kv * bj;
+            }
+        }
+    }
+    mirror_lower(oc);
+    out
 }
 
 /// The Kalman update with the linear pose measurement (the paper's eqs. 42–44):
 /// `S = H P Hᵀ + R`, `NIS = νᵀ S⁻¹ ν`, gate, `K = P Hᵀ S⁻¹`, `δx = K ν`, and the Joseph form
-/// `P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ` (valid for any gain, and a sum of PSD terms),
-/// evaluated as `A P + (K R − (A P) Hᵀ) Kᵀ` with `A P = P − K (H P)`, `H` never formed;
-/// then symmetrised.
+/// (see [`joseph_update`]), exactly symmetric.
+#[inline(always)]
 pub fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f64>) -> Result<LinearUpdate, FilterError> {
-    let (pht, s_inv, nis) = innovation_statistics(p, nu, r)?;
+    let st = innovation_statistics(p, nu, r)?;
     if let Some(g) = gate {
-        if nis > g {
-            return Ok(LinearUpdate { dx: zero(), p: *p, nis, accepted: false });
+        if st.nis > g {
+            return Ok(LinearUpdate { dx: zero(), p: *p, nis: st.nis, accepted: false });
         }
     }
     // K = P Hᵀ S⁻¹ (eq. 42)
-    let k = pht * s_inv;
+    let k = st.b * st.s_inv;
     let dx = k * nu;
-    // A P = P − K (H P), with H P = (P Hᵀ)ᵀ
-    let ap = p - k * pht.transpose();
-    let mut aph: SMatrix<f64, 12, 6> = zero();
-    for (j, &c) in H_ROWS.iter().enumerate() {
-        aph.set_column(j, &ap.column(c));
-    }
-    let p_new = ap + (k * r - aph) * k.transpose();
-    Ok(LinearUpdate { dx, p: symmetrize(&p_new), nis, accepted: true })
+    Ok(LinearUpdate { dx, p: joseph_update(p, &k, &st.b, &st.s), nis: st.nis, accepted: true })
 }
 
 /// The reset (the paper's eq. 19): add the correction `δx = [δr, δv, a, δω]` to `s`, the
 /// attitude multiplicatively, `q ← q ⊗ δq(a)` with the GRP (`a = 1, f = 4`) error quaternion.
+#[inline(always)]
 pub(crate) fn reset(s: &RigidState, dx: &ErrorVector) -> RigidState {
     let a: Vector3<f64> = dx.fixed_rows::<3>(6).into();
     let q = quat_mul(&s.q_obs_from_body, &quat_from_grp(&a, GRP_A, GRP_F));
@@ -1379,6 +1462,7 @@ pub(crate) struct Corrected {
 
 /// The update both filters share (`m` validated, at time `t_s`): innovation with the sign
 /// flip, [`linear_update`], [`reset`], health check of the resulting P.
+#[inline(always)]
 pub(crate) fn correct_shared(state: &RigidState, p: &ErrorMatrix, t_s: f64, m: &Measurement, gate: &mut Gate) -> Result<Corrected, FilterError> {
     let nu = innovation(state, m);
     let threshold = gate.threshold();
@@ -1386,7 +1470,7 @@ pub(crate) fn correct_shared(state: &RigidState, p: &ErrorMatrix, t_s: f64, m: &
         // Lock-out recovery (GATE_LOCKOUT_REJECTIONS): the prediction is the suspect, so its
         // covariance is inflated until this innovation is consistent (NIS = m), then the
         // measurement is applied ungated.
-        let (_, _, nis) = innovation_statistics(p, &nu, &m.cov)?;
+        let nis = innovation_statistics(p, &nu, &m.cov)?.nis;
         let inflate = (nis / MEAS_DIM as f64).max(1.0);
         linear_update(&(p * inflate), &nu, &m.cov, None)?
     } else {
@@ -1796,6 +1880,33 @@ mod tests {
         // gated out: nothing changes
         let g = linear_update(&p, &nu, &r, Some(nis * 0.5)).unwrap();
         assert!(!g.accepted && g.p == p && g.dx == ErrorVector::zeros());
+    }
+
+    #[test]
+    fn joseph_update_holds_for_any_gain() {
+        // The expanded evaluation must equal the dense Joseph product for a gain that is
+        // not the optimal one (that is what the Joseph form is for), and be exactly symmetric.
+        let mut p = ErrorMatrix::from_fn(|i, j| ((i * 5 + j * 11) as f64).cos() * 1e-3);
+        p = p * p.transpose() + ErrorMatrix::identity() * 1e-4;
+        let r = Matrix6::from_diagonal(&Vector6::new(2e-4, 1e-4, 3e-4, 1e-4, 2e-4, 1e-4));
+        let mut h = SMatrix::<f64, 6, 12>::zeros();
+        for (i, &c) in H_ROWS.iter().enumerate() {
+            h[(i, c)] = 1.0;
+        }
+        let b = p * h.transpose();
+        let s = h * p * h.transpose() + r;
+        let k_opt = b * s.try_inverse().unwrap();
+        let k = k_opt + SMatrix::<f64, 12, 6>::from_fn(|i, j| 0.05 * ((i + 2 * j) as f64).sin());
+        let a = ErrorMatrix::identity() - k * h;
+        let dense = a * p * a.transpose() + k * r * k.transpose();
+        let got = joseph_update(&p, &k, &b, &s);
+        let err = (got - dense).abs().max() / dense.abs().max();
+        assert!(err < 1e-13, "joseph_update differs from (I−KH)P(I−KH)ᵀ + KRKᵀ by {err:.3e} (relative)");
+        assert_eq!(got, got.transpose(), "joseph_update must be exactly symmetric");
+        // and the suboptimal gain gives a larger covariance than the optimal one, by δK S δKᵀ
+        let dk = k - k_opt;
+        let excess = got - joseph_update(&p, &k_opt, &b, &s) - dk * s * dk.transpose();
+        assert!(excess.abs().max() < 1e-13 * dense.abs().max(), "P⁺(K) − P⁺(K*) should be δK S δKᵀ, off by {:.3e}", excess.abs().max());
     }
 
     #[test]

@@ -90,8 +90,8 @@ impl Filter for Mekf {
         // the mean through the full nonlinear dynamics (eqs. 6–9)
         let x = rk4_step(body, &self.state.to_vector(), u, dt);
         check_finite("state after predict", &x)?;
-        // P⁻ = Φ P Φᵀ + Qd
-        let p = symmetrize(&(phi.propagate_covariance(&self.p) + qd));
+        // P⁻ = Φ P Φᵀ + Qd (both exactly symmetric by construction, so the sum is too)
+        let p = phi.propagate_covariance(&self.p) + qd;
         // (P's finiteness is part of the health check that ends every predict_to/process)
         self.state = RigidState::from_vector(&x);
         self.p = p;

@@ -48,13 +48,13 @@
 //! nonlinear, so this costs nothing measurable (the Monte Carlo NEES tests show it).
 //! The attitude spread `3.6 σ_θ` must stay below π (GRPs wrap at 180° of error).
 
-use nalgebra::{SMatrix, Vector3};
+use nalgebra::Vector3;
 
 use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, Quat};
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::filter::{
     check_finite, check_initial, Gate, cholesky, correct_shared, health_factor, process_noise, symmetrize, Filter, FilterConfig, FilterError, FilterKind,
-    Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F, zero,
+    Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F,
 };
 use crate::propagate::rk4_step;
 
@@ -81,37 +81,48 @@ pub struct Ukf {
     t_s: f64,
 }
 
-/// `P += Eᵀ E` for the weighted deviations `E` (one row per sigma point), exactly symmetric:
-/// each element is one contiguous dot product, the upper triangle mirrored.
+/// The weighted deviations `√Wᵢ eᵢ`, one row of 12 per sigma point.
+type Deviations = [[f64; N]; SIGMA_POINTS];
+
+/// `P += Σᵢ (√Wᵢ eᵢ)(√Wᵢ eᵢ)ᵀ`, one column at a time: column `j` accumulates
+/// `Σᵢ eᵢ eᵢ[j]` in twelve independent running sums (vectorised down the column; every sum
+/// runs over the sigma points in the same order, so element `(r, j)` and `(j, r)` are the same
+/// products added in the same order and `P` stays exactly symmetric).
 #[inline]
-fn gram_add(et: &SMatrix<f64, SIGMA_POINTS, N>, p: &mut ErrorMatrix) {
-    for j in 0..N {
-        let cj = et.column(j);
-        for i in j..N {
-            let v = et.column(i).dot(&cj);
-            p[(i, j)] += v;
-            if i != j {
-                p[(j, i)] = p[(i, j)];
+fn gram_add(e: &Deviations, p: &mut ErrorMatrix) {
+    for (j, pj) in p.data.0.iter_mut().enumerate() {
+        let mut acc = [0.0_f64; N];
+        for ei in e {
+            let f = ei[j];
+            for (a, &x) in acc.iter_mut().zip(ei) {
+                *a += x * f;
             }
+        }
+        for (x, a) in pj.iter_mut().zip(acc) {
+            *x += a;
         }
     }
 }
 
-/// `x ⊞ δx` on the flat state: additive in `r, v, ω`, `q ⊗ δq(g)` in the attitude.
+/// The sigma pair `x ⊞ (±δx)` on the flat state: additive in `r, v, ω`, `q ⊗ δq(±g)` in the
+/// attitude, with `δq(−g) = δq(g)*` (the GRP map is odd in `g`), so one error quaternion
+/// serves both points.
 #[inline]
-fn boxplus(x: &RigidState, dx: &nalgebra::SVectorView<'_, f64, 12>, sign: f64) -> StateVector {
-    let g = Vector3::new(dx[6], dx[7], dx[8]) * sign;
-    let q = quat_mul(&x.q_obs_from_body, &quat_from_grp(&g, GRP_A, GRP_F));
-    let mut out = zero();
-    for i in 0..3 {
-        out[i] = x.r_m[i] + sign * dx[i];
-        out[3 + i] = x.v_m_s[i] + sign * dx[3 + i];
-        out[10 + i] = x.omega_b_rad_s[i] + sign * dx[9 + i];
+fn boxplus_pair(x: &StateVector, q: &Quat, dx: &[f64; N]) -> [StateVector; 2] {
+    let dq = quat_from_grp(&Vector3::new(dx[6], dx[7], dx[8]), GRP_A, GRP_F);
+    let qs = [quat_mul(q, &dq), quat_mul(q, &quat_conj(&dq))];
+    let mut out = [*x; 2];
+    for (o, (sign, qk)) in out.iter_mut().zip([(1.0, &qs[0]), (-1.0, &qs[1])]) {
+        for i in 0..3 {
+            o[i] += sign * dx[i];
+            o[3 + i] += sign * dx[3 + i];
+            o[10 + i] += sign * dx[9 + i];
+        }
+        o[6] = qk.w;
+        o[7] = qk.i;
+        o[8] = qk.j;
+        o[9] = qk.k;
     }
-    out[6] = q.w;
-    out[7] = q.i;
-    out[8] = q.j;
-    out[9] = q.k;
     out
 }
 
@@ -154,23 +165,26 @@ impl Filter for Ukf {
             Some(l) => l,
             None => cholesky(&self.p).ok_or(FilterError::NotPositiveDefinite { what: "P before sigma points", min_diagonal: self.p.diagonal().min() })?,
         };
-        let sqrt_p = l * (N as f64 + lam).sqrt();
+        let scale = (N as f64 + lam).sqrt();
+        let cols: [[f64; N]; N] = std::array::from_fn(|j| l.data.0[j].map(|v| v * scale));
 
         // Sigma states, each through the full nonlinear dynamics (RK4).
-        let mut prop = [zero(); SIGMA_POINTS];
-        prop[0] = rk4_step(body, &self.state.to_vector(), u, dt);
-        for j in 0..N {
-            let col = sqrt_p.column(j);
-            prop[1 + j] = rk4_step(body, &boxplus(&self.state, &col, 1.0), u, dt);
-            prop[1 + N + j] = rk4_step(body, &boxplus(&self.state, &col, -1.0), u, dt);
-        }
+        let x0 = self.state.to_vector();
+        let q0 = self.state.q_obs_from_body;
+        let pairs: [[StateVector; 2]; N] = std::array::from_fn(|j| boxplus_pair(&x0, &q0, &cols[j]));
+        let prop: [StateVector; SIGMA_POINTS] = std::array::from_fn(|i| {
+            let x = match i {
+                0 => &x0,
+                i if i <= N => &pairs[i - 1][0],
+                i => &pairs[i - 1 - N][1],
+            };
+            rk4_step(body, x, u, dt)
+        });
 
         // Attitude of each propagated sigma point as GRPs about the propagated centre q₀⁻.
         let q_ref_conj = quat_conj(&quat_of(&prop[0]));
-        let mut g = [Vector3::zeros(); SIGMA_POINTS];
-        for (gi, x) in g.iter_mut().zip(prop.iter()).skip(1) {
-            *gi = grp_from_quat(&quat_mul(&q_ref_conj, &quat_of(x)), GRP_A, GRP_F);
-        }
+        let g: [Vector3<f64>; SIGMA_POINTS] =
+            std::array::from_fn(|i| if i == 0 { Vector3::zeros() } else { grp_from_quat(&quat_mul(&q_ref_conj, &quat_of(&prop[i])), GRP_A, GRP_F) });
         // Mean (eq. 50 with a centre weight): linear parts and the GRP mean.
         let mut lin = prop[0] * w0;
         let mut g_mean = Vector3::zeros();
@@ -182,18 +196,21 @@ impl Filter for Ukf {
         let q_mean = q_mean / q_mean.norm();
 
         // Weighted deviations, one row per sigma point: P⁻ = Σ Wᵢ eᵢ eᵢᵀ + Qd (eq. 51).
-        let mut et = zero();
-        for (i, (x, gi)) in prop.iter().zip(g.iter()).enumerate() {
-            let sw = if i == 0 { w0.sqrt() } else { wi.sqrt() };
+        let (sw0, swi) = (w0.sqrt(), wi.sqrt());
+        let e: Deviations = std::array::from_fn(|i| {
+            let (x, gi) = (&prop[i], &g[i]);
+            let sw = if i == 0 { sw0 } else { swi };
+            let mut row = [0.0; N];
             for k in 0..3 {
-                et[(i, k)] = (x[k] - lin[k]) * sw;
-                et[(i, 3 + k)] = (x[3 + k] - lin[3 + k]) * sw;
-                et[(i, 6 + k)] = (gi[k] - g_mean[k]) * sw;
-                et[(i, 9 + k)] = (x[10 + k] - lin[10 + k]) * sw;
+                row[k] = (x[k] - lin[k]) * sw;
+                row[3 + k] = (x[3 + k] - lin[3 + k]) * sw;
+                row[6 + k] = (gi[k] - g_mean[k]) * sw;
+                row[9 + k] = (x[10 + k] - lin[10 + k]) * sw;
             }
-        }
+            row
+        });
         let mut p = process_noise(body, &self.state, u, &self.noise, dt);
-        gram_add(&et, &mut p);
+        gram_add(&e, &mut p);
         // (P's finiteness is part of the health check that ends every predict_to/process)
 
         let mut x = lin;
