@@ -1,5 +1,7 @@
 //! Criterion benchmarks of the propagator: one RK4 step and a 2000-step propagation.
-use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use std::hint::black_box;
+
+use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::{Matrix3, Quaternion, Vector3};
 use relnav_core::propagate::{propagate, rk4_step};
 use relnav_core::{Inputs, RigidBody, RigidState, StateVector};
