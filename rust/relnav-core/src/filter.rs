@@ -1451,19 +1451,19 @@ pub(crate) fn reset(s: &RigidState, dx: &ErrorVector) -> RigidState {
 /// Seeded truth and measurement generation for the filter tests (no MuJoCo here: the core
 /// propagator with optional white process noise, and Gaussian pose noise composed as
 /// `q_meas = q_true ⊗ exp(n_θ)`).
-/// What [`correct_shared`] produces; the filter commits it.
-pub(crate) struct Corrected {
-    pub state: RigidState,
-    pub p: ErrorMatrix,
-    /// Lower Cholesky factor of `p` (from the health check; the UKF reuses it).
-    pub chol: ErrorMatrix,
-    pub report: UpdateReport,
-}
-
 /// The update both filters share (`m` validated, at time `t_s`): innovation with the sign
-/// flip, [`linear_update`], [`reset`], health check of the resulting P.
+/// flip, [`linear_update`], [`reset`], health check of the resulting P; then, and only if
+/// every step succeeded, the new state, covariance and gate record are written in place.
+/// Returns the report and the lower Cholesky factor of the new P (the health check's; the
+/// UKF reuses it for its next sigma points).
 #[inline(always)]
-pub(crate) fn correct_shared(state: &RigidState, p: &ErrorMatrix, t_s: f64, m: &Measurement, gate: &mut Gate) -> Result<Corrected, FilterError> {
+pub(crate) fn correct_shared(
+    state: &mut RigidState,
+    p: &mut ErrorMatrix,
+    t_s: f64,
+    m: &Measurement,
+    gate: &mut Gate,
+) -> Result<(UpdateReport, ErrorMatrix), FilterError> {
     let nu = innovation(state, m);
     let threshold = gate.threshold();
     let up = if gate.locked_out() {
@@ -1472,16 +1472,17 @@ pub(crate) fn correct_shared(state: &RigidState, p: &ErrorMatrix, t_s: f64, m: &
         // measurement is applied ungated.
         let nis = innovation_statistics(p, &nu, &m.cov)?.nis;
         let inflate = (nis / MEAS_DIM as f64).max(1.0);
-        linear_update(&(p * inflate), &nu, &m.cov, None)?
+        linear_update(&(*p * inflate), &nu, &m.cov, None)?
     } else {
         linear_update(p, &nu, &m.cov, threshold)?
     };
-    gate.record(up.nis);
-    let report = UpdateReport { t_s, nis: up.nis, accepted: up.accepted, gate_threshold: threshold, innovation: nu };
     let new_state = if up.accepted { reset(state, &up.dx) } else { *state };
     check_finite("state after update", &new_state.to_vector())?;
     let chol = health_factor("P after update", &up.p)?;
-    Ok(Corrected { state: new_state, p: up.p, chol, report })
+    gate.record(up.nis);
+    *state = new_state;
+    *p = up.p;
+    Ok((UpdateReport { t_s, nis: up.nis, accepted: up.accepted, gate_threshold: threshold, innovation: nu }, chol))
 }
 
 #[cfg(test)]

@@ -101,10 +101,7 @@ impl Filter for Mekf {
 
     fn correct(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
         // sign flip, residual (eq. 18), eqs. 42–44 in Joseph form, reset (eq. 19), health
-        let c = correct_shared(&self.state, &self.p, self.t_s, m, &mut self.gate)?;
-        self.state = c.state;
-        self.p = c.p;
-        Ok(c.report)
+        correct_shared(&mut self.state, &mut self.p, self.t_s, m, &mut self.gate).map(|(report, _)| report)
     }
 
     fn check_health(&mut self) -> Result<(), FilterError> {

@@ -228,11 +228,9 @@ impl Filter for Ukf {
 
     fn correct(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
         // The measurement is linear in the error coordinates: the shared update is exact.
-        let c = correct_shared(&self.state, &self.p, self.t_s, m, &mut self.gate)?;
-        self.state = c.state;
-        self.p = c.p;
-        self.chol = Some(c.chol);
-        Ok(c.report)
+        let (report, chol) = correct_shared(&mut self.state, &mut self.p, self.t_s, m, &mut self.gate)?;
+        self.chol = Some(chol);
+        Ok(report)
     }
 
     fn check_health(&mut self) -> Result<(), FilterError> {
