@@ -29,6 +29,12 @@ UKF estimate (p50, p99, max, exact over every pose); the estimator's resident me
 at the start, the end and after every block; the CPU shares (CPU seconds per second of
 load) of the estimator, the load generators and the router.
 
+``--queue-batches 16`` gives every link a transmit queue of 16 batches instead of Zenoh's 2
+(docs/security.md: with 2, a QUIC congestion-window dip after UDP receive-buffer drops
+fills the queue, a blocking put in the router stalls it, and 5 s later Zenoh closes the
+link). ``ZENOH_RUNTIME`` in the environment reaches every process; without it relnav-loadgen
+uses its own (receive and transmit on the application thread) and the others Zenoh's.
+
     .venv/bin/python benchmarks/bench_soak.py                       # 50 targets, 100 Hz, 10 min each
     .venv/bin/python benchmarks/bench_soak.py --minutes 1 --block-s 20   # a shorter check
 """
@@ -223,6 +229,11 @@ def run_block(stack: Stack, args: argparse.Namespace, tmp: Path, block: int) -> 
             if p.poll() is None:
                 p.kill()
                 p.wait(10)
+    for who, proc in (("estimator", stack.est.proc), ("router", stack.router)):
+        if proc is not None and proc.poll() is not None:
+            log = stack.est.log_text() if who == "estimator" else ""
+            raise RuntimeError(f"{stack.name} block {block}: the {who} process died (exit code {proc.returncode}) during the block"
+                               + (f"; the end of its log:\n{log[-3000:]}" if log else ""))
     wall = time.monotonic() - t0
     stack.wall_s += wall
     stack.est_cpu_s += cpu_s(stack.est.pid) - c_est
@@ -272,6 +283,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--block-wait-s", type=float, default=None,
                     help="how long a blocked put may wait for queue space before Zenoh closes the link "
                          "(transport.link.tx.queue.congestion_control.block.wait_before_close; Zenoh's default is 5 s)")
+    ap.add_argument("--queue-batches", type=int, default=None,
+                    help="batches in each link's transmit queue (transport.link.tx.queue.size.data, 1..16; Zenoh's default is 2): "
+                         "more room to ride out a QUIC congestion-window dip before a blocking put waits")
     ap.add_argument("--batching", action="store_true",
                     help="let Zenoh batch small messages on every link (estimator --batching, Bus(express=False)): fewer packets, a little more latency")
     ap.add_argument("--out", type=Path, help="write the results as JSON here")
@@ -280,6 +294,8 @@ def main(argv: list[str] | None = None) -> int:
         return worker(args)
     if args.load == "rust" and not LOADGEN.is_file():
         ap.error(f"{LOADGEN} not found: build it with `cargo build --release -p relnav-estimator` (or use --load python)")
+    if args.queue_batches is not None and not 1 <= args.queue_batches <= 16:
+        ap.error(f"--queue-batches must be in 1..16, got {args.queue_batches}")
     if args.targets < 1 or args.sim_procs < 1 or args.sim_procs > args.targets:
         ap.error(f"need 1 <= --sim-procs <= --targets, got {args.sim_procs} and {args.targets}")
 
@@ -291,9 +307,12 @@ def main(argv: list[str] | None = None) -> int:
         "mode": mode, "listen": {"endpoints": kw.get("listen", [])}, "connect": {"endpoints": kw.get("connect", [])},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
     }
-    extra = {}
+    queue: dict = {}
     if args.block_wait_s is not None:
-        extra = {"transport": {"link": {"tx": {"queue": {"congestion_control": {"block": {"wait_before_close": int(args.block_wait_s * 1e6)}}}}}}}
+        queue["congestion_control"] = {"block": {"wait_before_close": int(args.block_wait_s * 1e6)}}
+    if args.queue_batches is not None:
+        queue["size"] = {"data": args.queue_batches}
+    extra = {"transport": {"link": {"tx": {"queue": queue}}}} if queue else {}
     secure_router = security.router_config(lab, [sec_ep], extra=extra)
     secure_est = security.client_config(lab, security.ESTIMATOR, [sec_ep], extra=extra)
     secure_sim = security.client_config(lab, security.CAMERA, [sec_ep], extra=extra)
@@ -321,7 +340,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"CPU est/load/router {st.est_cpu_s / st.wall_s:.2f}/{st.sim_cpu_s / st.wall_s:.2f}/{st.router_cpu_s / st.wall_s:.2f} "
                       f"({time.monotonic() - t_start:.0f} s)", flush=True)
         results = {"machine": machine(), "targets": args.targets, "rate_hz": args.rate, "block_s": args.block_s, "blocks": blocks,
-                   "load": args.load, "sim_procs": args.sim_procs, "secure_transport": args.transport, "batching": args.batching, "block_wait_s": args.block_wait_s, "stacks": {s.name: summary(s) for s in stacks}}
+                   "load": args.load, "sim_procs": args.sim_procs, "secure_transport": args.transport, "batching": args.batching, "block_wait_s": args.block_wait_s,
+                   "queue_batches": args.queue_batches, "zenoh_runtime": os.environ.get("ZENOH_RUNTIME"), "stacks": {s.name: summary(s) for s in stacks}}
     finally:
         for st in stacks:
             st.close()
