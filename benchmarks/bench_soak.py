@@ -25,7 +25,8 @@ driving its share of the targets (names ``soak<i>``, split evenly):
 Blocks alternate secure, plain, plain, secure, ... until each stack has had ``--minutes``
 of load. Reported per stack: poses due, sent, answered, lost (sequence gaps at the
 estimator), missing, unanswered, outages; the latency from putting a pose to receiving its
-UKF estimate (p50, p99, max, exact over every pose); the estimator's resident memory (VmRSS)
+UKF estimate (p50, p99, max, exact over every pose; with the Rust load the first second of
+each block is left out, its start-up transient would dominate p99); the estimator's resident memory (VmRSS)
 at the start, the end and after every block; the CPU shares (CPU seconds per second of
 load) of the estimator, the load generators and the router.
 

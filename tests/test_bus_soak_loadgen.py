@@ -52,7 +52,8 @@ def check_complete(res: dict, targets: int, poses_per_target: int, latency: np.n
     # freedom. Over ~200 updates the mean has a standard deviation of about 0.25.
     assert 4.5 < res["ukf_mean_nis"] < 7.5, f"UKF mean NIS should be near 6, got {res['ukf_mean_nis']}"
     lat = res["latency_ms"]
-    assert lat["n"] == n and latency.size == n, f"one latency per pose: {lat['n']}, {latency.size} of {n}"
+    # No warm-up: every pose's latency is in the statistics and the file.
+    assert lat["n"] == n and res["latency_all_ms"]["n"] == n and latency.size == n, f"one latency per pose: {lat['n']}, {latency.size} of {n}"
     assert 0 < lat["p50"] <= lat["p99"] <= lat["max"] < 5000, f"latencies should be ordered and positive: {lat}"
     # The JSON's percentiles are the exact ones of the latencies it wrote.
     assert abs(np.percentile(latency, 50) * 1e-3 - lat["p50"]) < 1e-3, (np.percentile(latency, 50), lat)
@@ -62,7 +63,7 @@ def test_loadgen_plain_every_pose_answered(tmp_path):
     require_estimator()
     ep = bus.free_endpoint("tcp")
     with bus.Router([ep]), bus.EstimatorProcess(mode="client", connect=[ep], log_path=tmp_path / "estimator.log") as est:
-        done, res = run_loadgen(["--connect", ep, "--targets", "2", "--rate-hz", "50", "--seconds", "2", "--name-prefix", "lg",
+        done, res = run_loadgen(["--connect", ep, "--targets", "2", "--rate-hz", "50", "--seconds", "2", "--name-prefix", "lg", "--warmup-s", "0",
                                  "--latency-out", str(tmp_path / "lat.f32")], tmp_path)
         assert done.returncode == 0 and res is not None, f"loadgen failed ({done.returncode}): {done.stderr[-2000:]}\n{est.log_text()[-2000:]}"
         assert est.alive(), est.log_text()[-2000:]
@@ -86,7 +87,7 @@ def test_loadgen_secure_through_the_mtls_router(lab, tmp_path):
     with bus.Router([ep], config_file=str(router_cfg)), bus.EstimatorProcess(
         mode="client", extra_args=["--zenoh-config", str(est_cfg)], log_path=tmp_path / "estimator.log"
     ) as est:
-        done, res = run_loadgen(["--zenoh-config", str(cam_cfg), "--targets", "2", "--rate-hz", "50", "--seconds", "2",
+        done, res = run_loadgen(["--zenoh-config", str(cam_cfg), "--targets", "2", "--rate-hz", "50", "--seconds", "2", "--warmup-s", "0",
                                  "--latency-out", str(tmp_path / "lat.f32")], tmp_path)
         assert done.returncode == 0 and res is not None, f"loadgen failed ({done.returncode}): {done.stderr[-2000:]}\n{est.log_text()[-2000:]}"
         # A valid certificate with another identity sees no estimator (the ACL hides its

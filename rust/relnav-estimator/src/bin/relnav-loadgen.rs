@@ -125,7 +125,14 @@ struct Args {
     /// Write the JSON result here (atomically) instead of stdout.
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
-    /// Write every pose's latency (put → UKF estimate, µs) as little-endian f32 here.
+    /// Leave the poses put in the first this many seconds out of the latency statistics
+    /// (they are sent and counted like the others): 50 targets starting at once, and the
+    /// routes every new key needs, make a start-up transient (p99 ~100 ms in the first
+    /// second against a few ms after it) that would otherwise dominate a short run's p99.
+    #[arg(long, default_value_t = 1.0)]
+    warmup_s: f64,
+    /// Write every pose's latency (put → UKF estimate, µs) after the warm-up as
+    /// little-endian f32 here.
     #[arg(long, value_name = "FILE")]
     latency_out: Option<PathBuf>,
 }
@@ -143,6 +150,7 @@ impl Args {
         }
         for (name, v) in [
             ("--late-ms", self.late_ms),
+            ("--warmup-s", self.warmup_s),
             ("--open-timeout-s", self.open_timeout_s),
             ("--setup-timeout-s", self.setup_timeout_s),
             ("--drain-s", self.drain_s),
@@ -568,7 +576,7 @@ fn run(args: &Args) -> Result<String, String> {
     let mut rep = Report { poses_due: (n * n_targets) as u64, ..Report::default() };
     let slot = Duration::from_micros(args.slot_us);
     let t0 = Instant::now() + Duration::from_millis(20);
-    let mut awake_until = t0;
+    let mut awake_until = epoch; // before every due time: the first pose waits for t0
     for k in 0..n {
         for (i, t) in targets.iter_mut().enumerate() {
             let due = t0 + Duration::from_secs_f64((k as f64 + i as f64 / n_targets as f64) * dt_s);
@@ -639,13 +647,22 @@ fn run(args: &Args) -> Result<String, String> {
     rep.wall_s = t0.elapsed().as_secs_f64();
 
     // 6. The numbers.
-    let mut lat: Vec<f32> = Vec::new();
+    // Poses go out up to one slot early: the warm-up ends one slot before its due time.
+    let warm_ns = if args.warmup_s > 0.0 { ((t0 - epoch).as_secs_f64() + args.warmup_s) * 1e9 - slot.as_nanos() as f64 } else { 0.0 } as u64;
+    let (mut lat, mut lat_all): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
     let (mut ukf, mut mekf, mut dup, mut unexpected, mut finals) = (0u64, 0u64, 0u64, 0u64, 0u64);
     let (mut nis_sum, mut updates) = (0.0, 0u64);
     let mut st = [0u64; 7]; // received, rejected, lost, missing, gated_mekf, gated_ukf, filter_errors
     for t in &targets {
         let tr = lock(&t.track);
-        lat.extend(tr.ukf_latency_us[..tr.sent as usize].iter().filter(|v| !v.is_nan()));
+        for (l, at) in tr.ukf_latency_us.iter().zip(&tr.sent_at_ns).take(tr.sent as usize) {
+            if !l.is_nan() {
+                lat_all.push(*l);
+                if *at >= warm_ns {
+                    lat.push(*l);
+                }
+            }
+        }
         ukf += tr.ukf_answered;
         mekf += tr.mekf_answered.min(tr.sent);
         dup += tr.duplicates;
@@ -668,19 +685,21 @@ fn run(args: &Args) -> Result<String, String> {
         let bytes: Vec<u8> = lat.iter().flat_map(|v| v.to_le_bytes()).collect();
         write_atomically(p, &bytes)?;
     }
-    lat.sort_unstable_by(f32::total_cmp);
-    let latency = if lat.is_empty() {
-        "{\"n\": 0}".to_string()
-    } else {
+    let stats = |lat: &mut Vec<f32>| {
+        lat.sort_unstable_by(f32::total_cmp);
+        if lat.is_empty() {
+            return "{\"n\": 0}".to_string();
+        }
         format!(
             "{{\"p50\": {:.4}, \"p99\": {:.4}, \"max\": {:.4}, \"mean\": {:.4}, \"n\": {}}}",
-            percentile(&lat, 50.0) * 1e-3,
-            percentile(&lat, 99.0) * 1e-3,
+            percentile(lat, 50.0) * 1e-3,
+            percentile(lat, 99.0) * 1e-3,
             f64::from(lat[lat.len() - 1]) * 1e-3,
             lat.iter().map(|v| f64::from(*v)).sum::<f64>() / lat.len() as f64 * 1e-3,
             lat.len()
         )
     };
+    let (latency, latency_all) = (stats(&mut lat), stats(&mut lat_all));
     let mut j = String::from("{");
     let mut field = |k: &str, v: String| {
         let _ = write!(j, "{}\"{k}\": {v}", if j.len() > 1 { ", " } else { "" });
@@ -708,6 +727,8 @@ fn run(args: &Args) -> Result<String, String> {
     field("estimator_down_s", format!("{down_s:.3}"));
     field("estimator_up_at_end", up.to_string());
     field("latency_ms", latency);
+    field("warmup_s", format!("{}", args.warmup_s));
+    field("latency_all_ms", latency_all);
     field("slot_us", args.slot_us.to_string());
     field("zenoh_runtime", format!("{:?}", std::env::var("ZENOH_RUNTIME").unwrap_or_default()));
     field("late_ticks", rep.late_ticks.to_string());
