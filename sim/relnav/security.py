@@ -386,7 +386,7 @@ def router_config(
         "listen": {"endpoints": list(listen)},
         "connect": {"endpoints": []},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"protocols": protocols, "tls": tls_listen(lab.ca, lab.credential(credential))}},
+        "transport": {"link": {"protocols": protocols, "tls": tls_listen(lab.ca, lab.credential(credential)), "tx": SECURE_TX}},
     }
     if acl is True:
         c["access_control"] = acl_policy(prefix)
@@ -412,7 +412,7 @@ def client_config(
         "connect": {"endpoints": list(connect)},
         "listen": {"endpoints": []},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"protocols": protocols, "tls": tls_connect(lab.ca, cred)}},
+        "transport": {"link": {"protocols": protocols, "tls": tls_connect(lab.ca, cred), "tx": SECURE_TX}},
     }
     return _merge(c, extra or {})
 
@@ -422,6 +422,11 @@ def client_config(
 SECURE_PROTOCOLS = ("quic", "tls")
 #: What a lab's configs and ``estimator_bus(secure=...)`` use unless told otherwise.
 DEFAULT_TRANSPORT = "quic"
+#: Transmit queue of every secure link: 16 batches of the data priority instead of Zenoh's 2.
+#: A QUIC link that loses datagrams to a busy receiver (UDP has no back-pressure) slows
+#: down for a moment; with 2 batches the queue is full at once, a blocking put then stalls
+#: the router's links and Zenoh closes them after 5 s (docs/security.md, "QUIC or TLS").
+SECURE_TX = {"queue": {"size": {"data": 16}}}
 
 
 def _secure_protocols(endpoints: Sequence[str], what: str) -> list[str]:
