@@ -15,6 +15,7 @@ import pytest
 from scipy.stats import chi2
 
 import relnav
+from relnav.quat import quat_from_rotvec, quat_mul
 
 # The [disturbance] and [camera] white defaults.
 FORCE_PSD = 1e-8
@@ -29,28 +30,6 @@ R_WHITE = np.diag([SIGMA_R**2] * 3 + [SIGMA_TH**2] * 3)
 P0 = np.diag([0.01**2] * 3 + [0.2**2] * 3 + [0.05**2] * 3 + [0.3**2] * 3)
 
 
-def qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (..., 4) scalar-first quaternions."""
-    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
-    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        -1,
-    )
-
-
-def qexp(theta: np.ndarray) -> np.ndarray:
-    """Unit quaternion of rotation vectors (..., 3)."""
-    a = np.linalg.norm(theta, axis=-1, keepdims=True)
-    k = np.where(a > 1e-12, np.sin(a / 2) / np.where(a > 0, a, 1), 0.5)
-    return np.concatenate([np.cos(a / 2), k * theta], -1)
-
-
 def make_run(seed: int, steps: int = 2000, x0: np.ndarray = PAPER_X0, force_body=None, torque_body=None):
     """Truth (steps+1, 13) from relnav.propagate with white force (observer axes) and torque
     (body axes) noise of the default PSDs, and white pose measurements at every step."""
@@ -62,7 +41,7 @@ def make_run(seed: int, steps: int = 2000, x0: np.ndarray = PAPER_X0, force_body
     truth = relnav.propagate(x0, DT, steps, MASS, INERTIA, force_body_n=force_body, torque_body_nm=tau, force_obs_n=f_obs)
     t = np.arange(steps + 1) * DT
     r = truth[:, :3] + rng.normal(0.0, SIGMA_R, (steps + 1, 3))
-    q = qmul(truth[:, 6:10], qexp(rng.normal(0.0, SIGMA_TH, (steps + 1, 3))))
+    q = quat_mul(truth[:, 6:10], quat_from_rotvec(rng.normal(0.0, SIGMA_TH, (steps + 1, 3))))
     q *= np.where(rng.random(steps + 1) < 0.5, -1.0, 1.0)[:, None]  # either sign: the filters must not care
     return t, truth, r, q
 
@@ -83,7 +62,7 @@ def test_val_chi2_quantile_matches_scipy(p: float, dof: int) -> None:
 
 
 def test_init_from_measurement() -> None:
-    q = qexp(np.array([0.1, -0.2, 0.3]))
+    q = quat_from_rotvec(np.array([0.1, -0.2, 0.3]))
     x = relnav.init_from_measurement(np.array([1.0, 2.0, 3.0]), q)
     np.testing.assert_array_equal(x[:3], [1, 2, 3])
     np.testing.assert_array_equal(x[3:6], 0.0)
@@ -115,7 +94,7 @@ def test_paper_scenario_white_mujoco_converges(kind: str) -> None:
     assert rms(e[:, 0:3]) < 0.5 * np.sqrt(3) * sc.camera.white_sigma_position_m, f"{kind}: RMS r error {rms(e[:, 0:3]):.2e} m"
     assert rms(e[:, 3:6]) < 2e-3, f"{kind}: RMS v error {rms(e[:, 3:6]):.2e} m/s"
     assert rms(e[:, 10:13]) < 0.02, f"{kind}: RMS omega error {rms(e[:, 10:13]):.2e} rad/s"
-    dth = 2 * qmul(out["states"][:, 6:10] * [1, -1, -1, -1], x[:, 6:10])
+    dth = 2 * quat_mul(out["states"][:, 6:10] * [1, -1, -1, -1], x[:, 6:10])
     dth = dth[:, 1:] * np.sign(dth[:, :1])
     assert rms(dth) < 0.5 * np.sqrt(3) * sc.camera.white_sigma_attitude_rad, f"{kind}: RMS attitude error {rms(dth):.2e} rad"
     err = np.concatenate([e[:, 0:6], dth, e[:, 10:13]], axis=1)
@@ -155,7 +134,7 @@ def test_run_filter_is_the_class_driver_bit_for_bit(kind: str) -> None:
     xt = np.array([np.interp(t, tt, truth[:, i]) for i in range(13)]).T
     xt[:, 6:10] /= np.linalg.norm(xt[:, 6:10], axis=1, keepdims=True)
     r = xt[:, :3] + rng.normal(0, SIGMA_R, (n, 3))
-    q = qmul(xt[:, 6:10], qexp(rng.normal(0, SIGMA_TH, (n, 3))))
+    q = quat_mul(xt[:, 6:10], quat_from_rotvec(rng.normal(0, SIGMA_TH, (n, 3))))
     valid = rng.random(n) > 0.1
     valid[0] = True
     fb = rng.normal(0, 0.05, (n, 3))
