@@ -127,32 +127,31 @@ def sp_subtract(x, y):  # filterpy's sigma points call subtract(x, -U) for x + U
     return boxplus(x, -y)
 
 
-def residual_x(a, b):
-    d = a - b
-    d[6:9] = grp(qmul(qconj(q_from_rotvec(b[6:9])), q_from_rotvec(a[6:9])))
-    return d
+def attitude_residual(att: slice):
+    """filterpy's residual hook for a vector whose ``att`` entries are a rotation vector:
+    additive elsewhere, the GRP of ``q_b* ⊗ q_a`` in the attitude."""
+    def residual(a, b):
+        d = a - b
+        d[att] = grp(qmul(qconj(q_from_rotvec(b[att])), q_from_rotvec(a[att])))
+        return d
+    return residual
 
 
-def x_mean(sigmas, wm):
-    m = wm @ sigmas
-    q0 = q_from_rotvec(sigmas[0, 6:9])
-    g = sum(w * grp(qmul(qconj(q0), q_from_rotvec(s[6:9]))) for w, s in zip(wm, sigmas))
-    m[6:9] = rotvec_from_q(qmul(q0, q_from_grp(g)))
-    return m
+def attitude_mean(att: slice):
+    """filterpy's mean hook: weighted mean elsewhere, the GRPs averaged about the first
+    sigma point in the attitude (``att``)."""
+    def mean(sigmas, wm):
+        m = wm @ sigmas
+        q0 = q_from_rotvec(sigmas[0, att])
+        g = sum(w * grp(qmul(qconj(q0), q_from_rotvec(s[att]))) for w, s in zip(wm, sigmas))
+        m[att] = rotvec_from_q(qmul(q0, q_from_grp(g)))
+        return m
+    return mean
 
 
-def residual_z(a, b):
-    d = a - b
-    d[3:6] = grp(qmul(qconj(q_from_rotvec(b[3:6])), q_from_rotvec(a[3:6])))
-    return d
-
-
-def z_mean(sigmas, wm):
-    m = wm @ sigmas
-    q0 = q_from_rotvec(sigmas[0, 3:6])
-    g = sum(w * grp(qmul(qconj(q0), q_from_rotvec(s[3:6]))) for w, s in zip(wm, sigmas))
-    m[3:6] = rotvec_from_q(qmul(q0, q_from_grp(g)))
-    return m
+STATE_ATT, MEAS_ATT = slice(6, 9), slice(3, 6)
+residual_x, x_mean = attitude_residual(STATE_ATT), attitude_mean(STATE_ATT)
+residual_z, z_mean = attitude_residual(MEAS_ATT), attitude_mean(MEAS_ATT)
 
 
 def fx(x, dt):
