@@ -63,7 +63,7 @@ RUST_COUNTS = ("poses", "sent", "skipped", "put_errors", "answered", "answered_m
 sys.path.insert(0, str(ROOT / "tests"))
 
 from relnav import bus, security  # noqa: E402
-from bus_support import default_setup, white_pose_stream  # noqa: E402
+from bus_support import default_setup, start_router, stop_process, white_pose_stream  # noqa: E402
 
 
 def machine() -> str:
@@ -132,16 +132,7 @@ class Stack:
     def __init__(self, name: str, tmp: Path, router_cfg: dict, estimator_cfg: dict, sim_cfg: dict, listen: str, batching: bool = False) -> None:
         self.name = name
         self.files = {k: security.write_config(tmp / f"{name}-{k}.json5", c) for k, c in (("router", router_cfg), ("estimator", estimator_cfg), ("sim", sim_cfg))}
-        self.router_log = open(tmp / f"{name}-router.log", "wb")
-        self.router = subprocess.Popen(
-            [sys.executable, "-m", "relnav.bus", "router", "--listen", listen, "--zenoh-config", str(self.files["router"])],
-            stdout=self.router_log, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
-        )
-        deadline = time.monotonic() + 30
-        while b"listening" not in (tmp / f"{name}-router.log").read_bytes():
-            if self.router.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"{name} router did not start: {(tmp / f'{name}-router.log').read_text()}")
-            time.sleep(0.05)
+        self.router = start_router(listen, tmp / f"{name}-router.log", zenoh_config=self.files["router"])
         self.est = bus.EstimatorProcess(
             mode="client", log_path=tmp / f"{name}-estimator.log",
             extra_args=["--zenoh-config", str(self.files["estimator"]), "--log", "warn", "--max-targets", "256"] + (["--batching"] if batching else []),
@@ -161,13 +152,7 @@ class Stack:
 
     def close(self) -> None:
         self.est.stop()
-        self.router.terminate()
-        try:
-            self.router.wait(10)
-        except subprocess.TimeoutExpired:
-            self.router.kill()
-            self.router.wait(10)
-        self.router_log.close()
+        stop_process(self.router)
 
 
 def load_command(stack: Stack, args: argparse.Namespace, tmp: Path, block: int, worker_i: int, first: int, count: int) -> tuple[list[str], Path]:

@@ -5,7 +5,10 @@ process started here is stopped by pid; every namespace made here is removed."""
 from __future__ import annotations
 
 import contextlib
+import os
 import subprocess
+import sys
+import time
 import uuid
 from pathlib import Path
 from typing import Iterator
@@ -122,3 +125,27 @@ def stop_process(p: subprocess.Popen) -> None:
     except subprocess.TimeoutExpired:
         p.kill()
         p.wait(10)
+
+
+def bus_command(*args: str, netns: str | None = None) -> list[str]:
+    """``python -m relnav.bus ARGS`` with this interpreter, inside ``netns`` if given."""
+    cmd = [sys.executable, "-m", "relnav.bus", *args]
+    return ["ip", "netns", "exec", netns, *cmd] if netns else cmd
+
+
+def start_router(listen: str, log_path: Path, *, zenoh_config: Path | None = None, netns: str | None = None,
+                 timeout_s: float = 30.0) -> subprocess.Popen:
+    """A router process (``python -m relnav.bus router``) listening on ``listen``, its output
+    in ``log_path``; returns once it logs that it listens. If it exits or does not listen
+    within ``timeout_s``, it is stopped and a RuntimeError carries its log."""
+    args = ["router", "--listen", listen] + (["--zenoh-config", str(zenoh_config)] if zenoh_config else [])
+    with open(log_path, "wb") as log:  # the child keeps its own descriptor
+        p = subprocess.Popen(bus_command(*args, netns=netns), stdout=log, stderr=subprocess.STDOUT,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    deadline = time.monotonic() + timeout_s
+    while b"listening" not in log_path.read_bytes():
+        if p.poll() is not None or time.monotonic() > deadline:
+            stop_process(p)
+            raise RuntimeError(f"router on {listen} did not start listening: {log_path.read_text(errors='replace')}")
+        time.sleep(0.05)
+    return p

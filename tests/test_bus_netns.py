@@ -7,15 +7,16 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from relnav import bus
-from bus_support import stop_process, connected_bus, default_setup, require_estimator, running_estimator, veth_namespaces, white_pose_stream
+from bus_support import (
+    bus_command, connected_bus, default_setup, require_estimator, running_estimator, start_router, stop_process, veth_namespaces,
+    white_pose_stream,
+)
 
 
 @pytest.fixture
@@ -23,10 +24,6 @@ def two_hosts():
     """Namespaces A (169.254.N.1) and B (169.254.N.2) on a /30 veth link; removed afterwards."""
     with veth_namespaces("rnv") as hosts:
         yield hosts
-
-
-def netns_python(ns: str, *args: str) -> list[str]:
-    return ["ip", "netns", "exec", ns, sys.executable, "-m", "relnav.bus", *args]
 
 
 def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_path):
@@ -48,24 +45,18 @@ def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_pa
     a, b = two_hosts["a"], two_hosts["b"]
 
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    router_log = open(tmp_path / "router.log", "wb")
-    router = subprocess.Popen(netns_python(a, "router", "--listen", router_ep), stdout=router_log, stderr=subprocess.STDOUT, env=env)
+    # The estimator retries until the router listens; start the router first anyway, so
+    # that a router that cannot start fails here with its log.
+    router = start_router(router_ep, tmp_path / "router.log", netns=a)
     est = bus.EstimatorProcess(mode="client", connect=[router_ep], netns=a, log_path=tmp_path / "estimator.log")
     sim = None
     try:
-        # The estimator retries until the router listens; wait for the router anyway, so
-        # that a router that cannot start fails here with its log.
-        deadline = time.monotonic() + 30
-        while b"listening" not in (tmp_path / "router.log").read_bytes():
-            assert router.poll() is None, f"router exited: {(tmp_path / 'router.log').read_text()}"
-            assert time.monotonic() < deadline, "router did not start listening"
-            time.sleep(0.05)
         est.start()
         sim = subprocess.run(
-            netns_python(
-                b, "replay", "--connect", router_ep, "--mode", "client", "--target", "far",
+            bus_command(
+                "replay", "--connect", router_ep, "--mode", "client", "--target", "far",
                 "--poses", str(tmp_path / "poses.npz"), "--setup", str(tmp_path / "setup.json"),
-                "--out", str(tmp_path / "far.npz"), "--timeout", "30", "--shutdown",
+                "--out", str(tmp_path / "far.npz"), "--timeout", "30", "--shutdown", netns=b,
             ),
             capture_output=True, text=True, timeout=120, env=env,
         )
@@ -74,7 +65,6 @@ def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_pa
     finally:
         est.stop()
         stop_process(router)
-        router_log.close()
 
     far = bus.load_run_file(tmp_path / "far.npz")
     st = far["status"]

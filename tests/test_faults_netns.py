@@ -7,17 +7,15 @@ simulator's unanswered poses)."""
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
 
 from relnav import bus, security
-from bus_support import stop_process, ip, require_estimator, veth_namespaces
+from bus_support import bus_command, ip, require_estimator, start_router, stop_process, veth_namespaces
 from test_faults import wait_for_log, write_replay_inputs
 
 
@@ -61,24 +59,17 @@ def test_link_cut_for_2s_sessions_reconnect_the_run_resumes_and_losses_are_count
     }.items():
         files[name] = security.write_config(tmp_path / f"{name}.json5", c)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    py = lambda n_s, *a: ["ip", "netns", "exec", n_s, sys.executable, "-m", "relnav.bus", *a]  # noqa: E731
-    router_log = open(tmp_path / "router.log", "wb")
-    router = subprocess.Popen(py(ns["a"], "router", "--listen", ep, "--zenoh-config", str(files["router"])), stdout=router_log, stderr=subprocess.STDOUT, env=env)
+    router = start_router(ep, tmp_path / "router.log", zenoh_config=files["router"], netns=ns["a"])
     est = bus.EstimatorProcess(mode="client", netns=ns["a"], log_path=tmp_path / "estimator.log", extra_args=["--zenoh-config", str(files["estimator"])])
     sim = None
     cut = {}
     try:
-        deadline = time.monotonic() + 30
-        while b"listening" not in (tmp_path / "router.log").read_bytes():
-            assert router.poll() is None, f"router exited: {(tmp_path / 'router.log').read_text()}"
-            assert time.monotonic() < deadline, "router did not start listening"
-            time.sleep(0.05)
         est.start()
         sim_log = open(tmp_path / "sim.log", "wb")
         sim = subprocess.Popen(
-            py(ns["b"], "replay", "--connect", ep, "--mode", "client", "--zenoh-config", str(files["simulator"]), "--target", "far",
+            bus_command("replay", "--connect", ep, "--mode", "client", "--zenoh-config", str(files["simulator"]), "--target", "far",
                "--poses", str(tmp_path / "poses.npz"), "--setup", str(tmp_path / "setup.json"), "--out", str(tmp_path / "far.npz"),
-               "--pace", "realtime", "--timeout", "20", "--on-estimator-loss", "wait", "--recovery-timeout", "30"),
+               "--pace", "realtime", "--timeout", "20", "--on-estimator-loss", "wait", "--recovery-timeout", "30", netns=ns["b"]),
             stdout=sim_log, stderr=subprocess.STDOUT, env=env,
         )
         wait_for_log(est, "configured target=far", 60)
@@ -99,7 +90,6 @@ def test_link_cut_for_2s_sessions_reconnect_the_run_resumes_and_losses_are_count
             sim.wait(10)
         est.stop()
         stop_process(router)
-        router_log.close()
 
     far = bus.load_run_file(tmp_path / "far.npz")
     st = far["status"]
