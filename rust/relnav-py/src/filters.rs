@@ -38,6 +38,11 @@ fn input3(name: &str, a: Option<&PyReadonlyArray1<'_, f64>>) -> BindingResult<Ve
     }
 }
 
+/// The body-frame thruster inputs of a `predict`/`predict_to`/`process` call (zero if not given).
+fn body_inputs(force_body_n: Option<&PyReadonlyArray1<'_, f64>>, torque_body_nm: Option<&PyReadonlyArray1<'_, f64>>) -> BindingResult<Inputs> {
+    Ok(Inputs::body(input3("force_body_n", force_body_n)?, input3("torque_body_nm", torque_body_nm)?))
+}
+
 /// A (4,) `[w, x, y, z]` array as a quaternion (validated by the core).
 fn quat(name: &str, a: &PyReadonlyArray1<'_, f64>) -> BindingResult<Quaternion<f64>> {
     let v = vector::<4>(name, a)?;
@@ -110,7 +115,7 @@ macro_rules! filter_class {
                 force_body_n: Option<PyReadonlyArray1<'_, f64>>,
                 torque_body_nm: Option<PyReadonlyArray1<'_, f64>>,
             ) -> BindingResult<usize> {
-                let u = Inputs::body(input3("force_body_n", force_body_n.as_ref())?, input3("torque_body_nm", torque_body_nm.as_ref())?);
+                let u = body_inputs(force_body_n.as_ref(), torque_body_nm.as_ref())?;
                 let f = &mut self.inner;
                 Ok(py.detach(|| f.predict(dt_s, &u))?)
             }
@@ -124,7 +129,7 @@ macro_rules! filter_class {
                 force_body_n: Option<PyReadonlyArray1<'_, f64>>,
                 torque_body_nm: Option<PyReadonlyArray1<'_, f64>>,
             ) -> BindingResult<usize> {
-                let u = Inputs::body(input3("force_body_n", force_body_n.as_ref())?, input3("torque_body_nm", torque_body_nm.as_ref())?);
+                let u = body_inputs(force_body_n.as_ref(), torque_body_nm.as_ref())?;
                 let f = &mut self.inner;
                 Ok(py.detach(|| f.predict_to(t_s, &u))?)
             }
@@ -152,7 +157,7 @@ macro_rules! filter_class {
                 force_body_n: Option<PyReadonlyArray1<'_, f64>>,
                 torque_body_nm: Option<PyReadonlyArray1<'_, f64>>,
             ) -> BindingResult<(f64, bool)> {
-                let u = Inputs::body(input3("force_body_n", force_body_n.as_ref())?, input3("torque_body_nm", torque_body_nm.as_ref())?);
+                let u = body_inputs(force_body_n.as_ref(), torque_body_nm.as_ref())?;
                 let m = Measurement { t_s, r_m: vector::<3>("r_m", &r_m)?, q_obs_from_body: quat("q", &q)?, cov: square::<6>("R", &R)? };
                 let rep = self.inner.process(&m, &u)?;
                 Ok((rep.nis, rep.accepted))
