@@ -4,7 +4,8 @@
 //! Runs `steps` 100 Hz steps (predict 10 ms + update) of the chosen filter (`mekf`, `ukf`), or
 //! as many 25-point batches of bare RK4 steps (`rk4x25`), on the criterion benchmark's
 //! fixture, coasting or with `thrust` as the third argument, and prints the mean wall time per
-//! step (for quick A/B checks; criterion gives the reported numbers).
+//! step and the fastest 200-step cycle's (for quick A/B checks on a noisy machine; criterion
+//! gives the reported numbers).
 use std::hint::black_box;
 
 use relnav_core::filter::Filter;
@@ -15,17 +16,22 @@ use relnav_core::{Inputs, Mekf, StateVector, Ukf};
 mod common;
 use common::{body, coast, config, measurements, p0, thrust, x0};
 
-fn run<F: Filter>(u: Inputs, steps: usize) {
+/// Runs `steps` filter steps in cycles of one pass over the measurements; returns the
+/// fastest cycle's time per step (ns).
+fn run<F: Filter>(u: Inputs, steps: usize) -> f64 {
     let ms = measurements(&u);
     let start = F::new(&config(), &x0(), &p0(), 0.0).unwrap();
-    let mut f = start.clone();
-    for i in 0..steps {
-        if i % ms.len() == 0 {
-            f = start.clone();
+    let mut best = f64::INFINITY;
+    for _ in 0..steps.div_ceil(ms.len()) {
+        let mut f = start.clone();
+        let t0 = std::time::Instant::now();
+        for m in &ms {
+            black_box(f.process(black_box(m), black_box(&u)).unwrap());
         }
-        black_box(f.process(black_box(&ms[i % ms.len()]), black_box(&u)).unwrap());
+        best = best.min(t0.elapsed().as_nanos() as f64 / ms.len() as f64);
+        black_box(f.state());
     }
-    black_box(f.state());
+    best
 }
 
 fn main() {
@@ -34,24 +40,31 @@ fn main() {
     let steps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(2000);
     let u = if args.get(3).is_some_and(|s| s == "thrust") { thrust() } else { coast() };
     let t0 = std::time::Instant::now();
-    match what {
+    let best = match what {
         "mekf" => run::<Mekf>(u, steps),
         "ukf" => run::<Ukf>(u, steps),
         "rk4x25" => {
             let b = body();
             let xs: [StateVector; 25] = [x0().to_vector(); 25];
-            for _ in 0..steps {
-                let mut out = [StateVector::zeros(); 25];
-                for (o, xi) in out.iter_mut().zip(black_box(&xs).iter()) {
-                    *o = rk4_step(&b, xi, black_box(&u), 0.01);
+            let mut best = f64::INFINITY;
+            for _ in 0..steps.div_ceil(200) {
+                let t = std::time::Instant::now();
+                for _ in 0..200 {
+                    let mut out = [StateVector::zeros(); 25];
+                    for (o, xi) in out.iter_mut().zip(black_box(&xs).iter()) {
+                        *o = rk4_step(&b, xi, black_box(&u), 0.01);
+                    }
+                    black_box(out);
                 }
-                black_box(out);
+                best = best.min(t.elapsed().as_nanos() as f64 / 200.0);
             }
+            best
         }
         other => {
             eprintln!("unknown workload {other:?}: use mekf, ukf or rk4x25");
             std::process::exit(2);
         }
-    }
-    println!("{what} {} ns/step", t0.elapsed().as_nanos() as f64 / steps as f64);
+    };
+    let steps = steps.div_ceil(200) * 200;
+    println!("{what} {} ns/step (mean), {best:.0} ns/step (fastest cycle of 200)", t0.elapsed().as_nanos() as f64 / steps as f64);
 }
