@@ -1094,18 +1094,37 @@ impl JacobianBlocks {
         }
     }
 
-    /// `[X, F X, F² X, …, F^(K−1) X]`.
+    /// `[X, F X, F² X, …, F^(K−1) X]` for `X` = [`seed`]`(group)`, the columns of error group
+    /// `group` (2: `δθ`, 3: `δω`).
     #[inline(always)]
-    fn powers<const K: usize>(&self, seed: Col) -> [Col; K] {
-        self.powers_upto(seed, K)
+    fn powers<const K: usize>(&self, group: usize) -> [Col; K] {
+        self.powers_upto(group, K)
     }
 
     /// As [`JacobianBlocks::powers`] but only the first `n ≤ K` are computed (the rest zero).
+    /// The first powers are written down rather than multiplied out: `F X` is column block
+    /// `group` of `F`, and for `δω` also `F² X = [0, C, W + E, D + E²]`, so no product with a
+    /// zero or identity block of the seed is evaluated (the same numbers as [`Self::apply`]).
     #[inline(always)]
-    fn powers_upto<const K: usize>(&self, seed: Col, n: usize) -> [Col; K] {
+    fn powers_upto<const K: usize>(&self, group: usize, n: usize) -> [Col; K] {
+        let n = n.min(K);
         let mut p = [[zero(); 4]; K];
-        p[0] = seed;
-        for k in 1..n.min(K) {
+        p[0] = seed(group);
+        let c = if self.coupled { self.c } else { zero() };
+        let d = if self.has_d { self.d } else { zero() };
+        let written = match group {
+            2 if n > 1 => {
+                p[1] = [zero(), c, self.w, d];
+                2
+            }
+            3 if n > 2 => {
+                p[1] = [zero(), zero(), Matrix3::identity(), self.e];
+                p[2] = [zero(), c, self.w + self.e, d + self.e * self.e];
+                3
+            }
+            _ => 1,
+        };
+        for k in written..n {
             p[k] = self.apply(&p[k - 1]);
         }
         p
@@ -1129,6 +1148,21 @@ fn seed(group: usize) -> Col {
 /// `1/k!` for `k = 0..=9`.
 const INV_FACT: [f64; 10] = [1.0, 1.0, 0.5, 1.0 / 6.0, 1.0 / 24.0, 1.0 / 120.0, 1.0 / 720.0, 1.0 / 5040.0, 1.0 / 40320.0, 1.0 / 362880.0];
 
+/// `1 / (i! j! (i + j + 1))`: the `Qd` series coefficients without their `dt^(i+j+1)`.
+const QD_COEF: [[f64; QD_POWERS]; QD_POWERS] = {
+    let mut c = [[0.0; QD_POWERS]; QD_POWERS];
+    let mut i = 0;
+    while i < QD_POWERS {
+        let mut j = 0;
+        while j < QD_POWERS {
+            c[i][j] = INV_FACT[i] * INV_FACT[j] / (i + j + 1) as f64;
+            j += 1;
+        }
+        i += 1;
+    }
+    c
+};
+
 /// The discrete process noise `Qd = ∫₀^dt Φ(s) G Qc Gᵀ Φ(s)ᵀ ds` (eq. 29's noise term).
 ///
 /// * Force channel (white acceleration `Qa` on `δv'`): exact,
@@ -1147,7 +1181,7 @@ fn noise_from_powers(b: &[Col; QD_POWERS], coupled: bool, noise: &ProcessNoise, 
     for k in 1..dt_pow.len() {
         dt_pow[k] = dt_pow[k - 1] * dt_s;
     }
-    let coef = |i: usize, j: usize| dt_pow[i + j + 1] * INV_FACT[i] * INV_FACT[j] / (i + j + 1) as f64;
+    let coef = |i: usize, j: usize| dt_pow[i + j + 1] * QD_COEF[i][j];
     // Without a body force the δr, δv rows of every Bᵢ vanish: only δθ, δω blocks remain.
     let first_group = if coupled { 0 } else { 2 };
     // L[i][a] = Bᵢ[a] Qω
@@ -1302,8 +1336,8 @@ impl Transition {
 #[inline(always)]
 pub fn transition_and_noise(body: &RigidBody, state: &RigidState, u: &Inputs, noise: &ProcessNoise, dt_s: f64) -> (Transition, ErrorMatrix) {
     let blocks = JacobianBlocks::new(body, state, u);
-    let a = blocks.powers::<{ PHI_ORDER + 1 }>(seed(2));
-    let b = blocks.powers_upto::<QD_POWERS>(seed(3), blocks.qd_powers_needed().max(PHI_ORDER + 1));
+    let a = blocks.powers::<{ PHI_ORDER + 1 }>(2);
+    let b = blocks.powers_upto::<QD_POWERS>(3, blocks.qd_powers_needed().max(PHI_ORDER + 1));
     let mut att = [[zero(); 4]; 2];
     let mut c = 1.0;
     for k in 0..=PHI_ORDER {
@@ -1326,7 +1360,7 @@ pub fn transition_and_noise(body: &RigidBody, state: &RigidState, u: &Inputs, no
 #[inline(always)]
 pub fn process_noise(body: &RigidBody, state: &RigidState, u: &Inputs, noise: &ProcessNoise, dt_s: f64) -> ErrorMatrix {
     let blocks = JacobianBlocks::new(body, state, u);
-    noise_from_powers(&blocks.powers_upto::<QD_POWERS>(seed(3), blocks.qd_powers_needed()), blocks.coupled, noise, dt_s)
+    noise_from_powers(&blocks.powers_upto::<QD_POWERS>(3, blocks.qd_powers_needed()), blocks.coupled, noise, dt_s)
 }
 
 // ---------------------------------------------------------------------------------------
@@ -1359,11 +1393,11 @@ pub struct LinearUpdate {
 }
 
 /// What the update needs from a pose innovation: `B = P Hᵀ` (12×6), `S = H P Hᵀ + R`,
-/// `S⁻¹` and the NIS `νᵀ S⁻¹ ν`.
+/// its lower Cholesky factor `L` and the NIS `νᵀ S⁻¹ ν = |L⁻¹ ν|²`.
 pub(crate) struct InnovationStatistics {
     pub b: SMatrix<f64, 12, 6>,
     pub s: Matrix6,
-    pub s_inv: Matrix6,
+    pub l: Matrix6,
     pub nis: f64,
 }
 
@@ -1383,38 +1417,98 @@ pub(crate) fn innovation_statistics(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6) 
     }
     let s = symmetrize(&s);
     let l = cholesky(&s).ok_or(FilterError::NotPositiveDefinite { what: "innovation covariance S", min_diagonal: s.diagonal().min() })?;
-    let s_inv = symmetrize(&cholesky_solve(&l, &Matrix6::identity()));
-    let nis = nu.dot(&(s_inv * nu));
+    // L y = ν, NIS = yᵀ y
+    let mut y = *nu;
+    for i in 0..MEAS_DIM {
+        let mut v = y[i];
+        for k in 0..i {
+            v -= l[(i, k)] * y[k];
+        }
+        y[i] = v / l[(i, i)];
+    }
+    let nis = y.norm_squared();
     if !nis.is_finite() {
         return Err(FilterError::NonFinite { what: "NIS", index: 0, value: nis });
     }
-    Ok(InnovationStatistics { b, s, s_inv, nis })
+    Ok(InnovationStatistics { b, s, l, nis })
+}
+
+/// The gain `K = B S⁻¹` from `S = L Lᵀ`, by two triangular solves on whole 12-long columns
+/// (`Y Lᵀ = B`, then `K L = Y`), which vectorise down the columns; no `S⁻¹` is formed.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // triangular index ranges read clearest with indices
+fn gain(b: &SMatrix<f64, 12, 6>, l: &Matrix6) -> SMatrix<f64, 12, 6> {
+    let lc = &l.data.0; // lc[c][m] = L(m, c)
+    let mut k = b.data.0; // k[c][i] = K(i, c), first Y
+    // column c of B = Σ_{m ≤ c} Y[:, m] L(c, m)
+    for c in 0..MEAS_DIM {
+        for m in 0..c {
+            let (f, ym) = (lc[m][c], k[m]);
+            for (x, y) in k[c].iter_mut().zip(ym) {
+                *x -= y * f;
+            }
+        }
+        let inv = 1.0 / lc[c][c];
+        k[c].iter_mut().for_each(|x| *x *= inv);
+    }
+    // column c of Y = Σ_{m ≥ c} K[:, m] L(m, c)
+    for c in (0..MEAS_DIM).rev() {
+        for m in c + 1..MEAS_DIM {
+            let (f, km) = (lc[c][m], k[m]);
+            for (x, y) in k[c].iter_mut().zip(km) {
+                *x -= y * f;
+            }
+        }
+        let inv = 1.0 / lc[c][c];
+        k[c].iter_mut().for_each(|x| *x *= inv);
+    }
+    SMatrix::from_array_storage(nalgebra::ArrayStorage(k))
 }
 
 /// The Joseph form `P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ` for any gain `K`, given
 /// `B = P Hᵀ` and `S = H P Hᵀ + R`. Multiplied out it is
 /// `P − K Bᵀ − B Kᵀ + K S Kᵀ = P + D Kᵀ − K Bᵀ` with `D = K S − B`; relnav evaluates that
-/// (full columns, which vectorise better than triangles) and mirrors its lower triangle, so
-/// `P⁺` is exactly symmetric. Nothing here assumes `K` is
+/// on the lower triangle rounded out to 4×4 blocks (fixed-length column pieces, which
+/// vectorise; measured 3 % faster per MEKF step than whole columns) and mirrors it, so `P⁺`
+/// is exactly symmetric. Nothing here assumes `K` is
 /// optimal: a gain error `δK` changes `P⁺` by `δK S δKᵀ` only (second order), which is the
 /// property the Joseph form is chosen for (`D` ≈ 0 for the optimal gain, and carries its
 /// rounding).
 #[inline(always)]
 pub(crate) fn joseph_update(p: &ErrorMatrix, k: &SMatrix<f64, 12, 6>, b: &SMatrix<f64, 12, 6>, s: &Matrix6) -> ErrorMatrix {
-    let d = k * s - b;
-    let (dc, kc, bc) = (&d.data.0, &k.data.0, &b.data.0); // column-major: x[c][i] = X(i, c)
+    // D = K S − B, column by column (12-long axpys)
+    let (kc, sc) = (&k.data.0, &s.data.0);
+    let d = SMatrix::from_array_storage(nalgebra::ArrayStorage(std::array::from_fn(|c| {
+        let mut col = b.data.0[c].map(|v| -v);
+        for (km, &f) in kc.iter().zip(&sc[c]) {
+            for (x, &y) in col.iter_mut().zip(km) {
+                *x += y * f;
+            }
+        }
+        col
+    })));
     let mut out = *p;
-    let oc = &mut out.data.0;
-    for (j, oj) in oc.iter_mut().enumerate() {
+    joseph_block::<0>(&d, k, b, &mut out);
+    joseph_block::<4>(&d, k, b, &mut out);
+    joseph_block::<8>(&d, k, b, &mut out);
+    mirror_lower(&mut out.data.0);
+    out
+}
+
+/// [`joseph_update`]'s `out += D Kᵀ − K Bᵀ` on columns `R0..R0 + 4`, rows `R0..` (the lower
+/// triangle rounded down to 4×4 blocks; the rest is mirrored afterwards).
+#[inline(always)]
+fn joseph_block<const R0: usize>(d: &SMatrix<f64, 12, 6>, k: &SMatrix<f64, 12, 6>, b: &SMatrix<f64, 12, 6>, out: &mut ErrorMatrix) {
+    let (dc, kc, bc) = (&d.data.0, &k.data.0, &b.data.0); // column-major: x[c][i] = X(i, c)
+    for j in R0..R0 + 4 {
+        let oj = &mut out.data.0[j];
         for c in 0..MEAS_DIM {
             let (kj, bj) = (kc[c][j], bc[c][j]);
-            for ((x, &dv), &kv) in oj.iter_mut().zip(&dc[c]).zip(&kc[c]) {
+            for ((x, &dv), &kv) in oj[R0..].iter_mut().zip(&dc[c][R0..]).zip(&kc[c][R0..]) {
                 *x += dv * kj - kv * bj;
             }
         }
     }
-    mirror_lower(oc);
-    out
 }
 
 /// The Kalman update with the linear pose measurement (the paper's eqs. 42–44):
@@ -1429,7 +1523,7 @@ pub fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f6
         }
     }
     // K = P Hᵀ S⁻¹ (eq. 42)
-    let k = st.b * st.s_inv;
+    let k = gain(&st.b, &st.l);
     let dx = k * nu;
     Ok(LinearUpdate { dx, p: joseph_update(p, &k, &st.b, &st.s), nis: st.nis, accepted: true })
 }
@@ -1682,11 +1776,23 @@ mod tests {
             assert!((got[g] - fx.fixed_rows::<3>(3 * g)).abs().max() < 1e-15, "apply row block {g}");
         }
         // and the ω-column chain: (F^k)[g, ω] = 0 exactly for k < FIRST_NONZERO_W[g], nonzero at it
-        let pw = b.powers::<5>(seed(3));
+        let pw = b.powers::<5>(3);
         for g in 0..4 {
             for (k, pk) in pw.iter().enumerate() {
                 let zero = pk[g] == Matrix3::zeros();
                 assert_eq!(zero, k < FIRST_NONZERO_W[g], "(F^{k})[{g}, ω] zero = {zero}");
+            }
+        }
+        // and the written-down first powers are the multiplied-out ones, bit for bit
+        // (coupled, with an observer-frame torque, and without either)
+        for blocks in [b, JacobianBlocks::new(&body, &s, &Inputs::default())] {
+            for group in [2, 3] {
+                let got = blocks.powers::<5>(group);
+                let mut x = seed(group);
+                for (k, pk) in got.iter().enumerate() {
+                    assert_eq!(*pk, x, "power {k} of group {group}");
+                    x = blocks.apply(&x);
+                }
             }
         }
     }
