@@ -238,9 +238,13 @@ pub fn cholesky<const N: usize>(a: &SMatrix<f64, N, N>) -> Option<SMatrix<f64, N
         if !(d > 0.0 && d.is_finite()) {
             return None;
         }
+        // 1/√d as √d · (1/d): the square root and the division both wait only for d and
+        // overlap, instead of the division waiting for the root (the factorisation is a
+        // chain of these, so this is its critical path)
         let djj = d.sqrt();
+        let inv_d = 1.0 / d;
         l[(j, j)] = djj;
-        let inv = 1.0 / djj;
+        let inv = djj * inv_d;
         for i in (j + 1)..N {
             let mut v = a[(i, j)];
             for k in 0..j {
