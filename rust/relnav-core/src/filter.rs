@@ -1090,7 +1090,12 @@ impl JacobianBlocks {
     #[inline(always)]
     fn apply(&self, x: &Col) -> Col {
         let wt = self.w * x[2] + x[3];
-        let wo = if self.has_d { self.d * x[2] + self.e * x[3] } else { self.e * x[3] };
+        let wo = match (self.has_d, x[3] == zero::<3, 3>()) {
+            (true, _) => self.d * x[2] + self.e * x[3],
+            // the δθ columns' chain without D: its δω rows stay zero
+            (false, true) => zero(),
+            (false, false) => self.e * x[3],
+        };
         if self.coupled {
             [x[1], self.c * x[2], wt, wo]
         } else {
@@ -1193,7 +1198,8 @@ fn noise_from_powers(b: &[Col; QD_POWERS], coupled: bool, noise: &ProcessNoise, 
     for ga in first_group..4 {
         let fa = FIRST_NONZERO_W[ga];
         for i in fa..=fa + K {
-            l[i][ga] = b[i][ga] * noise.ang_accel_psd;
+            // (Bᵢ[a] is the identity at i = f_a for δθ and δω)
+            l[i][ga] = if ga >= 2 && i == fa { noise.ang_accel_psd } else { b[i][ga] * noise.ang_accel_psd };
         }
     }
     let mut qd: ErrorMatrix = zero();
