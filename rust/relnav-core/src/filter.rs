@@ -1319,17 +1319,28 @@ impl Transition {
                 3..=5 => *oj = m[j],
                 _ => {}
             }
+            // (only the lower triangle, rounded out to 4×4 blocks, is needed: it is mirrored)
             if j >= R0 {
-                for (ac, mc) in a.iter().zip(&m[6..]) {
-                    let f = ac[j];
-                    for (x, &y) in oj.iter_mut().zip(mc) {
-                        *x += y * f;
-                    }
+                match j / 4 {
+                    0 => add_att_columns::<0>(a, &m, oj, j),
+                    1 => add_att_columns::<4>(a, &m, oj, j),
+                    _ => add_att_columns::<8>(a, &m, oj, j),
                 }
             }
         }
         mirror_lower(oc);
         out
+    }
+}
+
+/// `out_j[ROW0..] += Σ_c M[ROW0.., 6+c] Φₐ(j, c)`: the `Φₐᵀ` part of column `j` of `M Φᵀ`.
+#[inline(always)]
+fn add_att_columns<const ROW0: usize>(a: &[[f64; 12]; 6], m: &[[f64; 12]; 12], oj: &mut [f64; 12], j: usize) {
+    for (ac, mc) in a.iter().zip(&m[6..]) {
+        let f = ac[j];
+        for (x, &y) in oj[ROW0..].iter_mut().zip(&mc[ROW0..]) {
+            *x += y * f;
+        }
     }
 }
 
