@@ -194,7 +194,25 @@ pub fn check_finite<const R: usize, const C: usize>(what: &'static str, m: &SMat
 /// The covariance health check: finite, symmetric (to [`SYMMETRY_TOL`] relative to the
 /// largest element) and positive definite (a Cholesky factorisation succeeds).
 pub fn check_covariance<const N: usize>(what: &'static str, p: &SMatrix<f64, N, N>) -> Result<(), FilterError> {
+    // Fast path: a diagonal matrix with positive finite diagonal (the usual camera R) is
+    // symmetric positive definite as it stands; anything else is factorised (and any failure
+    // named) by health_factor.
+    if positive_diagonal(p) {
+        return Ok(());
+    }
     health_factor(what, p).map(|_| ())
+}
+
+/// Whether `p` is diagonal with every diagonal element positive and finite.
+#[inline]
+fn positive_diagonal<const N: usize>(p: &SMatrix<f64, N, N>) -> bool {
+    let mut ok = true;
+    for (j, col) in p.data.0.iter().enumerate() {
+        for (i, &v) in col.iter().enumerate() {
+            ok &= if i == j { v > 0.0 && v.is_finite() } else { v == 0.0 };
+        }
+    }
+    ok
 }
 
 /// [`check_covariance`], returning the lower Cholesky factor it computed.
@@ -1964,6 +1982,32 @@ mod tests {
         asym[(0, 1)] = 1e-5;
         assert!(matches!(Measurement::new(0.0, Vector3::zeros(), q, asym), Err(FilterError::NotSymmetric { .. })));
         assert!(matches!(Measurement::new(f64::INFINITY, Vector3::zeros(), q, r), Err(FilterError::BadTime(_))));
+    }
+
+    /// The diagonal fast path of `check_covariance` must decide exactly as the factorisation
+    /// does: accept a positive finite diagonal, and leave everything else (a zero, negative,
+    /// NaN or infinite diagonal element, an off-diagonal element) to `health_factor`, whose
+    /// error names the problem.
+    #[test]
+    fn covariance_check_fast_path_agrees_with_factorisation() {
+        let d = Matrix6::from_diagonal(&Vector6::new(2.5e-5, 2.5e-5, 1e-300, 3e-4, 1e300, 3e-4));
+        assert!(positive_diagonal(&d));
+        assert!(check_covariance("R", &d).is_ok() && health_factor("R", &d).is_ok());
+        for bad in [0.0, -1e-4, f64::NAN, f64::INFINITY] {
+            let mut m = d;
+            m[(4, 4)] = bad;
+            assert!(!positive_diagonal(&m), "{bad}");
+            let (fast, slow) = (check_covariance("R", &m).unwrap_err(), health_factor("R", &m).unwrap_err());
+            assert_eq!(fast.to_string(), slow.to_string(), "{bad}");
+        }
+        let mut offdiag = d;
+        offdiag[(0, 1)] = 1e-6;
+        offdiag[(1, 0)] = 1e-6;
+        assert!(!positive_diagonal(&offdiag));
+        assert!(check_covariance("R", &offdiag).is_ok());
+        offdiag[(0, 1)] = 1.0; // indefinite now
+        offdiag[(1, 0)] = 1.0;
+        assert!(matches!(check_covariance("R", &offdiag), Err(FilterError::NotPositiveDefinite { what: "R", .. })));
     }
 
     #[test]
