@@ -1263,7 +1263,7 @@ fn noise_from_powers(b: &[Col; QD_POWERS], coupled: bool, noise: &ProcessNoise, 
 /// exactly symmetric.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // (i, j) ↔ (j, i) reads clearest with indices
-fn mirror_lower(c: &mut [[f64; 12]; 12]) {
+pub(crate) fn mirror_lower(c: &mut [[f64; 12]; 12]) {
     for j in 0..12 {
         for i in (j + 1)..12 {
             c[i][j] = c[j][i];

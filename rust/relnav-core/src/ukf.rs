@@ -53,7 +53,7 @@ use nalgebra::Vector3;
 use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, Quat};
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::filter::{
-    check_finite, check_initial, Gate, cholesky, correct_shared, health_factor, process_noise, symmetrize, Filter, FilterConfig, FilterError, FilterKind,
+    check_finite, check_initial, mirror_lower, Gate, cholesky, correct_shared, health_factor, process_noise, symmetrize, Filter, FilterConfig, FilterError, FilterKind,
     Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F,
 };
 use crate::propagate::rk4_step;
@@ -81,27 +81,31 @@ pub struct Ukf {
     t_s: f64,
 }
 
-/// The weighted deviations `√Wᵢ eᵢ`, one row of 12 per sigma point.
-type Deviations = [[f64; N]; SIGMA_POINTS];
+/// Sigma points padded to an even count (the Gram sum runs in two-lane partial sums).
+const SIGMA_PAD: usize = SIGMA_POINTS + 1;
 
-/// `P += Σᵢ (√Wᵢ eᵢ)(√Wᵢ eᵢ)ᵀ`, one column at a time: column `j` accumulates
-/// `Σᵢ eᵢ eᵢ[j]` in twelve independent running sums (vectorised down the column; every sum
-/// runs over the sigma points in the same order, so element `(r, j)` and `(j, r)` are the same
-/// products added in the same order and `P` stays exactly symmetric).
+/// The weighted deviations `√Wᵢ eᵢ` by component: `e[k][i]` is component `k` of sigma point
+/// `i` (the last column a zero pad).
+type Deviations = [[f64; SIGMA_PAD]; N];
+
+/// `P += Σᵢ (√Wᵢ eᵢ)(√Wᵢ eᵢ)ᵀ` for a symmetric `P`: each element of the lower triangle is one
+/// dot product of two components' deviations over the sigma points, in two interleaved
+/// partial sums (the two lanes of a vector register), then the triangle is mirrored, so `P`
+/// stays exactly symmetric. 78 dot products of 26 instead of 144 axpys of 25.
 #[inline]
 fn gram_add(e: &Deviations, p: &mut ErrorMatrix) {
-    for (j, pj) in p.data.0.iter_mut().enumerate() {
-        let mut acc = [0.0_f64; N];
-        for ei in e {
-            let f = ei[j];
-            for (a, &x) in acc.iter_mut().zip(ei) {
-                *a += x * f;
+    let pc = &mut p.data.0;
+    for j in 0..N {
+        for r in j..N {
+            let mut acc = [0.0_f64; 2];
+            for (a, b) in e[r].chunks_exact(2).zip(e[j].chunks_exact(2)) {
+                acc[0] += a[0] * b[0];
+                acc[1] += a[1] * b[1];
             }
-        }
-        for (x, a) in pj.iter_mut().zip(acc) {
-            *x += a;
+            pc[j][r] += acc[0] + acc[1];
         }
     }
+    mirror_lower(pc);
 }
 
 /// The sigma pair `x ⊞ (±δx)` on the flat state: additive in `r, v, ω`, `q ⊗ δq(±g)` in the
@@ -197,18 +201,16 @@ impl Filter for Ukf {
 
         // Weighted deviations, one row per sigma point: P⁻ = Σ Wᵢ eᵢ eᵢᵀ + Qd (eq. 51).
         let (sw0, swi) = (w0.sqrt(), wi.sqrt());
-        let e: Deviations = std::array::from_fn(|i| {
-            let (x, gi) = (&prop[i], &g[i]);
+        let mut e: Deviations = [[0.0; SIGMA_PAD]; N];
+        for (i, (x, gi)) in prop.iter().zip(&g).enumerate() {
             let sw = if i == 0 { sw0 } else { swi };
-            let mut row = [0.0; N];
             for k in 0..3 {
-                row[k] = (x[k] - lin[k]) * sw;
-                row[3 + k] = (x[3 + k] - lin[3 + k]) * sw;
-                row[6 + k] = (gi[k] - g_mean[k]) * sw;
-                row[9 + k] = (x[10 + k] - lin[10 + k]) * sw;
+                e[k][i] = (x[k] - lin[k]) * sw;
+                e[3 + k][i] = (x[3 + k] - lin[3 + k]) * sw;
+                e[6 + k][i] = (gi[k] - g_mean[k]) * sw;
+                e[9 + k][i] = (x[10 + k] - lin[10 + k]) * sw;
             }
-            row
-        });
+        }
         let mut p = process_noise(body, &self.state, u, &self.noise, dt);
         gram_add(&e, &mut p);
         // (P's finiteness is part of the health check that ends every predict_to/process)
