@@ -1507,9 +1507,9 @@ fn gain(b: &SMatrix<f64, 12, 6>, l: &Matrix6) -> SMatrix<f64, 12, 6> {
 /// The Joseph form `P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ` for any gain `K`, given
 /// `B = P Hᵀ` and `S = H P Hᵀ + R`. Multiplied out it is
 /// `P − K Bᵀ − B Kᵀ + K S Kᵀ = P + D Kᵀ − K Bᵀ` with `D = K S − B`; relnav evaluates that
-/// on the lower triangle rounded out to 4×4 blocks (fixed-length column pieces, which
-/// vectorise; measured 3 % faster per MEKF step than whole columns) and mirrors it, so `P⁺`
-/// is exactly symmetric. Nothing here assumes `K` is
+/// on the lower triangle rounded out to 2×2 blocks (column pieces of even fixed length,
+/// which vectorise into whole two-lane registers: 300 → 200 ns against whole columns, where
+/// 4×4 blocks gained 3 %) and mirrors it, so `P⁺` is exactly symmetric. Nothing here assumes `K` is
 /// optimal: a gain error `δK` changes `P⁺` by `δK S δKᵀ` only (second order), which is the
 /// property the Joseph form is chosen for (`D` ≈ 0 for the optimal gain, and carries its
 /// rounding).
@@ -1528,18 +1528,21 @@ pub(crate) fn joseph_update(p: &ErrorMatrix, k: &SMatrix<f64, 12, 6>, b: &SMatri
     })));
     let mut out = *p;
     joseph_block::<0>(&d, k, b, &mut out);
+    joseph_block::<2>(&d, k, b, &mut out);
     joseph_block::<4>(&d, k, b, &mut out);
+    joseph_block::<6>(&d, k, b, &mut out);
     joseph_block::<8>(&d, k, b, &mut out);
+    joseph_block::<10>(&d, k, b, &mut out);
     mirror_lower(&mut out.data.0);
     out
 }
 
-/// [`joseph_update`]'s `out += D Kᵀ − K Bᵀ` on columns `R0..R0 + 4`, rows `R0..` (the lower
-/// triangle rounded down to 4×4 blocks; the rest is mirrored afterwards).
+/// [`joseph_update`]'s `out += D Kᵀ − K Bᵀ` on columns `R0..R0 + 2`, rows `R0..` (the lower
+/// triangle rounded out to 2×2 blocks; the rest is mirrored afterwards).
 #[inline(always)]
 fn joseph_block<const R0: usize>(d: &SMatrix<f64, 12, 6>, k: &SMatrix<f64, 12, 6>, b: &SMatrix<f64, 12, 6>, out: &mut ErrorMatrix) {
     let (dc, kc, bc) = (&d.data.0, &k.data.0, &b.data.0); // column-major: x[c][i] = X(i, c)
-    for j in R0..R0 + 4 {
+    for j in R0..R0 + 2 {
         let oj = &mut out.data.0[j];
         for c in 0..MEAS_DIM {
             let (kj, bj) = (kc[c][j], bc[c][j]);
