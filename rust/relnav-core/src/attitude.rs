@@ -108,9 +108,19 @@ pub fn grp_from_quat(q: &Quat, a: f64, f: f64) -> Vector3<f64> {
 /// Unit quaternion of generalized Rodrigues parameters `p` (inverse of [`grp_from_quat`]):
 ///
 /// `q_w = (-a |p|² + f sqrt(f² + (1 - a²)|p|²)) / (f² + |p|²)`, `q_v = (a + q_w) p / f`.
+///
+/// For `a = 1` (MRPs and relnav's filters) the root is `sqrt(f²) = f` and `q_w` is
+/// `(f² − |p|²) / (f² + |p|²)`: evaluated so, without the square root (on the UKF's
+/// sigma-point path: 12 roots per step). That is the general formula bit for bit whenever
+/// `f²` is exact (f = 1, 4, …), and otherwise more accurate by the root's rounding.
+#[inline]
 pub fn quat_from_grp(p: &Vector3<f64>, a: f64, f: f64) -> Quat {
     let p2 = p.norm_squared();
-    let w = (-a * p2 + f * (f * f + (1.0 - a * a) * p2).sqrt()) / (f * f + p2);
+    let w = if a == 1.0 && f > 0.0 {
+        (f * f - p2) / (f * f + p2)
+    } else {
+        (-a * p2 + f * (f * f + (1.0 - a * a) * p2).sqrt()) / (f * f + p2)
+    };
     let v = p * ((a + w) / f);
     Quaternion::new(w, v.x, v.y, v.z)
 }
