@@ -175,15 +175,14 @@ impl Filter for Ukf {
         // Sigma states, each through the full nonlinear dynamics (RK4).
         let x0 = self.state.to_vector();
         let q0 = self.state.q_obs_from_body;
-        let pairs: [[StateVector; 2]; N] = std::array::from_fn(|j| boxplus_pair(&x0, &q0, &cols[j]));
-        let prop: [StateVector; SIGMA_POINTS] = std::array::from_fn(|i| {
-            let x = match i {
-                0 => &x0,
-                i if i <= N => &pairs[i - 1][0],
-                i => &pairs[i - 1 - N][1],
-            };
-            rk4_step(body, x, u, dt)
-        });
+        // (χ₀ = x̂, χ_j = x̂ ⊞ σ_j, χ_{n+j} = x̂ ⊞ (−σ_j), built and propagated in place)
+        let mut prop = [x0; SIGMA_POINTS];
+        for (j, col) in cols.iter().enumerate() {
+            [prop[1 + j], prop[1 + N + j]] = boxplus_pair(&x0, &q0, col);
+        }
+        for x in prop.iter_mut() {
+            *x = rk4_step(body, x, u, dt);
+        }
 
         // Attitude of each propagated sigma point as GRPs about the propagated centre q₀⁻.
         let q_ref_conj = quat_conj(&quat_of(&prop[0]));
