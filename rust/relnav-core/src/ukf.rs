@@ -186,8 +186,10 @@ impl Filter for Ukf {
 
         // Attitude of each propagated sigma point as GRPs about the propagated centre q₀⁻.
         let q_ref_conj = quat_conj(&quat_of(&prop[0]));
-        let g: [Vector3<f64>; SIGMA_POINTS] =
-            std::array::from_fn(|i| if i == 0 { Vector3::zeros() } else { grp_from_quat(&quat_mul(&q_ref_conj, &quat_of(&prop[i])), GRP_A, GRP_F) });
+        let mut g = [Vector3::zeros(); SIGMA_POINTS];
+        for (gi, x) in g.iter_mut().zip(&prop).skip(1) {
+            *gi = grp_from_quat(&quat_mul(&q_ref_conj, &quat_of(x)), GRP_A, GRP_F);
+        }
         // Mean (eq. 50 with a centre weight): linear parts and the GRP mean.
         let mut lin = prop[0] * w0;
         let mut g_mean = Vector3::zeros();
