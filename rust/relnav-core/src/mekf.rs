@@ -40,8 +40,10 @@
 //! gain. The reset leaves `P` as it is
 //! (its Jacobian is `I − ½[a×]`, a second-order correction that is the usual practice to drop).
 //!
-//! The cost of a 100 Hz step is dominated by `Φ P Φᵀ` and the Joseph update (see
-//! `benches/filters.rs`); `Φ` and `Qd` take a few dozen 3×3 products (`filter::transition_and_noise`).
+//! A 100 Hz step costs ~1.5 µs coasting, ~1.8 µs thrusting; the update (gain and Joseph
+//! sum) and the discretisation (`Φ`, `Qd`: a few dozen 3×3 products along `F`'s chain,
+//! `filter::transition_and_noise`) take about a quarter each, `Φ P Φᵀ`, the health check's
+//! Cholesky factor and the RK4 step the rest (`examples/step_parts.rs`, docs/filters.md).
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
 use crate::filter::{
