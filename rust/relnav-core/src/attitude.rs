@@ -298,6 +298,21 @@ mod tests {
             prop_assert!((quat_from_grp(&p, 1.0, 1.0).coords - quat_from_mrp(&p).coords).norm() < 1e-14);
         }
 
+        /// The `a = 1` branch of `quat_from_grp` (no square root) is the general formula bit
+        /// for bit when `f²` is exact, and round-trips with `grp_from_quat` (USQUE's f = 4).
+        #[test]
+        fn grp_a1_branch_is_the_general_formula(x in -3.0..3.0f64, y in -3.0..3.0f64, z in -3.0..3.0f64, q in unit_quat()) {
+            let p = Vector3::new(x, y, z);
+            for f in [1.0, 2.0, 4.0] {
+                let (a, p2) = (1.0_f64, p.norm_squared());
+                let w = (-a * p2 + f * (f * f + (1.0 - a * a) * p2).sqrt()) / (f * f + p2);
+                let v = p * ((a + w) / f);
+                prop_assert_eq!(quat_from_grp(&p, a, f), Quaternion::new(w, v.x, v.y, v.z), "f = {}", f);
+            }
+            let back = quat_from_grp(&grp_from_quat(&q, 1.0, 4.0), 1.0, 4.0);
+            prop_assert!(same_rotation(&q, &back) < 1e-12);
+        }
+
         #[test]
         fn usque_grp_is_angle_for_small_rotations(x in -1e-3..1e-3f64, y in -1e-3..1e-3f64, z in -1e-3..1e-3f64) {
             let th = Vector3::new(x, y, z);
