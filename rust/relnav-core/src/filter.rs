@@ -258,11 +258,12 @@ pub fn cholesky<const N: usize>(a: &SMatrix<f64, N, N>) -> Option<SMatrix<f64, N
         }
         // 1/√d as √d · (1/d): the square root and the division both wait only for d and
         // overlap, instead of the division waiting for the root (the factorisation is a
-        // chain of these, so this is its critical path)
+        // chain of these, so this is its critical path). Not for a subnormal d, whose
+        // reciprocal overflows.
         let djj = d.sqrt();
         let inv_d = 1.0 / d;
         l[(j, j)] = djj;
-        let inv = djj * inv_d;
+        let inv = if d >= f64::MIN_POSITIVE { djj * inv_d } else { 1.0 / djj };
         for i in (j + 1)..N {
             let mut v = a[(i, j)];
             for k in 0..j {
@@ -1985,6 +1986,22 @@ mod tests {
         asym[(0, 1)] = 1e-5;
         assert!(matches!(Measurement::new(0.0, Vector3::zeros(), q, asym), Err(FilterError::NotSymmetric { .. })));
         assert!(matches!(Measurement::new(f64::INFINITY, Vector3::zeros(), q, r), Err(FilterError::BadTime(_))));
+    }
+
+    /// The factorisation at the ends of the double range: a subnormal pivot (whose reciprocal
+    /// overflows) and a huge one still give the exact factor of a diagonal-plus-coupling matrix.
+    #[test]
+    fn cholesky_handles_tiny_and_huge_pivots() {
+        for d0 in [1e-310, 1e-300, 1e300] {
+            let a = nalgebra::Matrix3::new(d0, 0.0, 0.0, 0.0, 4.0, 2.0, 0.0, 2.0, 5.0);
+            let l = cholesky(&a).unwrap_or_else(|| panic!("pivot {d0:e} refused"));
+            assert_eq!(l[(0, 0)], d0.sqrt());
+            assert_eq!(l[(1, 0)], 0.0);
+            let back = l * l.transpose();
+            for (x, y) in back.iter().zip(a.iter()) {
+                assert!((x - y).abs() <= 1e-15 * y.abs().max(1.0), "pivot {d0:e}: L Lᵀ = {back}");
+            }
+        }
     }
 
     /// The diagonal fast path of `check_covariance` must decide exactly as the factorisation
