@@ -1746,9 +1746,7 @@ mod tests {
     use crate::attitude::{normalized, quat_from_rotvec};
     use nalgebra::{Quaternion, SMatrix};
 
-    fn spheres() -> RigidBody {
-        RigidBody::new(4.616, Matrix3::new(0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214)).unwrap()
-    }
+    use super::testkit::spheres;
 
     fn sample_state(omega: Vector3<f64>) -> RigidState {
         RigidState {

@@ -1,5 +1,5 @@
-//! The fixture the filter benchmark (`benches/filters.rs`) and the instruction-count example
-//! (`examples/step_counts.rs`) share: the SPHERES body, the paper's tumble, a filter
+//! The fixture the benchmarks (`benches/filters.rs`, `benches/propagate.rs`) and the timing
+//! examples (`examples/step_counts.rs`, `examples/step_parts.rs`) share: the SPHERES body, the paper's tumble, a filter
 //! configuration, and a fixed cycle of 200 measurements along the trajectory (not random:
 //! every iteration sees the same work).
 #![allow(dead_code)] // each user takes what it needs
