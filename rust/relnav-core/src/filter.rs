@@ -275,16 +275,18 @@ pub fn cholesky<const N: usize>(a: &SMatrix<f64, N, N>) -> Option<SMatrix<f64, N
     Some(l)
 }
 
-/// Solve `L Lᵀ X = B` for `X` given the lower Cholesky factor `L`.
-#[inline]
-pub fn cholesky_solve<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &SMatrix<f64, N, C>) -> SMatrix<f64, N, C> {
-    let mut inv_diag = [0.0; N];
-    for (i, d) in inv_diag.iter_mut().enumerate() {
-        *d = 1.0 / l[(i, i)];
-    }
+/// The reciprocals of `L`'s diagonal, shared by the two substitutions.
+#[inline(always)]
+fn inverse_diagonal<const N: usize>(l: &SMatrix<f64, N, N>) -> [f64; N] {
+    std::array::from_fn(|i| 1.0 / l[(i, i)])
+}
+
+/// Forward substitution: `Y` with `L Y = B`, for lower triangular `L` with reciprocal
+/// diagonal `inv_diag`.
+#[inline(always)]
+fn forward_substitute<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, inv_diag: &[f64; N], b: &SMatrix<f64, N, C>) -> SMatrix<f64, N, C> {
     let mut x = *b;
     for c in 0..C {
-        // forward: L y = b
         for i in 0..N {
             let mut v = x[(i, c)];
             for k in 0..i {
@@ -292,7 +294,18 @@ pub fn cholesky_solve<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b:
             }
             x[(i, c)] = v * inv_diag[i];
         }
-        // backward: Lᵀ x = y
+    }
+    x
+}
+
+/// Solve `L Lᵀ X = B` for `X` given the lower Cholesky factor `L`.
+#[inline]
+pub fn cholesky_solve<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &SMatrix<f64, N, C>) -> SMatrix<f64, N, C> {
+    let inv_diag = inverse_diagonal(l);
+    // forward: L y = b
+    let mut x = forward_substitute(l, &inv_diag, b);
+    // backward: Lᵀ x = y
+    for c in 0..C {
         for i in (0..N).rev() {
             let mut v = x[(i, c)];
             for k in (i + 1)..N {
@@ -1457,16 +1470,8 @@ pub(crate) fn innovation_statistics(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6) 
     }
     let s = symmetrize(&s);
     let l = cholesky(&s).ok_or(FilterError::NotPositiveDefinite { what: "innovation covariance S", min_diagonal: s.diagonal().min() })?;
-    // L y = ν, NIS = yᵀ y
-    let mut y = *nu;
-    for i in 0..MEAS_DIM {
-        let mut v = y[i];
-        for k in 0..i {
-            v -= l[(i, k)] * y[k];
-        }
-        y[i] = v / l[(i, i)];
-    }
-    let nis = y.norm_squared();
+    // NIS = |y|² with L y = ν
+    let nis = forward_substitute(&l, &inverse_diagonal(&l), nu).norm_squared();
     if !nis.is_finite() {
         return Err(FilterError::NonFinite { what: "NIS", index: 0, value: nis });
     }
