@@ -1230,8 +1230,7 @@ fn noise_from_powers(b: &[Col; QD_POWERS], coupled: bool, noise: &ProcessNoise, 
     for ga in first_group..4 {
         let fa = FIRST_NONZERO_W[ga];
         for i in fa..=fa + K {
-            // (Bᵢ[a] is the identity at i = f_a for δθ and δω)
-            l[i][ga] = if ga >= 2 && i == fa { noise.ang_accel_psd } else { b[i][ga] * noise.ang_accel_psd };
+            l[i][ga] = b[i][ga] * noise.ang_accel_psd;
         }
     }
     let mut qd: ErrorMatrix = zero();
