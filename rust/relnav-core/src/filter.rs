@@ -1122,12 +1122,7 @@ impl JacobianBlocks {
     #[inline(always)]
     fn apply(&self, x: &Col) -> Col {
         let wt = self.w * x[2] + x[3];
-        let wo = match (self.has_d, x[3] == zero::<3, 3>()) {
-            (true, _) => self.d * x[2] + self.e * x[3],
-            // the δθ columns' chain without D: its δω rows stay zero
-            (false, true) => zero(),
-            (false, false) => self.e * x[3],
-        };
+        let wo = if self.has_d { self.d * x[2] + self.e * x[3] } else { self.e * x[3] };
         if self.coupled {
             [x[1], self.c * x[2], wt, wo]
         } else {
