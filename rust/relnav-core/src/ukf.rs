@@ -112,9 +112,9 @@ fn gram_add(e: &Deviations, p: &mut ErrorMatrix) {
 /// attitude, with `δq(−g) = δq(g)*` (the GRP map is odd in `g`), so one error quaternion
 /// serves both points.
 #[inline]
-fn boxplus_pair(x: &StateVector, q: &Quat, dx: &[f64; N]) -> [StateVector; 2] {
-    let dq = quat_from_grp(&Vector3::new(dx[6], dx[7], dx[8]), GRP_A, GRP_F);
-    let qs = [quat_mul(q, &dq), quat_mul(q, &quat_conj(&dq))];
+fn boxplus_pair(x: &StateVector, dx: &[f64; N]) -> [StateVector; 2] {
+    let (q, dq) = (quat_of(x), quat_from_grp(&Vector3::new(dx[6], dx[7], dx[8]), GRP_A, GRP_F));
+    let qs = [quat_mul(&q, &dq), quat_mul(&q, &quat_conj(&dq))];
     let mut out = [*x; 2];
     for (o, (sign, qk)) in out.iter_mut().zip([(1.0, &qs[0]), (-1.0, &qs[1])]) {
         for i in 0..3 {
@@ -165,20 +165,23 @@ impl Filter for Ukf {
         let wi = 0.5 / (N as f64 + lam);
 
         // Sigma directions: ±√(n+λ) columns of chol(P) (the health check's factor if fresh).
-        let l = match self.chol {
+        let fresh;
+        let l = match &self.chol {
             Some(l) => l,
-            None => cholesky(&self.p).ok_or(FilterError::NotPositiveDefinite { what: "P before sigma points", min_diagonal: self.p.diagonal().min() })?,
+            None => {
+                fresh = cholesky(&self.p).ok_or(FilterError::NotPositiveDefinite { what: "P before sigma points", min_diagonal: self.p.diagonal().min() })?;
+                &fresh
+            }
         };
         let scale = (N as f64 + lam).sqrt();
         let cols: [[f64; N]; N] = std::array::from_fn(|j| l.data.0[j].map(|v| v * scale));
 
         // Sigma states, each through the full nonlinear dynamics (RK4).
         let x0 = self.state.to_vector();
-        let q0 = self.state.q_obs_from_body;
         // (χ₀ = x̂, χ_j = x̂ ⊞ σ_j, χ_{n+j} = x̂ ⊞ (−σ_j), built and propagated in place)
         let mut prop = [x0; SIGMA_POINTS];
         for (j, col) in cols.iter().enumerate() {
-            [prop[1 + j], prop[1 + N + j]] = boxplus_pair(&x0, &q0, col);
+            [prop[1 + j], prop[1 + N + j]] = boxplus_pair(&x0, col);
         }
         for x in prop.iter_mut() {
             *x = rk4_step(body, x, u, dt);
