@@ -81,7 +81,7 @@ class Pong:
         sent = np.zeros(n, dtype=np.int64)
         t0 = time.perf_counter()
         for i in range(n):
-            bus._sleep_until(t0 + i / rate_hz)  # the same pacing as Bus.run(pace="realtime")
+            bus.sleep_until(t0 + i / rate_hz)  # the same pacing as Bus.run(pace="realtime")
             payload[:8] = (base + i).to_bytes(8, "little")
             sent[i] = time.perf_counter_ns()
             self.pub.put(bytes(payload))

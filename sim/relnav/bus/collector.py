@@ -1,0 +1,115 @@
+"""The estimate collector: files one target's estimates and statuses as they arrive on
+Zenoh's threads, and assembles them into :class:`~relnav.bus.data.FilterTrack` at the end."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from relnav import _relnav as _wire
+from relnav.bus.common import BusError
+from relnav.bus.data import FilterTrack
+
+
+def _estimate_offset(field: str) -> int:
+    """Byte offset of a field of the estimate message (docs/wire.md, from relnav-wire)."""
+    for name, off, _ in _wire.wire_field_offsets("estimate"):
+        if name == field:
+            return int(off)
+    raise KeyError(field)
+
+
+class Collector:
+    """Collects estimates and statuses of one target (called on Zenoh's threads).
+
+    Estimates are filed by the pose's index in the stream: the sequence number of the
+    current segment plus ``offset`` (the index of that segment's first pose)."""
+
+    def __init__(self, target: str, filters: Sequence[str], n: int) -> None:
+        self.target = target
+        self.filters = tuple(filters)
+        self.n = n
+        self.cond = threading.Condition()
+        #: filter -> pose index -> (payload, arrival ns, sequence number on the wire)
+        self.estimates: dict[str, dict[int, tuple[bytes, int, int]]] = {f: {} for f in self.filters}
+        self.statuses: list[dict[str, Any]] = []
+        self.offset = 0
+        self.done = 0  # poses with every filter's estimate in
+        self.settled = 0  # 1 + the highest pose index with every filter's estimate in
+        self.errors: list[str] = []
+
+    def on_sample(self, sample: Any) -> None:
+        # Kept cheap (this runs on Zenoh's thread, under the GIL): estimates are only
+        # routed here by their header, filter and sequence number, and fully decoded and
+        # validated by the one decoder when the run is assembled (``track``).
+        now = time.perf_counter_ns()
+        data = sample.payload.to_bytes()
+        try:
+            kind, filt, seq = _wire.wire_peek(data)
+            status = _wire.wire_decode(data) if kind == "status" else None
+        except ValueError as e:  # the estimator never sends these; report, don't crash Zenoh
+            with self.cond:
+                self.errors.append(f"undecodable message on {sample.key_expr}: {e}")
+                self.cond.notify_all()
+            return
+        with self.cond:
+            if status is not None:
+                self.statuses.append(status)
+            elif kind == "estimate" and filt in self.estimates and seq is not None:
+                g = int(seq) + self.offset
+                if not 0 <= g < self.n:
+                    self.errors.append(f"estimate on {sample.key_expr} for pose {g}, but the stream has {self.n}")
+                    self.cond.notify_all()
+                    return
+                was = all(g in self.estimates[f] for f in self.filters)
+                self.estimates[filt][g] = (data, now, int(seq))
+                if was or not all(g in self.estimates[f] for f in self.filters):
+                    return  # nobody waits for half an answer: no wake-up
+                self.done += 1
+                self.settled = max(self.settled, g + 1)
+            self.cond.notify_all()
+
+    def status_for(self, run_id: int, phases: Iterable[str]) -> dict[str, Any] | None:
+        ph = set(phases)
+        for s in reversed(self.statuses):
+            if s["run_id"] == run_id and s["phase"] in ph:
+                return s
+        return None
+
+    def last_state_before(self, k: int) -> np.ndarray | None:
+        """The newest estimated state (first filter) of a pose before index ``k``."""
+        with self.cond:
+            f = self.filters[0]
+            idx = [g for g in self.estimates[f] if g < k]
+            if not idx:
+                return None
+            data = self.estimates[f][max(idx)][0]
+        return np.asarray(_wire.wire_decode(data)["state"], dtype=float)
+
+    def track(self, f: str) -> FilterTrack:
+        items = sorted(self.estimates[f].items())
+        try:
+            d = _wire.wire_decode_estimates([data for _, (data, _, _) in items])
+        except ValueError as e:
+            raise BusError(f"malformed {f} estimate of target {self.target}: {e}") from e
+        wrong = [i for i, (t, k) in enumerate(zip(d["target"], d["filter"])) if t != self.target or k != f]
+        if wrong or not np.array_equal(d["seq"], [s for _, (_, _, s) in items]):
+            raise BusError(f"estimates on {self.target}/{f} carry another target, filter or sequence number")
+        off = _estimate_offset("received")
+        counts = np.array([int.from_bytes(data[off : off + 8], "little") for _, (data, _, _) in items], dtype=np.int64)
+        return FilterTrack(
+            estimator_received=counts,
+            seq=np.array([g for g, _ in items], dtype=np.int64),
+            t_s=d["t_s"],
+            states=d["state"],
+            covariances=d["covariance"],
+            nis=d["nis"],
+            accepted=d["accepted"],
+            initialised=d["initialised"],
+            failed=d["failed"],
+            compute_ns=d["compute_ns"].astype(np.int64),
+            received_ns=np.array([t for _, (_, t, _) in items], dtype=np.int64),
+        )

@@ -1,0 +1,195 @@
+"""The inputs and outputs of a bus run: a target's filter configuration
+(:class:`FilterSetup`), its poses (:class:`PoseStream`) and what came back (:class:`BusRun`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from relnav import _relnav as _wire
+from relnav.bus.common import FILTERS
+
+
+def _psd3(name: str, v: Any) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 0:
+        return float(a) * np.eye(3)
+    if a.shape != (3, 3):
+        raise ValueError(f"{name} must be a scalar or (3, 3), got shape {a.shape}")
+    return a
+
+
+@dataclasses.dataclass(frozen=True)
+class FilterSetup:
+    """The filter configuration of one target, as the estimator's ``Configure`` carries it
+    (the same numbers the in-process filters take)."""
+
+    mass_kg: float
+    inertia_kg_m2: np.ndarray
+    force_psd_n2_s: Any
+    torque_psd_n2m2_s: Any
+    x0: np.ndarray
+    p0: np.ndarray
+    #: time of ``x0`` (s), for ``init="given"``
+    t0_s: float = 0.0
+    #: ``"given"`` (start from ``x0`` at ``t0_s``) or ``"first_measurement"`` (position and
+    #: attitude from the first pose, zero velocity, rate ``x0[10:13]``)
+    init: str = "given"
+    gate_probability: float | None = None
+    max_substep_s: float = 0.01
+    filters: tuple[str, ...] = FILTERS
+
+    def encode(self, target: str, run_id: int) -> bytes:
+        return _wire.wire_encode_configure(
+            target,
+            run_id,
+            float(self.mass_kg),
+            np.asarray(self.inertia_kg_m2, dtype=float),
+            _psd3("force_psd_n2_s", self.force_psd_n2_s),
+            _psd3("torque_psd_n2m2_s", self.torque_psd_n2m2_s),
+            np.asarray(self.x0, dtype=float),
+            np.asarray(self.p0, dtype=float),
+            t0_s=float(self.t0_s),
+            init=self.init,
+            filters=list(self.filters),
+            gate_probability=self.gate_probability,
+            max_substep_s=float(self.max_substep_s),
+        )
+
+
+@dataclasses.dataclass
+class PoseStream:
+    """The poses of one target's run, one row per message (missed frames left out)."""
+
+    t_s: np.ndarray  #: (n,) image times (s)
+    r_m: np.ndarray  #: (n, 3) observer axes (m)
+    q: np.ndarray  #: (n, 4) ``q_obs_from_body``, scalar first
+    cov: np.ndarray  #: (n, 6, 6) on ``[r (m), dtheta (rad)]``
+    force_body_n: np.ndarray | None = None  #: (n, 3) thrust held over the interval ending at each image
+    torque_body_nm: np.ndarray | None = None  #: (n, 3)
+    t_pub_s: np.ndarray | None = None  #: (n,) simulated publish times (s), for real-time pacing
+
+    def __len__(self) -> int:
+        return int(np.asarray(self.t_s).shape[0])
+
+    def slice(self, start: int, stop: int | None = None) -> "PoseStream":
+        """Rows ``start:stop`` (the poses a resumed run sends to a new estimator)."""
+        cut = (lambda a: None if a is None else np.ascontiguousarray(np.asarray(a)[start:stop]))
+        return PoseStream(cut(self.t_s), cut(self.r_m), cut(self.q), cut(self.cov), cut(self.force_body_n), cut(self.torque_body_nm), cut(self.t_pub_s))
+
+    @classmethod
+    def from_measurements(
+        cls, meas: Any, force_body_n: np.ndarray | None = None, torque_body_nm: np.ndarray | None = None
+    ) -> "PoseStream":
+        """The valid rows of a :class:`relnav.Measurements` (inputs given per image, or None)."""
+        v = np.asarray(meas.valid, dtype=bool)
+        pick = (lambda a: None if a is None else np.ascontiguousarray(np.asarray(a, dtype=float)[v]))
+        return cls(
+            t_s=pick(meas.t_s),
+            r_m=pick(meas.r_m),
+            q=pick(meas.q),
+            cov=pick(meas.cov),
+            force_body_n=pick(force_body_n),
+            torque_body_nm=pick(torque_body_nm),
+            t_pub_s=pick(getattr(meas, "t_pub_s", None)),
+        )
+
+    def encode(self, target: str) -> list[bytes]:
+        f = lambda a: None if a is None else np.ascontiguousarray(a, dtype=float)  # noqa: E731
+        return _wire.wire_encode_camera_poses(
+            target, f(self.t_s), f(self.r_m), f(self.q), f(self.cov), f(self.force_body_n), f(self.torque_body_nm)
+        )
+
+
+@dataclasses.dataclass
+class FilterTrack:
+    """One filter's estimates of a run, ordered by sequence number."""
+
+    seq: np.ndarray  #: (n,) int
+    t_s: np.ndarray  #: (n,)
+    states: np.ndarray  #: (n, 13)
+    covariances: np.ndarray  #: (n, 12, 12)
+    nis: np.ndarray  #: (n,)
+    accepted: np.ndarray  #: (n,) bool
+    initialised: np.ndarray  #: (n,) bool
+    failed: np.ndarray  #: (n,) bool
+    compute_ns: np.ndarray  #: (n,) int, the estimator's time in predict + update
+    received_ns: np.ndarray  #: (n,) int, ``time.perf_counter_ns()`` when it arrived here
+    #: (n,) int, pose-key payloads the estimator had received in its run when it answered
+    #: (a jump by more than one between answered poses: it received poses whose answers
+    #: were lost on the way back)
+    estimator_received: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+
+@dataclasses.dataclass
+class BusRun:
+    """Everything one target's bus run produced.
+
+    After a fault (``Bus(on_estimator_loss="wait"|"restart")``) some poses may have no
+    estimate: ``tracks`` then hold the answered poses only (``seq`` is the pose's index in
+    the stream), ``gaps`` say what happened and ``segments`` list the estimator runs the
+    stream was split into (a replaced estimator starts a new one)."""
+
+    target: str
+    run_id: int
+    tracks: dict[str, FilterTrack]
+    #: the estimator's final status (counters; see docs/wire.md), summed over the segments,
+    #: plus the bus's own account: ``unanswered`` (poses of the stream without every
+    #: filter's estimate), ``gaps`` and ``segments``
+    status: dict[str, Any]
+    #: (n,) ``time.perf_counter_ns()`` just before each pose was put (0: never put)
+    sent_ns: np.ndarray
+    #: payloads put on the pose key (good and extra), all segments
+    sent: int
+    #: poses in the stream
+    n_poses: int = -1
+    #: one dict per outage (see ``docs/distributed.md``)
+    gaps: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    #: one dict per estimator run: ``run_id``, ``first_index``, ``init``, ``omega0_b_rad_s``,
+    #: ``status`` (its final status, or None if that estimator died)
+    segments: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+
+    def answered(self) -> np.ndarray:
+        """(n,) bool: poses with an estimate from every filter."""
+        n = self.n_poses if self.n_poses >= 0 else max((len(t.seq) for t in self.tracks.values()), default=0)
+        ok = np.ones(n, dtype=bool)
+        for tr in self.tracks.values():
+            have = np.zeros(n, dtype=bool)
+            have[tr.seq] = True
+            ok &= have
+        return ok
+
+    def as_run_filter(self, filter: str) -> dict[str, np.ndarray]:
+        """One filter's results keyed like ``relnav.run_filter``'s (``states``, ``covariances``,
+        ``nis``, ``accepted``, ``updated``), one row per pose of the stream; the initialising
+        row of a ``first_measurement`` run has NIS NaN and ``updated`` False, as in-process.
+        Poses left unanswered by a fault hold NaN (``updated`` and ``accepted`` False)."""
+        tr = self.tracks[filter]
+        nis = tr.nis.copy()
+        nis[tr.initialised] = np.nan
+        out = {
+            "t_s": tr.t_s,
+            "states": tr.states,
+            "covariances": tr.covariances,
+            "nis": nis,
+            "accepted": tr.accepted & ~tr.initialised,
+            "updated": ~tr.initialised & ~tr.failed,
+        }
+        n = self.n_poses if self.n_poses >= 0 else len(tr.seq)
+        if len(tr.seq) == n and np.array_equal(tr.seq, np.arange(n)):
+            return out
+        full: dict[str, np.ndarray] = {}
+        for k, v in out.items():
+            fill = False if v.dtype == bool else np.nan
+            a = np.full((n,) + v.shape[1:], fill, dtype=v.dtype)
+            a[tr.seq] = v
+            full[k] = a
+        return full
+
+    def latency_s(self, filter: str = "ukf") -> np.ndarray:
+        """Publish-to-estimate latency per pose (s) for ``filter`` (the UKF's estimate is
+        published after the MEKF's, so its latency covers both)."""
+        tr = self.tracks[filter]
+        return (tr.received_ns - self.sent_ns[tr.seq]) * 1e-9
