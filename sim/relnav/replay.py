@@ -162,5 +162,5 @@ def replay(scenario: "Scenario", log: PoseLog) -> dict[str, np.ndarray]:
         for i, e in enumerate(ERROR_NAMES):
             cols[f"{kind}_sig_{e}"] = tr.sigma[:, i]
         cols[f"{kind}_nis"] = tr.nis
-        cols[f"{kind}_accepted"] = tr.accepted
+        cols[f"{kind}_accepted"] = tr.acceptance
     return cols

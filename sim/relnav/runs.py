@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -30,30 +30,12 @@ from relnav import _relnav
 from relnav.camera import Measurements, simulate_measurements
 from relnav.metrics import ERROR_NAMES, STATE_NAMES, error_state, rms
 from relnav.scenario import Scenario
+from relnav.track import FilterTrack
 from relnav.truth import TruthRun, simulate_truth
 
 
 class RunError(RuntimeError):
     """A run could not be completed (the message says which stage and why)."""
-
-
-@dataclass(frozen=True)
-class FilterTrack:
-    """One filter's output on the truth grid."""
-
-    #: (N, 13) estimate at each truth step (NaN before initialisation)
-    states: np.ndarray
-    #: (N, 12, 12) error covariance on ``[dr, dv, dtheta, domega]``
-    covariances: np.ndarray
-    #: (N,) NIS of the update at that step, NaN without one
-    nis: np.ndarray
-    #: (N,) 1 applied, 0 rejected by the gate, NaN without a measurement
-    accepted: np.ndarray
-
-    @property
-    def sigma(self) -> np.ndarray:
-        """(N, 12) 1-σ per error state."""
-        return np.sqrt(np.diagonal(self.covariances, axis1=1, axis2=2))
 
 
 @dataclass(frozen=True)
@@ -168,25 +150,6 @@ def _first_valid(fi: FilterInputs, scenario: Scenario) -> int:
     return int(idx[0])
 
 
-def _track_from(n: int, start: int, out: Mapping[str, np.ndarray], valid: np.ndarray) -> FilterTrack:
-    upd = np.asarray(out["updated"], dtype=bool)
-    if start == 0:  # the filter covers every row: its arrays as they are
-        acc = np.full(n, np.nan)
-        acc[upd] = np.asarray(out["accepted"], dtype=float)[upd]
-        return FilterTrack(out["states"], out["covariances"], out["nis"], acc)
-    states = np.full((n, 13), np.nan)
-    covs = np.full((n, 12, 12), np.nan)
-    nis = np.full(n, np.nan)
-    acc = np.full(n, np.nan)
-    states[start:] = out["states"]
-    covs[start:] = out["covariances"]
-    nis[start:] = out["nis"]
-    upd_n = np.zeros(n, dtype=bool)
-    upd_n[start:] = upd
-    acc[upd_n] = np.asarray(out["accepted"], dtype=float)[upd]
-    return FilterTrack(states, covs, nis, acc)
-
-
 def run_filters_inprocess(scenario: Scenario, fi: FilterInputs) -> dict[str, FilterTrack]:
     n = len(fi.t_s)
     start = _first_valid(fi, scenario)
@@ -212,7 +175,8 @@ def run_filters_inprocess(scenario: Scenario, fi: FilterInputs) -> dict[str, Fil
             **kw,
             **extra,
         )
-        tracks[kind] = _track_from(n, start, out, fi.valid)
+        # the filter's rows start..n-1 of the truth grid; the rows before hold no estimate
+        tracks[kind] = FilterTrack.from_run_filter(fi.t_s[sl], out).placed(np.arange(start, n), n, fi.t_s)
     return tracks
 
 
@@ -259,19 +223,7 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str)
     run = bus.run(target, stream, setup)
     n = len(fi.t_s)
     rows = np.flatnonzero(v)
-    tracks = {}
-    for kind in fs.kinds:
-        out = run.as_run_filter(kind)
-        states = np.full((n, 13), np.nan)
-        covs = np.full((n, 12, 12), np.nan)
-        nis = np.full(n, np.nan)
-        acc = np.full(n, np.nan)
-        states[rows] = out["states"]
-        covs[rows] = out["covariances"]
-        nis[rows] = out["nis"]
-        upd = np.asarray(out["updated"], dtype=bool)
-        acc[rows[upd]] = np.asarray(out["accepted"], dtype=float)[upd]
-        tracks[kind] = FilterTrack(states, covs, nis, acc)
+    tracks = {kind: run.as_run_filter(kind).placed(rows, n, fi.t_s) for kind in fs.kinds}
     return tracks, dict(run.status)
 
 
@@ -336,7 +288,7 @@ def run_table(res: RunResult) -> dict[str, np.ndarray]:
         for i, e in enumerate(ERROR_NAMES):
             cols[f"{kind}_err_{e}"] = err[:, i]
         cols[f"{kind}_nis"] = tr.nis
-        cols[f"{kind}_accepted"] = tr.accepted
+        cols[f"{kind}_accepted"] = tr.acceptance
         cols[f"{kind}_nees"] = res.nees(kind)
     return cols
 
@@ -383,7 +335,7 @@ def summary(res: RunResult, command: str = "") -> dict[str, Any]:
                 "mean_nees": float(np.nanmean(nees[sel])),
                 "mean_nis": float(np.nanmean(tr.nis[sel])) if np.any(np.isfinite(tr.nis[sel])) else float("nan"),
                 "updates": int(np.sum(np.isfinite(tr.nis))),
-                "rejected_by_gate": int(np.sum(tr.accepted == 0)),
+                "rejected_by_gate": int(np.sum(tr.updated & ~tr.accepted)),
             }
         )
     out["tables"]["consistency (NEES: 12 dof, NIS: 6 dof when consistent)"] = cons

@@ -24,7 +24,7 @@ In code (what ``relnav run --bus`` needs)::
 
     with bus.estimator_bus() as b:            # starts relnav-estimator on loopback (or connect=[...])
         run = b.run("target0", bus.PoseStream.from_measurements(meas, force, torque), setup)
-    mekf = run.as_run_filter("mekf")          # the arrays relnav.run_filter returns
+    mekf = run.as_run_filter("mekf")          # a relnav.track.FilterTrack, one row per pose
 
 The package, one concern per module (each imports only those above it):
 
@@ -43,7 +43,7 @@ The package, one concern per module (each imports only those above it):
 from relnav.bus.client import LOSS_POLICIES, Bus, sleep_until
 from relnav.bus.cli import load_run_file, main
 from relnav.bus.common import FILTERS, PREFIX, BusError
-from relnav.bus.data import BusRun, FilterSetup, FilterTrack, PoseStream
+from relnav.bus.data import BusRun, FilterSetup, PoseStream
 from relnav.bus.launch import estimator_bus
 from relnav.bus.process import (
     ESTIMATOR_ENV,
@@ -56,6 +56,7 @@ from relnav.bus.process import (
     tcp_endpoint,
 )
 from relnav.bus.session import RECONNECT, Router, zenoh_config
+from relnav.track import FilterTrack
 
 __all__ = [
     "BusError",

@@ -16,15 +16,18 @@ import numpy as np
 
 from relnav.bus.client import Bus
 from relnav.bus.common import PREFIX, BusError
-from relnav.bus.data import BusRun, FilterSetup, FilterTrack, PoseStream
+from relnav.bus.data import BusRun, FilterSetup, PoseStream
 from relnav.bus.session import Router
+from relnav.track import FilterTrack
 
 
 def _save_run(path: Path, run: BusRun) -> None:
     arrays: dict[str, np.ndarray] = {"sent_ns": run.sent_ns}
     for f, tr in run.tracks.items():
         for field in dataclasses.fields(FilterTrack):
-            arrays[f"{f}_{field.name}"] = getattr(tr, field.name)
+            value = getattr(tr, field.name)
+            if value is not None:
+                arrays[f"{f}_{field.name}"] = value
     arrays["status_json"] = np.array(json.dumps(run.status))
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez(tmp, **arrays)

@@ -1,5 +1,5 @@
 """The estimate collector: files one target's estimates and statuses as they arrive on
-Zenoh's threads, and assembles them into :class:`~relnav.bus.data.FilterTrack` at the end."""
+Zenoh's threads, and assembles them into :class:`~relnav.track.FilterTrack` at the end."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 
 from relnav import _relnav as _wire
 from relnav.bus.common import BusError
-from relnav.bus.data import FilterTrack
+from relnav.track import FilterTrack
 
 
 def _estimate_offset(field: str) -> int:
@@ -90,6 +90,9 @@ class Collector:
         return np.asarray(_wire.wire_decode(data)["state"], dtype=float)
 
     def track(self, f: str) -> FilterTrack:
+        """Filter ``f``'s estimates so far, one row per answered pose in stream order. The
+        estimator's flags become the rows' meaning of :mod:`relnav.track`: the initialising
+        and failed rows have no update (NIS NaN, not accepted)."""
         items = sorted(self.estimates[f].items())
         try:
             d = _wire.wire_decode_estimates([data for _, (data, _, _) in items])
@@ -100,16 +103,20 @@ class Collector:
             raise BusError(f"estimates on {self.target}/{f} carry another target, filter or sequence number")
         off = _estimate_offset("received")
         counts = np.array([int.from_bytes(data[off : off + 8], "little") for _, (data, _, _) in items], dtype=np.int64)
+        initialised = np.asarray(d["initialised"], dtype=bool)
+        failed = np.asarray(d["failed"], dtype=bool)
+        updated = ~initialised & ~failed
         return FilterTrack(
-            estimator_received=counts,
-            seq=np.array([g for g, _ in items], dtype=np.int64),
             t_s=d["t_s"],
             states=d["state"],
             covariances=d["covariance"],
-            nis=d["nis"],
-            accepted=d["accepted"],
-            initialised=d["initialised"],
-            failed=d["failed"],
+            nis=np.where(updated, d["nis"], np.nan),
+            accepted=np.asarray(d["accepted"], dtype=bool) & updated,
+            updated=updated,
+            seq=np.array([g for g, _ in items], dtype=np.int64),
+            initialised=initialised,
+            failed=failed,
             compute_ns=d["compute_ns"].astype(np.int64),
             received_ns=np.array([t for _, (_, t, _) in items], dtype=np.int64),
+            estimator_received=counts,
         )

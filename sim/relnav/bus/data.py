@@ -10,6 +10,7 @@ import numpy as np
 
 from relnav import _relnav as _wire
 from relnav.bus.common import FILTERS
+from relnav.track import FilterTrack
 
 
 def _psd3(name: str, v: Any) -> np.ndarray:
@@ -104,26 +105,6 @@ class PoseStream:
 
 
 @dataclasses.dataclass
-class FilterTrack:
-    """One filter's estimates of a run, ordered by sequence number."""
-
-    seq: np.ndarray  #: (n,) int
-    t_s: np.ndarray  #: (n,)
-    states: np.ndarray  #: (n, 13)
-    covariances: np.ndarray  #: (n, 12, 12)
-    nis: np.ndarray  #: (n,)
-    accepted: np.ndarray  #: (n,) bool
-    initialised: np.ndarray  #: (n,) bool
-    failed: np.ndarray  #: (n,) bool
-    compute_ns: np.ndarray  #: (n,) int, the estimator's time in predict + update
-    received_ns: np.ndarray  #: (n,) int, ``time.perf_counter_ns()`` when it arrived here
-    #: (n,) int, pose-key payloads the estimator had received in its run when it answered
-    #: (a jump by more than one between answered poses: it received poses whose answers
-    #: were lost on the way back)
-    estimator_received: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-
-
-@dataclasses.dataclass
 class BusRun:
     """Everything one target's bus run produced.
 
@@ -153,43 +134,25 @@ class BusRun:
 
     def answered(self) -> np.ndarray:
         """(n,) bool: poses with an estimate from every filter."""
-        n = self.n_poses if self.n_poses >= 0 else max((len(t.seq) for t in self.tracks.values()), default=0)
+        n = self.n_poses if self.n_poses >= 0 else max((len(t) for t in self.tracks.values()), default=0)
         ok = np.ones(n, dtype=bool)
         for tr in self.tracks.values():
             have = np.zeros(n, dtype=bool)
-            have[tr.seq] = True
+            have[tr.bus_field("seq")] = True
             ok &= have
         return ok
 
-    def as_run_filter(self, filter: str) -> dict[str, np.ndarray]:
-        """One filter's results keyed like ``relnav.run_filter``'s (``states``, ``covariances``,
-        ``nis``, ``accepted``, ``updated``), one row per pose of the stream; the initialising
-        row of a ``first_measurement`` run has NIS NaN and ``updated`` False, as in-process.
-        Poses left unanswered by a fault hold NaN (``updated`` and ``accepted`` False)."""
+    def as_run_filter(self, filter: str) -> FilterTrack:
+        """One filter's track with one row per pose of the stream (``relnav.run_filter``'s
+        rows; it also reads like that function's dict, ``track["states"]``): the
+        initialising row of a ``first_measurement`` run has NIS NaN and ``updated`` False,
+        as in-process; poses left unanswered by a fault hold NaN (``updated`` and
+        ``accepted`` False)."""
         tr = self.tracks[filter]
-        nis = tr.nis.copy()
-        nis[tr.initialised] = np.nan
-        out = {
-            "t_s": tr.t_s,
-            "states": tr.states,
-            "covariances": tr.covariances,
-            "nis": nis,
-            "accepted": tr.accepted & ~tr.initialised,
-            "updated": ~tr.initialised & ~tr.failed,
-        }
-        n = self.n_poses if self.n_poses >= 0 else len(tr.seq)
-        if len(tr.seq) == n and np.array_equal(tr.seq, np.arange(n)):
-            return out
-        full: dict[str, np.ndarray] = {}
-        for k, v in out.items():
-            fill = False if v.dtype == bool else np.nan
-            a = np.full((n,) + v.shape[1:], fill, dtype=v.dtype)
-            a[tr.seq] = v
-            full[k] = a
-        return full
+        return tr.placed(tr.bus_field("seq"), self.n_poses if self.n_poses >= 0 else len(tr))
 
     def latency_s(self, filter: str = "ukf") -> np.ndarray:
         """Publish-to-estimate latency per pose (s) for ``filter`` (the UKF's estimate is
         published after the MEKF's, so its latency covers both)."""
         tr = self.tracks[filter]
-        return (tr.received_ns - self.sent_ns[tr.seq]) * 1e-9
+        return (tr.bus_field("received_ns") - self.sent_ns[tr.bus_field("seq")]) * 1e-9
