@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 from filterpy.kalman import JulierSigmaPoints, UnscentedKalmanFilter
@@ -35,8 +36,9 @@ from filterpy.kalman import JulierSigmaPoints, UnscentedKalmanFilter
 import relnav
 from relnav.results import machine_description
 
-MASS = 4.616
-J = np.array([[0.0230, -0.0003, 0.0002], [-0.0003, 0.0242, -0.0001], [0.0002, -0.0001, 0.0214]])
+#: the SPHERES body of the paper's scenario (the numbers live in the config, not here)
+_BODY = relnav.load_scenario(Path(__file__).resolve().parents[1] / "configs" / "spin_x.toml").body
+MASS, J = _BODY.mass_kg, _BODY.inertia_kg_m2
 J_INV = np.linalg.inv(J)
 X0 = np.array([1.0, 0, 0, -0.1, 0, 0, 0, 0, 0, 1.0, 0.1, -0.02, -0.0001])
 DT = 0.01

@@ -16,9 +16,8 @@ from typing import Iterator
 import numpy as np
 import pytest
 
+from conftest import SPHERES
 from relnav import bus
-
-SPHERES_J = np.array([[0.0230, -0.0003, 0.0002], [-0.0003, 0.0242, -0.0001], [0.0002, -0.0001, 0.0214]])
 
 
 def require_estimator() -> Path:
@@ -61,7 +60,7 @@ def white_pose_stream(n: int, dt_s: float = 0.01, seed: int = 1) -> tuple[bus.Po
     from relnav import quat
 
     x0 = np.array([1.0, 0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.1, -0.02, -0.0001])
-    truth = relnav.propagate(x0, dt_s, n, 4.616, SPHERES_J)[1:]
+    truth = relnav.propagate(x0, dt_s, n, SPHERES.mass_kg, SPHERES.inertia_kg_m2)[1:]
     rng = np.random.default_rng(seed)
     sig_r, sig_th = 1e-3, 1e-2
     r = truth[:, 0:3] + sig_r * rng.standard_normal((n, 3))
@@ -75,7 +74,7 @@ def white_pose_stream(n: int, dt_s: float = 0.01, seed: int = 1) -> tuple[bus.Po
 def default_setup(**kw) -> bus.FilterSetup:
     x0 = np.array([1.0, 0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.1, -0.02, -0.0001])
     p0 = np.diag([1e-4] * 3 + [1e-3] * 3 + [1e-3] * 3 + [1e-4] * 3)
-    args = dict(mass_kg=4.616, inertia_kg_m2=SPHERES_J, force_psd_n2_s=1e-8, torque_psd_n2m2_s=1e-10, x0=x0, p0=p0)
+    args = dict(mass_kg=SPHERES.mass_kg, inertia_kg_m2=SPHERES.inertia_kg_m2, force_psd_n2_s=1e-8, torque_psd_n2m2_s=1e-10, x0=x0, p0=p0)
     args.update(kw)
     return bus.FilterSetup(**args)
 

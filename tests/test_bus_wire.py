@@ -92,10 +92,10 @@ def test_decoder_refuses_damaged_headers():
     assert w.WIRE_REASONS[0] == "unused" and "time_or_sequence_backwards" in w.WIRE_REASONS
 
 
-def test_configure_end_of_run_estimate_round_trip():
-    J = np.diag([0.023, 0.0242, 0.0214])
+def test_configure_end_of_run_estimate_round_trip(spheres):
+    J = spheres.inertia_kg_m2
     x0 = np.array([1, 0, 0, -0.1, 0, 0, 0, 0, 0, 1, 0.1, 0, 0], dtype=float)
-    c = w.wire_encode_configure("t0", 9, 4.616, J, np.eye(3) * 1e-8, np.eye(3) * 1e-10, x0, np.eye(12) * 1e-3, t0_s=0.5, gate_probability=0.999, filters=["ukf"])
+    c = w.wire_encode_configure("t0", 9, spheres.mass_kg, J, np.eye(3) * 1e-8, np.eye(3) * 1e-10, x0, np.eye(12) * 1e-3, t0_s=0.5, gate_probability=0.999, filters=["ukf"])
     m = w.wire_decode(c)
     assert (m["kind"], m["run_id"], m["filters"], m["gate_probability"], m["t0_s"]) == ("configure", 9, ["ukf"], 0.999, 0.5)
     np.testing.assert_array_equal(m["inertia_kg_m2"], J)

@@ -185,7 +185,6 @@ def test_router_restart_mid_run_resumes_and_counts_what_was_lost(tmp_path):
 
 
 REPLAY_SETUP = {
-    "mass_kg": 4.616,
     "force_psd_n2_s": 1e-8,
     "torque_psd_n2m2_s": 1e-10,
 }
@@ -195,7 +194,7 @@ def write_replay_inputs(tmp_path: Path, n: int, seed: int) -> tuple[bus.PoseStre
     stream, _ = white_pose_stream(n, seed=seed)
     setup = default_setup()
     np.savez(tmp_path / "poses.npz", t_s=stream.t_s, r_m=stream.r_m, q=stream.q, cov=stream.cov)
-    cfg = dict(REPLAY_SETUP, inertia_kg_m2=np.asarray(setup.inertia_kg_m2).tolist(), x0=np.asarray(setup.x0).tolist(), p0=np.asarray(setup.p0).tolist())
+    cfg = dict(REPLAY_SETUP, mass_kg=setup.mass_kg, inertia_kg_m2=np.asarray(setup.inertia_kg_m2).tolist(), x0=np.asarray(setup.x0).tolist(), p0=np.asarray(setup.p0).tolist())
     (tmp_path / "setup.json").write_text(json.dumps(cfg))
     return stream, setup
 

@@ -15,6 +15,7 @@ import pytest
 from scipy.stats import chi2
 
 import relnav
+from conftest import SPHERES
 from relnav.quat import quat_from_rotvec, quat_mul
 
 # The [disturbance] and [camera] white defaults.
@@ -24,8 +25,7 @@ SIGMA_R = 0.002
 SIGMA_TH = 0.02
 DT = 0.01
 PAPER_X0 = np.array([1.0, 0, 0, -0.1, 0, 0, 0, 0, 0, 1.0, 0.1, -0.02, -0.0001])
-MASS = 4.616
-INERTIA = np.array([[0.0230, -0.0003, 0.0002], [-0.0003, 0.0242, -0.0001], [0.0002, -0.0001, 0.0214]])
+MASS, INERTIA = SPHERES.mass_kg, SPHERES.inertia_kg_m2
 R_WHITE = np.diag([SIGMA_R**2] * 3 + [SIGMA_TH**2] * 3)
 P0 = np.diag([0.01**2] * 3 + [0.2**2] * 3 + [0.05**2] * 3 + [0.3**2] * 3)
 

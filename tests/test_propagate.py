@@ -7,10 +7,10 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import relnav
+from conftest import SPHERES
 
 PAPER_X0 = np.array([1.0, 0, 0, -0.1, 0, 0, 0, 0, 0, 1, 0.1, -0.02, -0.0001])
-J_FULL = np.array([[0.0230, -0.0003, 0.0002], [-0.0003, 0.0242, -0.0001], [0.0002, -0.0001, 0.0214]])
-MASS = 4.616
+MASS, J_FULL = SPHERES.mass_kg, SPHERES.inertia_kg_m2
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -16,12 +16,13 @@ import numpy as np
 import pytest
 
 import relnav
+from conftest import SPHERES
 from relnav import mjcf, thrusters
 from relnav.scenario import scenario_from_dict
 from relnav.quat import rotation_matrix
 from relnav.truth import draft_wrench_obs
 
-J_FULL = [[0.0230, -0.0003, 0.0002], [-0.0003, 0.0242, -0.0001], [0.0002, -0.0001, 0.0214]]
+J_FULL = SPHERES.inertia_kg_m2.tolist()
 # an attitude far from identity, so that body and world frames really differ
 Q_TILTED = np.array([0.6, -0.3, 0.64, 0.36]) / np.linalg.norm([0.6, -0.3, 0.64, 0.36])
 
@@ -97,10 +98,10 @@ def test_val_qvel_linear_is_world_frame_angular_is_body_frame():
     assert np.linalg.norm(r @ w_body - w_body) > 0.1
 
 
-def test_val_mujoco_kinematics_are_right_multiplied_body_rate():
+def test_val_mujoco_kinematics_are_right_multiplied_body_rate(spheres):
     """About a principal axis the rate stays constant, so the exact attitude after t is
     q0 ⊗ exp(ω t) (body rate, right-multiplied); the left-multiplied exp(ω t) ⊗ q0 is far."""
-    sc = scenario(body={"inertia_kg_m2": np.diag([0.0230, 0.0242, 0.0214]).tolist()})
+    sc = scenario(body={"inertia_kg_m2": np.diag(np.diag(spheres.inertia_kg_m2)).tolist()})  # principal axes = body axes
     w_body = np.array([0.0, 0.0, 0.8])
     m, d = model_and_data(sc, np.r_[1.0, 0.0, 0.0, Q_TILTED], np.r_[0.0, 0.0, 0.0, w_body])
     for _ in range(100):

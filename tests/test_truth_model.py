@@ -97,7 +97,7 @@ def test_batch_equals_single_runs():
     assert simulate_truth_batch(sc, []) == []
 
 
-def test_truth_run_is_frozen_and_documents_its_inputs():
+def test_truth_run_is_frozen_and_documents_its_inputs(spheres):
     sc = relnav.load_scenario("configs/spin_x.toml", {"scenario.duration_s": 1.0})
     run = relnav.simulate_truth(sc)
     assert isinstance(run, relnav.TruthRun)
@@ -109,6 +109,6 @@ def test_truth_run_is_frozen_and_documents_its_inputs():
     for name in ("force_body_n", "torque_body_nm", "thrust_force_body_n", "thrust_torque_body_nm",
                  "disturbance_force_obs_n", "disturbance_torque_obs_nm"):
         assert getattr(run, name).shape == (n, 3), name
-    assert run.inertia_kg_m2.shape == (3, 3) and run.mass_kg == 4.616
+    assert run.inertia_kg_m2.shape == (3, 3) and run.mass_kg == spheres.mass_kg
     np.testing.assert_array_equal(run.t, np.arange(n + 1) * 0.01)
     np.testing.assert_allclose(np.linalg.norm(run.x[:, 6:10], axis=1), 1.0, atol=1e-15)
