@@ -22,6 +22,7 @@ import numpy as np
 
 from relnav import fiducials as _fid
 from relnav import thrusters as _thr
+from relnav.psd import psd3
 
 
 class ConfigError(ValueError):
@@ -600,7 +601,7 @@ class FilterSettings:
             self.force_psd_scale * disturbance.force_intensity_n2_s * on)
         tau = self.torque_psd_n2m2_s if self.torque_psd_n2m2_s is not None else (
             self.torque_psd_scale * disturbance.torque_intensity_n2m2_s * on)
-        return np.diag(np.asarray(f, dtype=float)), np.diag(np.asarray(tau, dtype=float))
+        return psd3("force_psd_n2_s", f), psd3("torque_psd_n2m2_s", tau)
 
 
 def _positive3(t: Table, name: str, default: float, unit: str) -> np.ndarray:

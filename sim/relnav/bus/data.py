@@ -10,16 +10,8 @@ import numpy as np
 
 from relnav import _relnav as _wire
 from relnav.bus.common import FILTERS
+from relnav.psd import psd3
 from relnav.track import FilterTrack
-
-
-def _psd3(name: str, v: Any) -> np.ndarray:
-    a = np.asarray(v, dtype=float)
-    if a.ndim == 0:
-        return float(a) * np.eye(3)
-    if a.shape != (3, 3):
-        raise ValueError(f"{name} must be a scalar or (3, 3), got shape {a.shape}")
-    return a
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,7 +21,9 @@ class FilterSetup:
 
     mass_kg: float
     inertia_kg_m2: np.ndarray
+    #: a number, a (3,) diagonal or a (3, 3) matrix (:mod:`relnav.psd`), N^2 s
     force_psd_n2_s: Any
+    #: the same, N^2 m^2 s
     torque_psd_n2m2_s: Any
     x0: np.ndarray
     p0: np.ndarray
@@ -42,14 +36,19 @@ class FilterSetup:
     max_substep_s: float = 0.01
     filters: tuple[str, ...] = FILTERS
 
+    def __post_init__(self) -> None:
+        # a PSD of the wrong shape is an error here, not in the middle of a run
+        psd3("force_psd_n2_s", self.force_psd_n2_s)
+        psd3("torque_psd_n2m2_s", self.torque_psd_n2m2_s)
+
     def encode(self, target: str, run_id: int) -> bytes:
         return _wire.wire_encode_configure(
             target,
             run_id,
             float(self.mass_kg),
             np.asarray(self.inertia_kg_m2, dtype=float),
-            _psd3("force_psd_n2_s", self.force_psd_n2_s),
-            _psd3("torque_psd_n2m2_s", self.torque_psd_n2m2_s),
+            psd3("force_psd_n2_s", self.force_psd_n2_s),
+            psd3("torque_psd_n2m2_s", self.torque_psd_n2m2_s),
             np.asarray(self.x0, dtype=float),
             np.asarray(self.p0, dtype=float),
             t0_s=float(self.t0_s),
