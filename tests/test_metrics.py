@@ -1,4 +1,4 @@
-"""relnav.metrics against scipy and the published χ² band values."""
+"""relnav.metrics (and the NEES the runs use) against scipy and the published χ² band values."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import pytest
 from scipy import stats
 from scipy.spatial.transform import Rotation
 
+import relnav
 from relnav import metrics, quat
 
 
@@ -29,12 +30,22 @@ def test_val_chi2_band_matches_published_values(dof, runs, low, high):
     assert abs(lo - low) < 0.01 and abs(hi - high) < 0.01, (lo, hi)
 
 
-def test_nees_of_consistent_samples_is_chi2():
+def test_val_nees_of_consistent_samples_is_chi2():
+    """relnav.nees (the Rust NEES the runs use) on estimates whose errors are drawn from
+    N(0, P): against the dense formula e^T P^-1 e and the chi2(12) distribution."""
     rng = np.random.default_rng(7)
     a = rng.normal(size=(12, 12))
-    p = a @ a.T + 12 * np.eye(12)
+    p = 1e-4 * (a @ a.T + 12 * np.eye(12))  # attitude errors of a few degrees: exp() does not wrap
     e = rng.multivariate_normal(np.zeros(12), p, size=20000)
-    eps = metrics.nees(e, np.broadcast_to(p, (20000, 12, 12)))
+    x = np.zeros((20000, 13))
+    x[:, 6:10] = np.roll(Rotation.random(20000, random_state=9).as_quat(), 1, axis=1)
+    truth = x.copy()  # truth = estimate ⊞ e, with q_true = q_est ⊗ exp(dtheta)
+    truth[:, 0:6] += e[:, 0:6]
+    truth[:, 6:10] = quat.quat_mul(x[:, 6:10], quat.quat_from_rotvec(e[:, 6:9]))
+    truth[:, 10:13] += e[:, 9:12]
+    eps = relnav.nees(x, np.ascontiguousarray(np.broadcast_to(p, (20000, 12, 12))), truth)
+    dense = np.einsum("ni,ni->n", e, np.linalg.solve(p, e.T).T)
+    np.testing.assert_allclose(eps, dense, rtol=1e-8)
     # KS test against chi2(12): a wrong inverse would fail this decisively
     assert stats.kstest(eps, stats.chi2(12).cdf).pvalue > 1e-3
     assert abs(eps.mean() - 12) < 0.2

@@ -13,13 +13,12 @@ from typing import Sequence
 
 import numpy as np
 
-from relnav.scenario import ConfigError, load_scenario
+from relnav.metrics import STATE_NAMES
 from relnav.replay import LogError
 from relnav.report import ReportError
 from relnav.results import atomic_output_dir
 from relnav.runs import RunError
-
-STATE_LABELS = ("rx", "ry", "rz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz")
+from relnav.scenario import ConfigError, load_scenario
 
 
 def parse_set(items: Sequence[str] | None) -> dict[str, str]:
@@ -42,11 +41,11 @@ def cmd_propagate(args: argparse.Namespace) -> int:
     t = np.arange(traj.shape[0]) * sc.timing.dt_s
     print(f"{sc.name}: {sc.timing.steps} RK4 steps of {sc.timing.dt_s} s (torque-free)")
     print(f"final state at t = {t[-1]:.2f} s:")
-    for label, value in zip(STATE_LABELS, traj[-1]):
+    for label, value in zip(STATE_NAMES, traj[-1]):
         print(f"  {label:>3} = {value: .9f}")
     if args.out:
         with atomic_output_dir(Path(args.out)) as tmp:
-            header = "t_s," + ",".join(STATE_LABELS)
+            header = "t_s," + ",".join(STATE_NAMES)
             np.savetxt(tmp / "propagation.csv", np.column_stack([t, traj]), delimiter=",", header=header, comments="")
         print(f"wrote {Path(args.out) / 'propagation.csv'}")
     return 0
@@ -139,7 +138,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     log = read_log(args.log)
     _refuse_existing_run(Path(args.out), args.force)
     cols = replay(sc, log)
-    diff = {s: float(np.sqrt(np.nanmean((cols[f"mekf_{s}"] - cols[f"ukf_{s}"]) ** 2))) for s in STATE_LABELS}
+    diff = {s: float(np.sqrt(np.nanmean((cols[f"mekf_{s}"] - cols[f"ukf_{s}"]) ** 2))) for s in STATE_NAMES}
     summary = {
         "title": f"replay of {Path(args.log).name}",
         "command": _command_line(),

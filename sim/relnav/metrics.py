@@ -44,12 +44,6 @@ def state_difference(x_est: np.ndarray, x_true: np.ndarray) -> np.ndarray:
     return d
 
 
-def nees(err12: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    """``e^T P^-1 e`` for (..., 12) errors and (..., 12, 12) covariances (NaN where undefined)."""
-    sol = np.linalg.solve(cov, err12[..., None])[..., 0]
-    return np.einsum("...i,...i->...", err12, sol)
-
-
 def chi2_band(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, float]:
     """Two-sided band of the N-run average of a χ²(dof) statistic."""
     a = (1.0 - confidence) / 2.0

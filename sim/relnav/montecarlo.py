@@ -305,7 +305,7 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
         })
     # RMS against time and the PCRB
     rms_t = {k: np.sqrt(np.mean(z[f"{k}_sq12"].astype(float), axis=0)) for k in kinds}
-    t_full, sig_full = pcrb_sigma(scenario, list(seeds[: min(PCRB_TRIALS, n)]))
+    _, sig_full = pcrb_sigma(scenario, list(seeds[: min(PCRB_TRIALS, n)]))
     sig = sig_full[::RECORD_EVERY]
     pcrb_rows = []
     for i, e in enumerate(ERROR_NAMES):

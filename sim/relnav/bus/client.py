@@ -620,18 +620,3 @@ class Bus:
             self._put_pose(tr, k)
             tr.next_k = k + 1
             pacer.i += 1
-
-    def shutdown_estimator(self, target: str = "shutdown", timeout_s: float = 10.0) -> None:
-        """Ask the estimator to exit (an end-of-run with ``shutdown`` for a target with no run)."""
-        import zenoh
-
-        pub = self.session.declare_publisher(f"{self.prefix}/{target}/control", congestion_control=zenoh.CongestionControl.BLOCK)
-        try:
-            deadline = time.monotonic() + timeout_s
-            while not pub.matching_status.matching:
-                if time.monotonic() > deadline:
-                    raise BusError("no estimator subscribes to the control key")
-                time.sleep(0.01)
-            pub.put(_wire.wire_encode_end_of_run(target, 0, 0, True))
-        finally:
-            pub.undeclare()
