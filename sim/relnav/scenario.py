@@ -58,7 +58,7 @@ class Table:
         return default
 
     # -- accessors -----------------------------------------------------------------------
-    def float(
+    def number(
         self,
         name: str,
         default: Any = None,
@@ -83,7 +83,7 @@ class Table:
             raise self.fail(name, value, f"a number <= {max}{' ' + unit if unit else ''}")
         return v
 
-    def int(self, name: str, default: Any = None, *, min: int | None = None) -> int:
+    def integer(self, name: str, default: Any = None, *, min: int | None = None) -> int:
         value = self._take(name, _REQUIRED if default is None else default)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(name, value, "an integer")
@@ -91,13 +91,13 @@ class Table:
             raise self.fail(name, value, f"an integer >= {min}")
         return int(value)
 
-    def bool(self, name: str, default: Any = None) -> bool:
+    def boolean(self, name: str, default: Any = None) -> bool:
         value = self._take(name, _REQUIRED if default is None else default)
         if not isinstance(value, bool):
             raise self.fail(name, value, "true or false")
         return value
 
-    def str(self, name: str, default: Any = None, *, choices: tuple[str, ...] | None = None) -> str:
+    def string(self, name: str, default: Any = None, *, choices: tuple[str, ...] | None = None) -> str:
         value = self._take(name, _REQUIRED if default is None else default)
         if not isinstance(value, str):
             raise self.fail(name, value, "a string")
@@ -177,7 +177,7 @@ class Body:
 
     @staticmethod
     def read(t: Table) -> "Body":
-        mass = t.float("mass_kg", 4.616, unit="kg", positive=True)
+        mass = t.number("mass_kg", 4.616, unit="kg", positive=True)
         inertia = t.array(
             "inertia_kg_m2",
             (3, 3),
@@ -246,8 +246,8 @@ class Timing:
 
     @staticmethod
     def read(t: Table) -> "Timing":
-        duration = t.float("duration_s", 20.0, unit="s", positive=True)
-        dt = t.float("dt_s", 0.01, unit="s", positive=True)
+        duration = t.number("duration_s", 20.0, unit="s", positive=True)
+        dt = t.number("dt_s", 0.01, unit="s", positive=True)
         n = duration / dt
         if abs(n - round(n)) > 1e-6 * max(1.0, n):
             raise t.fail("duration_s", duration, f"a whole number of steps of dt_s = {dt} s")
@@ -274,7 +274,7 @@ class Thrusters:
     @staticmethod
     def read(t: Table, timing: Timing) -> "Thrusters":
         dt, end = timing.dt_s, timing.duration_s
-        force = t.float("force_n", _thr.SPHERES_FORCE_N, unit="N", positive=True)
+        force = t.number("force_n", _thr.SPHERES_FORCE_N, unit="N", positive=True)
         custom = "positions_m" in t._data or "directions" in t._data
         if custom:
             for name in ("moment_arm_m", "nozzle_axial_offset_m"):
@@ -293,16 +293,16 @@ class Thrusters:
                 raise t.fail("directions", dirs.tolist(), f"unit vectors (row {int(bad[0])} has norm {norms[bad[0]]:.6g})")
             geometry = _thr.ThrusterGeometry(pos, dirs / norms[:, None], np.full(pos.shape[0], force))
         else:
-            arm = t.float("moment_arm_m", _thr.SPHERES_MOMENT_ARM_M, unit="m", positive=True)
-            axial = t.float("nozzle_axial_offset_m", _thr.SPHERES_NOZZLE_AXIAL_OFFSET_M, unit="m", min=0.0)
+            arm = t.number("moment_arm_m", _thr.SPHERES_MOMENT_ARM_M, unit="m", positive=True)
+            axial = t.number("nozzle_axial_offset_m", _thr.SPHERES_NOZZLE_AXIAL_OFFSET_M, unit="m", min=0.0)
             geometry = _thr.spheres_geometry(force, arm, axial)
-        period = t.float("control_period_s", 0.1, unit="s", positive=True)
+        period = t.number("control_period_s", 0.1, unit="s", positive=True)
         if _thr.step_index(period, dt) is None:
             raise t.fail("control_period_s", period, f"a whole number of steps of dt_s = {dt} s")
 
         def interval(ft: Table) -> tuple[float, float]:
-            start = ft.float("start_s", unit="s", min=0.0)
-            duration = ft.float("duration_s", unit="s", positive=True)
+            start = ft.number("start_s", unit="s", min=0.0)
+            duration = ft.number("duration_s", unit="s", positive=True)
             for name, v in (("start_s", start), ("duration_s", duration)):
                 if _thr.step_index(v, dt) is None:
                     raise ft.fail(name, v, f"a whole number of steps of dt_s = {dt} s")
@@ -323,7 +323,8 @@ class Thrusters:
             ft.finish()
             firings.append(_thr.Firing(tuple(int(i) for i in which), start, duration))
 
-        manoeuvres, pulses = [], list(firings)
+        manoeuvres: list[_thr.Manoeuvre] = []
+        pulses = list(firings)
         for mt in t.tables("manoeuvre"):
             start, duration = interval(mt)
             f_b = mt.array("force_body_n", (3,), [0.0, 0.0, 0.0], unit="N")
@@ -367,7 +368,7 @@ class Disturbance:
 
     @staticmethod
     def read(t: Table) -> "Disturbance":
-        enabled = t.bool("enabled", True)
+        enabled = t.boolean("enabled", True)
         wc1 = t.array("force_intensity_n2_s", (3,), [1e-8, 1e-8, 1e-8], unit="N^2 s", nonnegative=True)
         wc2 = t.array("torque_intensity_n2m2_s", (3,), [1e-10, 1e-10, 1e-10], unit="N^2 m^2 s", nonnegative=True)
         f0 = t.array("steady_force_obs_n", (3,), [0.0, 0.0, 0.0], unit="N")
@@ -456,15 +457,15 @@ class Camera:
 
     @staticmethod
     def read(t: Table) -> "Camera":
-        model = t.str("model", "fiducial", choices=("fiducial", "euler", "white"))
-        rate = t.float("rate_hz", 100.0, unit="Hz", positive=True)
-        latency = t.float("latency_s", 0.0, unit="s", min=0.0)
-        width = t.int("width_px", 640, min=2)
-        height = t.int("height_px", 480, min=2)
-        fx = t.float("fx_px", 500.0, unit="px", positive=True)
-        fy = t.float("fy_px", 500.0, unit="px", positive=True)
-        cx = t.float("cx_px", (width - 1) / 2, unit="px")
-        cy = t.float("cy_px", (height - 1) / 2, unit="px")
+        model = t.string("model", "fiducial", choices=("fiducial", "euler", "white"))
+        rate = t.number("rate_hz", 100.0, unit="Hz", positive=True)
+        latency = t.number("latency_s", 0.0, unit="s", min=0.0)
+        width = t.integer("width_px", 640, min=2)
+        height = t.integer("height_px", 480, min=2)
+        fx = t.number("fx_px", 500.0, unit="px", positive=True)
+        fy = t.number("fy_px", 500.0, unit="px", positive=True)
+        cx = t.number("cx_px", (width - 1) / 2, unit="px")
+        cy = t.number("cy_px", (height - 1) / 2, unit="px")
         if not -0.5 < cx < width - 0.5:
             raise t.fail("cx_px", cx, f"a principal point inside the image (-0.5 < cx_px < {width - 0.5})")
         if not -0.5 < cy < height - 0.5:
@@ -476,18 +477,18 @@ class Camera:
         n = float(np.linalg.norm(q_oc))
         if abs(n - 1.0) > 1e-6:
             raise t.fail("q_obs_from_cam", q_oc.tolist(), f"a unit quaternion [w, x, y, z] (norm is {n:.6g})")
-        sigma = t.float("pixel_sigma_px", 0.1, unit="px", min=0.0)
-        view = t.float("max_view_angle_deg", 75.0, unit="deg", positive=True, max=90.0)
-        min_markers = t.int("min_markers_per_face", 4, min=4)
-        refine = t.str("refine", "gauss_newton", choices=("gauss_newton", "opencv"))
-        covariance = t.str("covariance", "pixel", choices=("pixel", "eta2", "max"))
-        type1_rate = t.float("type1_rate", 0.05, min=0.0, max=1.0)
-        type1_mode = t.str("type1_mode", "variance", choices=("variance", "spurious"))
-        type1_factor = t.float("type1_variance_factor", 5.0, min=1.0)
-        type2_rate = t.float("type2_rate", 0.05, min=0.0, max=1.0)
-        white_r = t.float("white_sigma_position_m", 0.002, unit="m", min=0.0)
-        white_th = t.float("white_sigma_attitude_rad", 0.02, unit="rad", min=0.0)
-        baseline = t.float("euler_baseline_m", 2 * _fid.SPHERES_MARKER_OFFSET_M, unit="m", positive=True)
+        sigma = t.number("pixel_sigma_px", 0.1, unit="px", min=0.0)
+        view = t.number("max_view_angle_deg", 75.0, unit="deg", positive=True, max=90.0)
+        min_markers = t.integer("min_markers_per_face", 4, min=4)
+        refine = t.string("refine", "gauss_newton", choices=("gauss_newton", "opencv"))
+        covariance = t.string("covariance", "pixel", choices=("pixel", "eta2", "max"))
+        type1_rate = t.number("type1_rate", 0.05, min=0.0, max=1.0)
+        type1_mode = t.string("type1_mode", "variance", choices=("variance", "spurious"))
+        type1_factor = t.number("type1_variance_factor", 5.0, min=1.0)
+        type2_rate = t.number("type2_rate", 0.05, min=0.0, max=1.0)
+        white_r = t.number("white_sigma_position_m", 0.002, unit="m", min=0.0)
+        white_th = t.number("white_sigma_attitude_rad", 0.02, unit="rad", min=0.0)
+        baseline = t.number("euler_baseline_m", 2 * _fid.SPHERES_MARKER_OFFSET_M, unit="m", positive=True)
         face_tables = t.tables("faces")
         faces = []
         for ft in face_tables:
@@ -560,7 +561,7 @@ class FilterSettings:
         if (not isinstance(kinds_raw, list) or not kinds_raw
                 or any(k not in FILTER_KINDS for k in kinds_raw) or len(set(kinds_raw)) != len(kinds_raw)):
             raise t.fail("kinds", kinds_raw, "a non-empty list of distinct filter names from 'mekf', 'ukf'")
-        init = t.str("init", "measurement", choices=("measurement", "truth"))
+        init = t.string("init", "measurement", choices=("measurement", "truth"))
         w0 = t.array("init_omega_b_rad_s", (3,), [0.0, 0.0, 0.0], unit="rad/s")
         sig = {}
         for name, default, unit in (("p0_sigma_r_m", 0.01, "m"), ("p0_sigma_v_m_s", 0.2, "m/s"),
@@ -571,15 +572,15 @@ class FilterSettings:
         for explicit, scale_key in ((f_psd, "force_psd_scale"), (tau_psd, "torque_psd_scale")):
             if explicit is not None and scale_key in t._data:
                 raise t.fail(scale_key, t._data[scale_key], "no scale when the PSD itself is given")
-        f_scale = t.float("force_psd_scale", 1.0, min=0.0)
-        tau_scale = t.float("torque_psd_scale", 1.0, min=0.0)
+        f_scale = t.number("force_psd_scale", 1.0, min=0.0)
+        tau_scale = t.number("torque_psd_scale", 1.0, min=0.0)
         gate = None
         if "gate_probability" in t._data:
-            gate = t.float("gate_probability", unit="")
+            gate = t.number("gate_probability", unit="")
             if not 0.0 < gate < 1.0:
                 raise t.fail("gate_probability", gate, "a probability strictly between 0 and 1 (omit the key for no gating)")
-        meas_scale = t.float("meas_cov_scale", 1.0, positive=True)
-        max_dt = t.float("max_dt_s", 0.01, unit="s", positive=True)
+        meas_scale = t.number("meas_cov_scale", 1.0, positive=True)
+        max_dt = t.number("max_dt_s", 0.01, unit="s", positive=True)
         t.finish()
         return FilterSettings(tuple(kinds_raw), init, w0, sig["p0_sigma_r_m"], sig["p0_sigma_v_m_s"],
                               sig["p0_sigma_theta_rad"], sig["p0_sigma_omega_rad_s"], f_psd, tau_psd,
@@ -608,7 +609,7 @@ def _positive3(t: Table, name: str, default: float, unit: str) -> np.ndarray:
     """A positive number (the same on every axis) or a 3-element array of positive numbers."""
     value = t._data.get(name, default)
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        v = t.float(name, default, unit=unit, positive=True)
+        v = t.number(name, default, unit=unit, positive=True)
         return np.full(3, v)
     arr = t.array(name, (3,), unit=unit)
     if np.any(arr <= 0):
@@ -622,7 +623,7 @@ def _optional_psd3(t: Table, name: str, unit: str) -> np.ndarray | None:
         return None
     value = t._data[name]
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        return np.full(3, t.float(name, unit=unit, min=0.0))
+        return np.full(3, t.number(name, unit=unit, min=0.0))
     return t.array(name, (3,), unit=unit, nonnegative=True)
 
 
@@ -710,8 +711,8 @@ def scenario_from_dict(
     data = apply_overrides(dict(raw), overrides, source)
     top = Table(data, "", source)
     head = top.table("scenario")
-    name = head.str("name", Path(source).stem)
-    description = head.str("description", "")
+    name = head.string("name", Path(source).stem)
+    description = head.string("description", "")
     timing = Timing.read(head)
     head.finish()
     body = Body.read(top.table("body"))
