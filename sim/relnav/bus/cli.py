@@ -30,7 +30,7 @@ def _save_run(path: Path, run: BusRun) -> None:
                 arrays[f"{f}_{field.name}"] = value
     arrays["status_json"] = np.array(json.dumps(run.status))
     tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
+    np.savez(tmp, allow_pickle=False, **arrays)
     os.replace(tmp, path)
 
 

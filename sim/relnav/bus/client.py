@@ -42,6 +42,8 @@ class _TargetRun:
     stream: PoseStream
     extra: Mapping[int, Sequence[Any]]
     collector: Collector
+    #: (n,) ``time.perf_counter_ns()`` just before each pose was put (0: never put)
+    sent_ns: np.ndarray
     pose_pub: Any = None
     control_pub: Any = None
     subscriber: Any = None
@@ -49,7 +51,6 @@ class _TargetRun:
     #: payloads put on the pose key in the current segment (what its end-of-run announces)
     sent: int = 0
     sent_total: int = 0
-    sent_ns: np.ndarray | None = None
     #: the window counts only poses sent after this index (those before a gap are in doubt)
     base: int = 0
     configured: bool = False
@@ -239,8 +240,8 @@ class Bus:
         import zenoh
 
         col = Collector(target, setup.filters, len(stream))
-        tr = _TargetRun(target, self._new_run_id(), setup, stream.encode(target), stream, extra, col)
-        tr.sent_ns = np.zeros(len(stream), dtype=np.int64)
+        tr = _TargetRun(target, self._new_run_id(), setup, stream.encode(target), stream, extra, col,
+                        sent_ns=np.zeros(len(stream), dtype=np.int64))
         tr.seg_setup = setup
         tr.segments.append(self._segment_info(tr, 0, setup))
         base = f"{self.prefix}/{target}"
@@ -454,7 +455,7 @@ class Bus:
             run_id=tr.run_id,
             tracks=tracks,
             status=status,
-            sent_ns=tr.sent_ns if tr.sent_ns is not None else np.zeros(0, dtype=np.int64),
+            sent_ns=tr.sent_ns,
             sent=tr.sent_total,
             n_poses=len(tr.payloads),
             gaps=tr.gaps,

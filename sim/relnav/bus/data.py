@@ -7,6 +7,7 @@ import dataclasses
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from relnav import _relnav as _wire
 from relnav.bus.common import FILTERS
@@ -76,8 +77,15 @@ class PoseStream:
 
     def slice(self, start: int, stop: int | None = None) -> "PoseStream":
         """Rows ``start:stop`` (the poses a resumed run sends to a new estimator)."""
-        cut = (lambda a: None if a is None else np.ascontiguousarray(np.asarray(a)[start:stop]))
-        return PoseStream(cut(self.t_s), cut(self.r_m), cut(self.q), cut(self.cov), cut(self.force_body_n), cut(self.torque_body_nm), cut(self.t_pub_s))
+
+        def cut(a: np.ndarray) -> np.ndarray:
+            return np.ascontiguousarray(np.asarray(a)[start:stop])
+
+        def cut_optional(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else cut(a)
+
+        return PoseStream(cut(self.t_s), cut(self.r_m), cut(self.q), cut(self.cov), cut_optional(self.force_body_n),
+                          cut_optional(self.torque_body_nm), cut_optional(self.t_pub_s))
 
     @classmethod
     def from_measurements(
@@ -85,21 +93,35 @@ class PoseStream:
     ) -> "PoseStream":
         """The valid rows of a :class:`relnav.Measurements` (inputs given per image, or None)."""
         v = np.asarray(meas.valid, dtype=bool)
-        pick = (lambda a: None if a is None else np.ascontiguousarray(np.asarray(a, dtype=float)[v]))
+
+        def pick(a: Any) -> np.ndarray:
+            return np.ascontiguousarray(np.asarray(a, dtype=float)[v])
+
+        def pick_optional(a: Any) -> np.ndarray | None:
+            return None if a is None else pick(a)
+
         return cls(
             t_s=pick(meas.t_s),
             r_m=pick(meas.r_m),
             q=pick(meas.q),
             cov=pick(meas.cov),
-            force_body_n=pick(force_body_n),
-            torque_body_nm=pick(torque_body_nm),
-            t_pub_s=pick(getattr(meas, "t_pub_s", None)),
+            force_body_n=pick_optional(force_body_n),
+            torque_body_nm=pick_optional(torque_body_nm),
+            t_pub_s=pick_optional(getattr(meas, "t_pub_s", None)),
         )
 
     def encode(self, target: str) -> list[bytes]:
-        f = lambda a: None if a is None else np.ascontiguousarray(a, dtype=float)  # noqa: E731
+        """One camera-pose payload per row, sequence numbers 0, 1, ... (validated)."""
+
+        def f64(a: np.ndarray) -> npt.NDArray[np.float64]:
+            return np.ascontiguousarray(a, dtype=np.float64)
+
+        def f64_optional(a: np.ndarray | None) -> npt.NDArray[np.float64] | None:
+            return None if a is None else f64(a)
+
         return _wire.wire_encode_camera_poses(
-            target, f(self.t_s), f(self.r_m), f(self.q), f(self.cov), f(self.force_body_n), f(self.torque_body_nm)
+            target, f64(self.t_s), f64(self.r_m), f64(self.q), f64(self.cov), f64_optional(self.force_body_n),
+            f64_optional(self.torque_body_nm),
         )
 
 

@@ -44,11 +44,14 @@ def estimator_bus(
 
     est = None
     router = None
-    tmp = tempfile.TemporaryDirectory(prefix="relnav-bus-") if secure else None
+    tmp = None
     restart = None
     try:
         if secure:
             from relnav import security
+
+            tmp = tempfile.TemporaryDirectory(prefix="relnav-bus-")
+            cfg_dir = Path(tmp.name)
 
             try:
                 lab = security.Lab.load(secure)
@@ -61,12 +64,12 @@ def estimator_bus(
             if connect:
                 if mode != "client":
                     raise BusError("a secure bus connects to a router: use mode='client'")
-                config_file = security.write_config(Path(tmp.name) / "camera.json5", security.client_config(lab, security.CAMERA, list(connect)))
+                config_file = security.write_config(cfg_dir / "camera.json5", security.client_config(lab, security.CAMERA, list(connect)))
             else:
                 ep = free_endpoint(secure_transport or security.DEFAULT_TRANSPORT)
-                rcfg = security.write_config(Path(tmp.name) / "router.json5", security.router_config(lab, [ep], prefix=prefix))
-                ecfg = security.write_config(Path(tmp.name) / "estimator.json5", security.client_config(lab, security.ESTIMATOR, [ep]))
-                config_file = security.write_config(Path(tmp.name) / "camera.json5", security.client_config(lab, security.CAMERA, [ep]))
+                rcfg = security.write_config(cfg_dir / "router.json5", security.router_config(lab, [ep], prefix=prefix))
+                ecfg = security.write_config(cfg_dir / "estimator.json5", security.client_config(lab, security.ESTIMATOR, [ep]))
+                config_file = security.write_config(cfg_dir / "camera.json5", security.client_config(lab, security.CAMERA, [ep]))
                 router = Router([ep], config_file=str(rcfg)).open()
                 est = EstimatorProcess(
                     mode="client", binary=binary, log_path=log_path, prefix=prefix,

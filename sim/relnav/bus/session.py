@@ -49,9 +49,13 @@ class Router:
         if not listen:
             raise ValueError("a router needs at least one listen endpoint, e.g. tcp/0.0.0.0:7447")
         self.listen = list(listen)
-        self._args = dict(listen=list(listen), scouting=scouting, config_file=config_file)
-        zenoh_config("router", **self._args)  # a bad config fails here, not at open
+        self.scouting = scouting
+        self.config_file = config_file
+        self._config()  # a bad config fails here, not at open
         self.session: Any = None
+
+    def _config(self) -> Any:
+        return zenoh_config("router", self.listen, scouting=self.scouting, config_file=self.config_file)
 
     def open(self) -> "Router":
         """Open (or, after :meth:`close`, open again: a router restart)."""
@@ -59,7 +63,7 @@ class Router:
 
         if self.session is not None:
             raise BusError("the router is already open")
-        self.session = zenoh.open(zenoh_config("router", **self._args))
+        self.session = zenoh.open(self._config())
         return self
 
     def close(self) -> None:
