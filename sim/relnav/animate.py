@@ -9,6 +9,7 @@ GIF (Pillow, always available) or MP4 (ffmpeg from ``imageio-ffmpeg``) by file e
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -59,7 +60,7 @@ def animate(
     span = float(np.max(np.abs(r_true_m))) + 2 * HALF_SIZE_M
     styles = {"ukf": ("tab:blue", "-", 1.4), "mekf": ("tab:red", "--", 0.9)}
 
-    def draw(ax, r, rot, color, ls, lw, label):
+    def draw(ax: Any, r: np.ndarray, rot: np.ndarray, color: str, ls: str, lw: float, label: str) -> None:
         seg = edges @ rot.T + r
         for k, s in enumerate(seg):
             ax.plot(s[:, 0], s[:, 1], s[:, 2], ls, color=color, lw=lw, label=label if k == 0 else None)
@@ -70,7 +71,7 @@ def animate(
             p = fid @ rot.T + r
             ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=6, color=color)
 
-    def setup(ax, title):
+    def setup(ax: Any, title: str) -> None:
         ax.cla()
         ax.set_title(title, fontsize=10)
         ax.set_xlim(-span, span)
@@ -86,7 +87,7 @@ def animate(
     rot_true = rotation_matrix(q_true / np.linalg.norm(q_true, axis=-1, keepdims=True))
     rot_est = {k: rotation_matrix(q / np.linalg.norm(q, axis=-1, keepdims=True)) for k, (_, q) in estimates.items()}
 
-    def frame(i):
+    def frame(i: int) -> list[Any]:
         k = frames[i]
         setup(ax_t, f"truth, t = {t_s[k]:.2f} s")
         draw(ax_t, r_true_m[k], rot_true[k], "k", "-", 1.4, "truth")

@@ -77,8 +77,10 @@ TIME_MATCH_TOL = 1e-9
 class Truth(Protocol):
     """Anything with ``t`` (N,) in seconds and ``x`` (N, 13) = ``[r, v, q(w,x,y,z), omega_b]``."""
 
-    t: np.ndarray
-    x: np.ndarray
+    @property
+    def t(self) -> np.ndarray: ...
+    @property
+    def x(self) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -214,11 +216,11 @@ def refine_pose(
     active = np.ones(s, bool)
     iters = np.zeros(s, int)
 
-    def residual(rr, tt, pts, px, ww):
+    def residual(rr: np.ndarray, tt: np.ndarray, pts: np.ndarray, px: np.ndarray, ww: np.ndarray) -> np.ndarray:
         # padding may sit anywhere (even behind the camera): zero it instead of weighting a NaN
         return np.where(ww[..., None] > 0, px - project(rr, tt, pts, k), 0.0)
 
-    def cost(rr, tt, pts, px, ww):
+    def cost(rr: np.ndarray, tt: np.ndarray, pts: np.ndarray, px: np.ndarray, ww: np.ndarray) -> np.ndarray:
         e = residual(rr, tt, pts, px, ww)
         return np.einsum("sk,ska,ska->s", ww, e, e)
 
@@ -381,7 +383,15 @@ def _type1_scale(cam: "Camera", d: _Draws) -> tuple[np.ndarray, np.ndarray]:
     return is_type1, scale
 
 
-def _fiducial(cam: "Camera", xs: np.ndarray, d: _Draws):
+#: What a camera model returns, one row per image: ``r`` (M, 3), ``q`` (M, 4), ``valid``,
+#: ``outlier``, ``dropout`` (M,) bool, ``eta2`` (M,), ``cov`` (M, 6, 6), markers used (M,) int,
+#: ``marker_used`` (M, K) bool, ``pixels`` (M, K, 2).
+_ModelOutput = tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
+]
+
+
+def _fiducial(cam: "Camera", xs: np.ndarray, d: _Draws) -> _ModelOutput:
     layout: FiducialLayout = cam.layout
     m = xs.shape[0]
     kmat = cam.camera_matrix
@@ -503,7 +513,10 @@ def _detected_faces(layout: FiducialLayout, used: np.ndarray) -> np.ndarray:
     return np.stack([used[:, layout.face_markers(f)].sum(axis=1) >= 4 for f in range(layout.n_faces)], axis=1)
 
 
-def _ippe_start(layout, pts, pix, used, pts_s, pix_s, w, kmat):
+def _ippe_start(
+    layout: FiducialLayout, pts: np.ndarray, pix: np.ndarray, used: np.ndarray, pts_s: np.ndarray, pix_s: np.ndarray,
+    w: np.ndarray, kmat: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Start poses from OpenCV: ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE)`` on every
     detected face gives two poses each (the planar ambiguity). Of all candidates, keep the
     one with the smallest reprojection error over *all* used markers among those that put
@@ -536,7 +549,7 @@ def _ippe_start(layout, pts, pix, used, pts_s, pix_s, w, kmat):
     err = _candidate_errors(rot, tv, have, pts_s, pix_s, w, kmat)
     # OpenCV's IPPE returns NaN for some exactly symmetric images (a face turned about an
     # image axis, noise-free), and no start may be in front: then SQPNP on all used markers
-    for n in np.flatnonzero(~np.any(np.isfinite(err), axis=1)):
+    for n in np.flatnonzero(~np.any(np.isfinite(err), axis=1)).tolist():
         allc = np.flatnonzero(used[n])
         try:
             found, rvec, tvec = cv2.solvePnP(
@@ -553,7 +566,9 @@ def _ippe_start(layout, pts, pix, used, pts_s, pix_s, w, kmat):
     return rot[np.arange(s), pick], tv[np.arange(s), pick], ok
 
 
-def _candidate_errors(rot, tv, have, pts_s, pix_s, w, kmat):
+def _candidate_errors(
+    rot: np.ndarray, tv: np.ndarray, have: np.ndarray, pts_s: np.ndarray, pix_s: np.ndarray, w: np.ndarray, kmat: np.ndarray
+) -> np.ndarray:
     """(S, C) sum of squared reprojection errors of each candidate pose over the used
     markers; inf for a missing candidate or one that puts a used marker behind the camera."""
     s, c = have.shape
@@ -566,7 +581,9 @@ def _candidate_errors(rot, tv, have, pts_s, pix_s, w, kmat):
     return err
 
 
-def _refine_opencv(pts_s, pix_s, w, kmat, r_cb0, t0):
+def _refine_opencv(
+    pts_s: np.ndarray, pix_s: np.ndarray, w: np.ndarray, kmat: np.ndarray, r_cb0: np.ndarray, t0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """``refine = "opencv"``: ``cv2.solvePnPRefineLM`` per frame (slower, same minimum)."""
     r_cb = np.empty_like(r_cb0)
     t_c = np.empty_like(t0)
@@ -583,7 +600,9 @@ def _refine_opencv(pts_s, pix_s, w, kmat, r_cb0, t0):
     return r_cb, t_c
 
 
-def _inject_spurious(cam: "Camera", pix, true_pix, used, frames, u3) -> None:
+def _inject_spurious(
+    cam: "Camera", pix: np.ndarray, true_pix: np.ndarray, used: np.ndarray, frames: np.ndarray, u3: np.ndarray
+) -> None:
     """Type I with ``type1_mode = "spurious"``: in each chosen frame one used marker's
     detection is replaced by a false blob, uniform over the box of the used markers' image
     positions widened by half its size on every side (clipped to the image): a reflection
@@ -608,7 +627,7 @@ def _los_frame(cam: "Camera") -> np.ndarray:
     return cam.rot_obs_from_cam @ perm
 
 
-def _euler(cam: "Camera", xs: np.ndarray, d: _Draws):
+def _euler(cam: "Camera", xs: np.ndarray, d: _Draws) -> _ModelOutput:
     """The paper's model, eqs. (66)-(68) and (85).
 
     With pixel noise ``w ~ N(0, s^2)`` on a fiducial baseline of ``d`` pixels
@@ -653,14 +672,16 @@ def _euler(cam: "Camera", xs: np.ndarray, d: _Draws):
     return _no_image(r, q, ~dropout, is_type1, dropout, cov, cam.layout.n_markers)
 
 
-def _no_image(r, q, valid, is_type1, dropout, cov, k):
+def _no_image(
+    r: np.ndarray, q: np.ndarray, valid: np.ndarray, is_type1: np.ndarray, dropout: np.ndarray, cov: np.ndarray, k: int
+) -> _ModelOutput:
     """The result tuple of a model that solves no image (``euler``, ``white``)."""
     m = r.shape[0]
     return (r, q, valid, is_type1 & valid, dropout, np.full(m, np.nan), cov, np.zeros(m, int), np.zeros((m, k), bool),
             np.full((m, k, 2), np.nan))
 
 
-def _white(cam: "Camera", xs: np.ndarray, d: _Draws):
+def _white(cam: "Camera", xs: np.ndarray, d: _Draws) -> _ModelOutput:
     """Additive Gaussian noise (section 8.3): ``r_meas = r_true - dr``,
     ``q_meas = q_true ⊗ exp(-dtheta)`` (so ``q_true = q_meas ⊗ exp(dtheta)``), with
     ``dr ~ N(0, sigma_r^2 I)``, ``dtheta ~ N(0, sigma_theta^2 I)`` in body axes; the

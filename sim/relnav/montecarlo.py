@@ -89,7 +89,7 @@ def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict
     arrays["outliers"] = np.array(int(np.sum(res.meas.outlier)))
     path = trial_path(Path(out_dir), seed)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **arrays)
+    np.savez(tmp, allow_pickle=False, **arrays)
     os.replace(tmp, path)
     return {"seed": seed, "seconds": time.perf_counter() - t0}
 
@@ -329,7 +329,7 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
         },
     }
     tmp = out / ".campaign.tmp.npz"
-    np.savez(tmp, t_s=t, pcrb_sigma=sig, nees_band=np.array(nees_band), nis_band=np.array(nis_band),
+    np.savez(tmp, allow_pickle=False, t_s=t, pcrb_sigma=sig, nees_band=np.array(nees_band), nis_band=np.array(nis_band),
              **{f"{k}_rms_t": rms_t[k] for k in kinds}, **{f"{k}_avg_nees": avg_nees[k] for k in kinds},
              **{f"{k}_avg_nis": avg_nis[k] for k in kinds}, **{f"{k}_rms13": z[f"{k}_rms13"] for k in kinds})
     os.replace(tmp, out / "campaign.npz")

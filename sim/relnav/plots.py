@@ -19,6 +19,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 from scipy import stats  # noqa: E402
 
 from relnav.metrics import ERROR_NAMES, STATE_NAMES  # noqa: E402
@@ -39,7 +40,7 @@ ERROR_GROUPS = {
 }
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -127,7 +128,7 @@ def nis_single(table: Mapping[str, np.ndarray], out_dir: Path, dof: int = 6) -> 
         nis = np.asarray(table[f"{f}_nis"])
         ok = np.isfinite(nis)
         ax.semilogy(t[ok], nis[ok], ".", ms=2, color=COLORS[f], label=f"{f.upper()} NIS")
-    lo, hi = stats.chi2.ppf([0.025, 0.975], dof)
+    lo, hi = float(stats.chi2.ppf(0.025, dof)), float(stats.chi2.ppf(0.975, dof))
     ax.axhline(lo, color="k", ls="--", lw=0.8)
     ax.axhline(hi, color="k", ls="--", lw=0.8, label=f"χ²({dof}) 95 %")
     ax.set_xlabel("time (s)")

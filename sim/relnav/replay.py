@@ -73,8 +73,8 @@ def read_log(path: str | Path) -> PoseLog:
     if n == 0:
         raise LogError(f"{p}: no data rows after the header")
     data = np.full((n, len(header)), np.nan)
-    for r, row in enumerate(rows[1:]):
-        line = r + 2
+    for i, row in enumerate(rows[1:]):
+        line = i + 2
         if len(row) != len(header):
             raise LogError(f"{p}: line {line}: {len(row)} fields, expected {len(header)}")
         for c, cell in enumerate(row):
@@ -87,7 +87,7 @@ def read_log(path: str | Path) -> PoseLog:
                 raise LogError(f"{p}: line {line}, column {header[c]}: {cell!r} is not a number") from None
             if not math.isfinite(v):
                 raise LogError(f"{p}: line {line}, column {header[c]}: {cell!r} is not finite")
-            data[r, c] = v
+            data[i, c] = v
     t = data[:, col["t_s"]]
     if np.any(np.isnan(t)):
         line = int(np.flatnonzero(np.isnan(t))[0]) + 2

@@ -146,7 +146,7 @@ def mix(geometry: ThrusterGeometry, force_body_n: np.ndarray, torque_body_nm: np
         bounds=[(0.0, 1.0)] * geometry.count,
         method="highs",
     )
-    if res.status != 0:
+    if res.status != 0 or res.x is None:
         raise MixerError(
             f"force {w[:3].tolist()} N and torque {w[3:].tolist()} N m cannot be produced by the "
             f"thrusters (largest force per thruster {float(np.max(geometry.force_n))} N)"
