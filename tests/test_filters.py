@@ -291,29 +291,3 @@ def test_bad_arguments_raise_value_error() -> None:
         relnav.nees(truth[:2], np.stack([P0] * 3), truth[:2])
     with pytest.raises(ValueError, match="time stamp must be finite"):
         relnav.interval_inputs(t, np.zeros((20, 3)), np.array([np.nan]))
-
-
-def test_filter_stubs_match_the_module() -> None:
-    """The `.pyi` entries for the filter bindings name the same parameters as the module."""
-    import ast
-    import inspect
-    from pathlib import Path
-
-    import relnav._relnav as native
-
-    stub = ast.parse((Path(relnav.__file__).parent / "_relnav.pyi").read_text())
-    funcs = {f.name: f for f in stub.body if isinstance(f, ast.FunctionDef)}
-    classes = {c.name: c for c in stub.body if isinstance(c, ast.ClassDef)}
-    args = lambda f: [a.arg for a in f.args.posonlyargs + f.args.args + f.args.kwonlyargs if a.arg != "self"]  # noqa: E731
-    for name in ("run_filter", "nees", "chi2_quantile", "init_from_measurement", "interval_inputs"):
-        got = list(inspect.signature(getattr(native, name)).parameters)
-        assert got == args(funcs[name]), f"{name}: module {got}, stub {args(funcs[name])}"
-    for cls in ("Mekf", "Ukf"):
-        methods = {m.name: m for m in classes[cls].body if isinstance(m, ast.FunctionDef)}
-        got = list(inspect.signature(getattr(native, cls)).parameters)
-        assert got == args(methods["__init__"]), f"{cls}(): module {got}, stub {args(methods['__init__'])}"
-        built = {n for n in dir(getattr(native, cls)) if not n.startswith("_")}
-        assert built == set(methods) - {"__init__"}, f"{cls}: module {sorted(built)}, stub {sorted(set(methods) - {'__init__'})}"
-        for name in ("predict", "predict_to", "update", "process", "nees"):
-            got = [p for p in inspect.signature(getattr(getattr(native, cls), name)).parameters if p != "self"]
-            assert got == args(methods[name]), f"{cls}.{name}: module {got}, stub {args(methods[name])}"

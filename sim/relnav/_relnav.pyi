@@ -1,9 +1,40 @@
-"""Type stubs of the native module ``relnav._relnav`` (checked by tests/test_stubs.py)."""
+"""Type stubs of the native module ``relnav._relnav`` (the pyo3 bindings in ``rust/relnav-py``).
 
-from typing import Any
+Checked against the built module by ``.venv/bin/python -m mypy.stubtest relnav._relnav``
+(names, parameters, defaults, positional-only markers, classes): ``tests/test_stubs.py``.
+A default the module does not show in its signature (a Rust constant) is ``...`` here and
+named in the docstring.
+"""
+
+from typing import Any, Self, final
 
 import numpy as np
 import numpy.typing as npt
+
+__all__ = [
+    "__version__",
+    "propagate",
+    "pcrb_information",
+    "WIRE_VERSION",
+    "WIRE_REASONS",
+    "wire_encode_camera_pose",
+    "wire_encode_camera_poses",
+    "wire_encode_configure",
+    "wire_encode_end_of_run",
+    "wire_encode_estimate",
+    "wire_decode",
+    "wire_peek",
+    "wire_decode_estimates",
+    "wire_message_len",
+    "wire_field_offsets",
+    "Mekf",
+    "Ukf",
+    "run_filter",
+    "nees",
+    "chi2_quantile",
+    "init_from_measurement",
+    "interval_inputs",
+]
 
 __version__: str
 
@@ -61,12 +92,13 @@ def wire_encode_configure(
     p0: npt.NDArray[np.float64],
     t0_s: float = 0.0,
     init: str = "given",
-    filters: list[str] = ["mekf", "ukf"],
+    filters: list[str] = ...,
     gate_probability: float | None = None,
     max_substep_s: float = 0.01,
     validate: bool = True,
 ) -> bytes:
-    """Encode a target's filter configuration (starts its run)."""
+    """Encode a target's filter configuration (starts its run); ``filters`` defaults to
+    ``["mekf", "ukf"]``."""
 
 def wire_encode_end_of_run(target: str, run_id: int, sent: int, shutdown: bool = False) -> bytes:
     """Encode an end-of-run (``sent`` payloads were put on the pose key)."""
@@ -101,11 +133,12 @@ def wire_field_offsets(kind: str) -> list[tuple[str, int, int]]:
 
 # --- filters (relnav-core filter/mekf/ukf; docs/filters.md) -----------------------------
 
+@final
 class Mekf:
     """The multiplicative EKF of relnav-core (docs/filters.md)."""
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         x0: npt.NDArray[np.float64],
         P0: npt.NDArray[np.float64],
         mass_kg: float,
@@ -113,11 +146,12 @@ class Mekf:
         force_psd_n2_s: float | npt.NDArray[np.float64],
         torque_psd_n2m2_s: float | npt.NDArray[np.float64],
         gate_probability: float | None = None,
-        max_dt_s: float = 0.01,
+        max_dt_s: float = ...,
         t0_s: float = 0.0,
-    ) -> None:
+    ) -> Self:
         """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
-        Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) scalar, (3,) or (3, 3)."""
+        Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
+        (``relnav.psd``); ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s."""
     def predict(
         self,
         dt_s: float,
@@ -162,11 +196,12 @@ class Mekf:
     def kind(self) -> str:
         """``"mekf"`` or ``"ukf"``."""
 
+@final
 class Ukf:
     """The multiplicative UKF (USQUE) of relnav-core (docs/filters.md)."""
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         x0: npt.NDArray[np.float64],
         P0: npt.NDArray[np.float64],
         mass_kg: float,
@@ -174,11 +209,12 @@ class Ukf:
         force_psd_n2_s: float | npt.NDArray[np.float64],
         torque_psd_n2m2_s: float | npt.NDArray[np.float64],
         gate_probability: float | None = None,
-        max_dt_s: float = 0.01,
+        max_dt_s: float = ...,
         t0_s: float = 0.0,
-    ) -> None:
+    ) -> Self:
         """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
-        Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) scalar, (3,) or (3, 3)."""
+        Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
+        (``relnav.psd``); ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s."""
     def predict(
         self,
         dt_s: float,
@@ -241,7 +277,7 @@ def run_filter(
     torque_body_nm: npt.NDArray[np.float64] | None = None,
     valid: npt.NDArray[np.bool_] | None = None,
     gate_probability: float | None = None,
-    max_dt_s: float = 0.01,
+    max_dt_s: float = ...,
 ) -> dict[str, npt.NDArray[Any]]:
     """Run ``kind`` ("mekf" | "ukf") over N measurements (GIL released).
 
@@ -249,7 +285,7 @@ def run_filter(
     held over the interval ending at ``t_s[k]``; ``valid`` (N,) False = missed frame. Without
     ``x0`` the filter starts from row 0's measurement. Returns ``states`` (N, 13),
     ``covariances`` (N, 12, 12), ``nis`` (N,) (NaN where no update ran), ``accepted`` (N,),
-    ``updated`` (N,)."""
+    ``updated`` (N,). ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s."""
 
 def nees(
     states: npt.NDArray[np.float64], covariances: npt.NDArray[np.float64], truth: npt.NDArray[np.float64]
