@@ -25,6 +25,7 @@ def two_hosts():
         yield hosts
 
 
+@pytest.mark.slow
 def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_path):
     require_estimator()
     n = 400

@@ -59,6 +59,7 @@ def check_complete(res: dict, targets: int, poses_per_target: int, latency: np.n
     assert abs(np.percentile(latency, 50) * 1e-3 - lat["p50"]) < 1e-3, (np.percentile(latency, 50), lat)
 
 
+@pytest.mark.slow
 def test_loadgen_plain_every_pose_answered(tmp_path):
     require_estimator()
     ep = bus.free_endpoint("tcp")
@@ -75,6 +76,7 @@ def lab(tmp_path_factory):
     return security.make_lab(tmp_path_factory.mktemp("lab"), identities=("camera", "estimator", "intruder"))
 
 
+@pytest.mark.slow
 def test_loadgen_secure_through_the_mtls_router(lab, tmp_path):
     """The camera's client config (mutual TLS on QUIC) through a router with the ACL: the
     load generator keeps to what the camera identity may do (put poses and control, read

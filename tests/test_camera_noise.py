@@ -217,6 +217,7 @@ def test_val_euler_model_angles_follow_eq_68():
 # ---------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_val_eta2_follows_chi_square():
     """With N markers and pixel noise s, N eta^2 / s^2 is chi-square with 2N - 6 degrees of
     freedom where the problem is linear (three faces, 12 markers): KS test, and the mean

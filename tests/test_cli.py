@@ -18,6 +18,12 @@ REPO = Path(__file__).resolve().parents[1]
 SHORT = ["--set", "scenario.duration_s=2.0"]
 
 
+def first_fast(cases: list[tuple]) -> list:
+    """Parametrize cases where only the first runs in the fast loop (``-m "not slow"``): each
+    is a CLI subprocess (~1.5 s), the others only in the full run."""
+    return [pytest.param(*cases[0]), *(pytest.param(*c, marks=pytest.mark.slow) for c in cases[1:])]
+
+
 def relnav(*args: str, cwd: Path = REPO, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "relnav.cli", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=timeout)
@@ -84,6 +90,7 @@ def test_run_figures_exist_and_report_references_them(run_dir: Path):
     assert "RMS error" in html
 
 
+@pytest.mark.slow
 def test_animate_writes_a_gif(run_dir: Path, tmp_path: Path):
     out = tmp_path / "a.gif"
     p = relnav("animate", str(run_dir), "--out", str(out), "--frames", "6")
@@ -99,6 +106,7 @@ def test_run_refuses_to_overwrite(run_dir: Path):
     assert (run_dir / "run.parquet").stat().st_mtime_ns == before
 
 
+@pytest.mark.slow
 def test_replay_of_a_recorded_log(run_dir: Path, tmp_path: Path):
     cols = read_parquet(run_dir / "run.parquet")
     log = tmp_path / "poses.csv"
@@ -124,14 +132,14 @@ def test_replay_of_a_recorded_log(run_dir: Path, tmp_path: Path):
 
 @pytest.mark.parametrize(
     "content, needles",
-    [
+    first_fast([
         ("t_s,rx,ry,rz,qw,qx,qy\n0,1,0,0,1,0,0\n", ("lacks column", "qz")),
         ("t_s,rx,ry,rz,qw,qx,qy,qz\n0,1,0,0,1,0,0,0\n0.1,1,0,0,1,0,x,0\n", ("line 3", "column qy", "'x'")),
         ("t_s,rx,ry,rz,qw,qx,qy,qz\n0,1,0,0,1,0,0,0\n0,1,0,0,1,0,0,0\n", ("line 3", "does not increase")),
         ("t_s,rx,ry,rz,qw,qx,qy,qz\n0,1,0,0,2,0,0,0\n", ("line 2", "norm")),
         ("t_s,rx,ry,rz,qw,qx,qy,qz,foo\n0,1,0,0,1,0,0,0,3\n", ("unknown column", "foo")),
         ("\x00\x01garbage", ("lacks column",)),
-    ],
+    ]),
 )
 def test_replay_bad_log_is_one_line_error(tmp_path: Path, content: str, needles: tuple[str, ...]):
     log = tmp_path / "bad.csv"
@@ -144,20 +152,20 @@ def test_replay_bad_log_is_one_line_error(tmp_path: Path, content: str, needles:
 
 @pytest.mark.parametrize(
     "cmd",
-    [
-        ["run", "{cfg}", "--out", "{out}"],
-        ["montecarlo", "{cfg}", "--trials", "3", "--out", "{out}"],
-    ],
+    first_fast([
+        (["run", "{cfg}", "--out", "{out}"],),
+        (["montecarlo", "{cfg}", "--trials", "3", "--out", "{out}"],),
+    ]),
 )
 @pytest.mark.parametrize(
     "text, needles",
-    [
+    first_fast([
         ("[scenario]\nduration_s = -1\n", ("scenario.duration_s", "-1")),
         ("[camera]\nmodel = 'laser'\n", ("camera.model", "laser")),
         ("[filter]\nkinds = ['kalman']\n", ("filter.kinds",)),
         ("[body]\nmass_kg = 4\nwings = 2\n", ("body.wings",)),
         ("this is = = not toml", ("not valid TOML",)),
-    ],
+    ]),
 )
 def test_bad_config_is_one_line_error(tmp_path: Path, cmd: list[str], text: str, needles: tuple[str, ...]):
     cfg = tmp_path / "bad.toml"
@@ -168,6 +176,7 @@ def test_bad_config_is_one_line_error(tmp_path: Path, cmd: list[str], text: str,
     assert not out.exists(), "nothing may be written for a bad config"
 
 
+@pytest.mark.slow
 def test_bad_override_and_missing_file(tmp_path: Path):
     out = tmp_path / "out"
     assert_one_line_error(relnav("run", "configs/spin_x.toml", "--out", str(out), "--set", "camera.rate_hz"), "KEY=VALUE")
@@ -177,6 +186,7 @@ def test_bad_override_and_missing_file(tmp_path: Path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_montecarlo_runs_resumes_and_aggregates(tmp_path: Path):
     out = tmp_path / "mc"
     args = ["montecarlo", "configs/white_noise.toml", "--out", str(out), "--workers", "2", "--quiet", *SHORT]

@@ -39,6 +39,10 @@ def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
     return a.shape == b.shape and np.array_equal(np.ascontiguousarray(a).view(np.uint64), np.ascontiguousarray(b).view(np.uint64))
 
 
+#: real processes killed and restarted mid-run, real-time pacing: 3-5 s each
+pytestmark = pytest.mark.slow
+
+
 def received_set(run: bus.BusRun, n: int) -> tuple[np.ndarray, int]:
     """The poses the estimator (one process, one run) processed: every answered pose, plus
     the poses whose answers were lost on the way back. Those show as jumps of the

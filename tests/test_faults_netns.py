@@ -45,6 +45,7 @@ def config(mode: str, *, listen=(), connect=()) -> dict:
     return security._merge(c, FAST)
 
 
+@pytest.mark.slow
 def test_link_cut_for_2s_sessions_reconnect_the_run_resumes_and_losses_are_counted(linked_namespaces, tmp_path):
     require_estimator()
     ns = linked_namespaces

@@ -21,6 +21,7 @@ from relnav import bus
 from bus_support import connected_bus, default_setup, running_estimator, white_pose_stream
 
 
+@pytest.mark.slow
 def test_a_flood_of_target_ids_is_refused_counted_and_logged_within_budget(tmp_path):
     n_ids = 3000
     budget = 20

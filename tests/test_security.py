@@ -159,6 +159,7 @@ def test_strangers_are_refused_at_the_handshake(lab, other_lab, tmp_path, transp
         assert "Unable to connect" in res[name]["error"], f"{name}: refused at connection, got {res[name]}"
 
 
+@pytest.mark.slow
 def test_a_valid_certificate_with_the_wrong_identity_can_neither_inject_nor_read(lab, router, tmp_path):
     """The intruder holds a certificate from the lab's CA, but its identity is in no policy.
     Throughout a secure run it floods the target's pose and control keys (forged poses, a
@@ -247,6 +248,7 @@ def test_a_valid_certificate_with_the_wrong_identity_can_neither_inject_nor_read
     assert len(est_keys) == 2 * n, f"the monitor should read all {2 * n} estimates, got {len(est_keys)}"
 
 
+@pytest.mark.slow
 def test_relnav_run_bus_secure(lab, tmp_path):
     """`relnav run --bus --secure LAB`: a TLS router with the ACL and the estimator on
     loopback, the run through them, results as in-process."""
@@ -264,6 +266,7 @@ def test_relnav_run_bus_secure(lab, tmp_path):
     assert st["gaps"] == [], st
 
 
+@pytest.mark.slow
 def test_relnav_run_secure_with_a_missing_lab_is_a_one_line_error(tmp_path):
     out = tmp_path / "run"
     p = subprocess.run(

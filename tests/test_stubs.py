@@ -8,9 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_stub_matches_the_built_module():
     done = subprocess.run(
         [sys.executable, "-m", "mypy.stubtest", "relnav._relnav"],

@@ -110,7 +110,9 @@ def test_cli_mjcf_reports_bad_file_in_one_line_and_writes_nothing(tmp_path, caps
 
 @pytest.mark.parametrize("args, fragment", [
     (["--set", "thrusters.force_n=-1"], "thrusters.force_n = -1: expected a positive number in N"),
-    (["--set", "disturbance.steady_force_obs_n=[1, 2]"], "disturbance.steady_force_obs_n = [1, 2]"),
+    # a second subprocess (~1 s): in the full run only
+    pytest.param(["--set", "disturbance.steady_force_obs_n=[1, 2]"], "disturbance.steady_force_obs_n = [1, 2]",
+                 marks=pytest.mark.slow),
 ])
 def test_cli_subprocess_bad_override_no_traceback(tmp_path, args, fragment):
     """The installed command, as a user runs it: exit 2, one stderr line, no traceback."""
