@@ -4,9 +4,7 @@
 //! which on a shared machine is the most repeatable estimate; `cargo run --release -p relnav-core --example step_parts`.
 use std::hint::black_box;
 
-use relnav_core::filter::{
-    health_factor, innovation, linear_update, process_noise, transition_and_noise, ProcessNoise,
-};
+use relnav_core::filter::{health_factor, innovation, linear_update, process_noise, transition_and_noise, ProcessNoise};
 use relnav_core::propagate::rk4_step;
 
 #[path = "../benches/common/mod.rs"]
@@ -47,13 +45,7 @@ fn main() {
             let batches = 20;
             let times = [
                 fastest_ns(batches, || {
-                    let _ = black_box(transition_and_noise(
-                        &c.body,
-                        black_box(&s),
-                        &u,
-                        &noise,
-                        0.01,
-                    ));
+                    let _ = black_box(transition_and_noise(&c.body, black_box(&s), &u, &noise, 0.01));
                 }),
                 fastest_ns(batches, || {
                     let _ = black_box(process_noise(&c.body, black_box(&s), &u, &noise, 0.01));
@@ -65,12 +57,7 @@ fn main() {
                     let _ = black_box(rk4_step(&c.body, black_box(&x), &u, 0.01));
                 }),
                 fastest_ns(batches, || {
-                    let _ = black_box(linear_update(
-                        black_box(&p),
-                        &innovation(&s, m),
-                        &m.cov,
-                        None,
-                    ));
+                    let _ = black_box(linear_update(black_box(&p), &innovation(&s, m), &m.cov, None));
                 }),
                 fastest_ns(batches, || {
                     let _ = black_box(health_factor("P", black_box(&p)));

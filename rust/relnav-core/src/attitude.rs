@@ -67,11 +67,7 @@ pub fn quat_from_rotvec(theta_rad: &Vector3<f64>) -> Quat {
     let angle = theta_rad.norm();
     let half = 0.5 * angle;
     // sin(x/2)/x, with its Taylor series near zero.
-    let k = if angle < SMALL_ANGLE_RAD {
-        0.5 - angle * angle / 48.0
-    } else {
-        half.sin() / angle
-    };
+    let k = if angle < SMALL_ANGLE_RAD { 0.5 - angle * angle / 48.0 } else { half.sin() / angle };
     Quaternion::new(half.cos(), k * theta_rad.x, k * theta_rad.y, k * theta_rad.z)
 }
 

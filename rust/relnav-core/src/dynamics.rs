@@ -193,9 +193,8 @@ impl RigidBody {
         if eig[0] + eig[1] < eig[2] * (1.0 - 1e-9) {
             return Err(ModelError::InertiaTriangleInequality { principal: [eig[0], eig[1], eig[2]] });
         }
-        let inertia_inv = sym.try_inverse().ok_or(ModelError::InertiaNotPositiveDefinite {
-            eigenvalues: [eig[0], eig[1], eig[2]],
-        })?;
+        let inertia_inv =
+            sym.try_inverse().ok_or(ModelError::InertiaNotPositiveDefinite { eigenvalues: [eig[0], eig[1], eig[2]] })?;
         Ok(Self { mass_kg, inertia_kg_m2: sym, inertia_inv })
     }
 
@@ -269,11 +268,7 @@ mod tests {
     use crate::attitude::{normalized, quat_from_rotvec};
 
     fn spheres() -> RigidBody {
-        RigidBody::new(
-            4.616,
-            Matrix3::new(0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214),
-        )
-        .unwrap()
+        RigidBody::new(4.616, Matrix3::new(0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214)).unwrap()
     }
 
     fn sample_state() -> RigidState {

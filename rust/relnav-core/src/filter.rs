@@ -284,7 +284,11 @@ fn inverse_diagonal<const N: usize>(l: &SMatrix<f64, N, N>) -> [f64; N] {
 /// Forward substitution: `Y` with `L Y = B`, for lower triangular `L` with reciprocal
 /// diagonal `inv_diag`.
 #[inline(always)]
-fn forward_substitute<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, inv_diag: &[f64; N], b: &SMatrix<f64, N, C>) -> SMatrix<f64, N, C> {
+fn forward_substitute<const N: usize, const C: usize>(
+    l: &SMatrix<f64, N, N>,
+    inv_diag: &[f64; N],
+    b: &SMatrix<f64, N, C>,
+) -> SMatrix<f64, N, C> {
     let mut x = *b;
     for c in 0..C {
         for i in 0..N {
@@ -686,7 +690,11 @@ pub fn init_from_measurement(m: &Measurement, omega0_b_rad_s: Option<Vector3<f64
 
 /// The initial estimate from a measured pose: `r = r_m`, `q = q` (unit to 1e-6, renormalised),
 /// `v = 0`, `ω = omega0` (zero if not given).
-pub fn init_state(r_m: &Vector3<f64>, q_obs_from_body: &Quat, omega0_b_rad_s: Option<Vector3<f64>>) -> Result<RigidState, FilterError> {
+pub fn init_state(
+    r_m: &Vector3<f64>,
+    q_obs_from_body: &Quat,
+    omega0_b_rad_s: Option<Vector3<f64>>,
+) -> Result<RigidState, FilterError> {
     check_finite("measurement r_m", r_m)?;
     check_finite("measurement q", &q_obs_from_body.coords)?;
     let norm = q_obs_from_body.norm();
@@ -716,7 +724,11 @@ pub fn interval_mean_inputs(
     out: &mut [Vector3<f64>],
 ) -> Result<(), FilterError> {
     if t_steps.len() != u_steps.len() + 1 || t_images.len() != valid.len() || out.len() != t_images.len() {
-        return Err(FilterError::Model(ModelError::InputLength { what: "interval_mean_inputs arrays", got: u_steps.len(), expected: t_steps.len().saturating_sub(1) }));
+        return Err(FilterError::Model(ModelError::InputLength {
+            what: "interval_mean_inputs arrays",
+            got: u_steps.len(),
+            expected: t_steps.len().saturating_sub(1),
+        }));
     }
     for w in t_steps.windows(2) {
         // NaN fails too
@@ -800,7 +812,13 @@ pub enum AnyFilter {
 
 impl AnyFilter {
     /// A filter of `kind` (see [`Filter::new`]).
-    pub fn new_kind(kind: FilterKind, config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
+    pub fn new_kind(
+        kind: FilterKind,
+        config: &FilterConfig,
+        state: &RigidState,
+        p0: &ErrorMatrix,
+        t0_s: f64,
+    ) -> Result<Self, FilterError> {
         Ok(match kind {
             FilterKind::Mekf => Self::Mekf(crate::mekf::Mekf::new(config, state, p0, t0_s)?),
             FilterKind::Ukf => Self::Ukf(crate::ukf::Ukf::new(config, state, p0, t0_s)?),
@@ -1021,14 +1039,30 @@ pub fn chi2_quantile(p: f64, dof: f64) -> f64 {
 
 /// Standard normal quantile (Acklam's rational approximation, ~1e-9; only a start value).
 fn normal_quantile(p: f64) -> f64 {
-    const A: [f64; 6] = [-3.969683028665376e1, 2.209460984245205e2, -2.759285104469687e2, 1.38357751867269e2, -3.066479806614716e1, 2.506628277459239];
-    const B: [f64; 5] = [-5.447609879822406e1, 1.615858368580409e2, -1.556989798598866e2, 6.680131188771972e1, -1.328068155288572e1];
-    const C: [f64; 6] = [-7.784894002430293e-3, -3.223964580411365e-1, -2.400758277161838, -2.549732539343734, 4.374664141464968, 2.938163982698783];
+    const A: [f64; 6] = [
+        -3.969683028665376e1,
+        2.209460984245205e2,
+        -2.759285104469687e2,
+        1.38357751867269e2,
+        -3.066479806614716e1,
+        2.506628277459239,
+    ];
+    const B: [f64; 5] =
+        [-5.447609879822406e1, 1.615858368580409e2, -1.556989798598866e2, 6.680131188771972e1, -1.328068155288572e1];
+    const C: [f64; 6] = [
+        -7.784894002430293e-3,
+        -3.223964580411365e-1,
+        -2.400758277161838,
+        -2.549732539343734,
+        4.374664141464968,
+        2.938163982698783,
+    ];
     const D: [f64; 4] = [7.784695709041462e-3, 3.224671290700398e-1, 2.445134137142996, 3.754408661907416];
     let pl = 0.02425;
     if p < pl {
         let q = (-2.0 * p.ln()).sqrt();
-        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5]) / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
     } else if p <= 1.0 - pl {
         let q = p - 0.5;
         let r = q * q;
@@ -1182,7 +1216,8 @@ fn seed(group: usize) -> Col {
 }
 
 /// `1/k!` for `k = 0..=9`.
-const INV_FACT: [f64; 10] = [1.0, 1.0, 0.5, 1.0 / 6.0, 1.0 / 24.0, 1.0 / 120.0, 1.0 / 720.0, 1.0 / 5040.0, 1.0 / 40320.0, 1.0 / 362880.0];
+const INV_FACT: [f64; 10] =
+    [1.0, 1.0, 0.5, 1.0 / 6.0, 1.0 / 24.0, 1.0 / 120.0, 1.0 / 720.0, 1.0 / 5040.0, 1.0 / 40320.0, 1.0 / 362880.0];
 
 /// `1 / (i! j! (i + j + 1))`: the `Qd` series coefficients without their `dt^(i+j+1)`.
 const QD_COEF: [[f64; QD_POWERS]; QD_POWERS] = {
@@ -1318,7 +1353,7 @@ impl Transition {
     fn propagate_covariance_rows<const R0: usize>(&self, p: &ErrorMatrix) -> ErrorMatrix {
         let dt = self.dt_s;
         let a = &self.att_cols.data.0; // a[c][i] = Φₐ(i, c)
-        // M = T P + Φₐ P[θω, :], column by column (T: δr ← δr + dt δv, δv ← δv, δθω ← 0).
+                                       // M = T P + Φₐ P[θω, :], column by column (T: δr ← δr + dt δv, δv ← δv, δθω ← 0).
         let mut m = [[0.0_f64; 12]; 12];
         for (mj, pj) in m.iter_mut().zip(p.data.0.iter()) {
             for i in 0..3 {
@@ -1381,7 +1416,13 @@ fn add_att_columns<const ROW0: usize>(a: &[[f64; 12]; 6], m: &[[f64; 12]; 12], o
 /// dt = 10 ms (checked against a Van Loan 24×24 matrix exponential in the tests).
 #[allow(clippy::needless_range_loop)] // block-index arithmetic reads better with indices
 #[inline(always)]
-pub fn transition_and_noise(body: &RigidBody, state: &RigidState, u: &Inputs, noise: &ProcessNoise, dt_s: f64) -> (Transition, ErrorMatrix) {
+pub fn transition_and_noise(
+    body: &RigidBody,
+    state: &RigidState,
+    u: &Inputs,
+    noise: &ProcessNoise,
+    dt_s: f64,
+) -> (Transition, ErrorMatrix) {
     let blocks = JacobianBlocks::new(body, state, u);
     let a = blocks.powers::<{ PHI_ORDER + 1 }>(2);
     let b = blocks.powers_upto::<QD_POWERS>(3, blocks.qd_powers_needed().max(PHI_ORDER + 1));
@@ -1463,7 +1504,8 @@ pub(crate) fn innovation_statistics(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6) 
         }
     }
     let s = symmetrize(&s);
-    let l = cholesky(&s).ok_or(FilterError::NotPositiveDefinite { what: "innovation covariance S", min_diagonal: s.diagonal().min() })?;
+    let l = cholesky(&s)
+        .ok_or(FilterError::NotPositiveDefinite { what: "innovation covariance S", min_diagonal: s.diagonal().min() })?;
     // NIS = |y|² with L y = ν
     let nis = forward_substitute(&l, &inverse_diagonal(&l), nu).norm_squared();
     if !nis.is_finite() {
@@ -1479,7 +1521,7 @@ pub(crate) fn innovation_statistics(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6) 
 fn gain(b: &SMatrix<f64, 12, 6>, l: &Matrix6) -> SMatrix<f64, 12, 6> {
     let lc = &l.data.0; // lc[c][m] = L(m, c)
     let mut k = b.data.0; // k[c][i] = K(i, c), first Y
-    // column c of B = Σ_{m ≤ c} Y[:, m] L(c, m)
+                          // column c of B = Σ_{m ≤ c} Y[:, m] L(c, m)
     for c in 0..MEAS_DIM {
         for m in 0..c {
             let (f, ym) = (lc[m][c], k[m]);
@@ -1540,7 +1582,12 @@ pub(crate) fn joseph_update(p: &ErrorMatrix, k: &SMatrix<f64, 12, 6>, b: &SMatri
 /// [`joseph_update`]'s `out += D Kᵀ − K Bᵀ` on columns `R0..R0 + 2`, rows `R0..` (the lower
 /// triangle rounded out to 2×2 blocks; the rest is mirrored afterwards).
 #[inline(always)]
-fn joseph_block<const R0: usize>(d: &SMatrix<f64, 12, 6>, k: &SMatrix<f64, 12, 6>, b: &SMatrix<f64, 12, 6>, out: &mut ErrorMatrix) {
+fn joseph_block<const R0: usize>(
+    d: &SMatrix<f64, 12, 6>,
+    k: &SMatrix<f64, 12, 6>,
+    b: &SMatrix<f64, 12, 6>,
+    out: &mut ErrorMatrix,
+) {
     let (dc, kc, bc) = (&d.data.0, &k.data.0, &b.data.0); // column-major: x[c][i] = X(i, c)
     for j in R0..R0 + 2 {
         let oj = &mut out.data.0[j];
@@ -1853,7 +1900,11 @@ mod tests {
         for force_psd in [Matrix3::new(4e-6, 1e-7, 0.0, 1e-7, 3e-6, 2e-7, 0.0, 2e-7, 5e-6), Matrix3::zeros()] {
             let noise = ProcessNoise::from_config(&FilterConfig::new(body, force_psd, torque_psd).unwrap());
             for u in [thrusting, coasting] {
-                for (omega, dt) in [(Vector3::new(0.1, -0.02, -0.0001), 0.01), (Vector3::new(1.0, -0.6, 0.8), 0.01), (Vector3::new(0.4, -0.3, 0.25), 0.05)] {
+                for (omega, dt) in [
+                    (Vector3::new(0.1, -0.02, -0.0001), 0.01),
+                    (Vector3::new(1.0, -0.6, 0.8), 0.01),
+                    (Vector3::new(0.4, -0.3, 0.25), 0.05),
+                ] {
                     let s = sample_state(omega);
                     let f = body.error_jacobian(&s, &u);
                     let mut gqg = ErrorMatrix::zeros();
@@ -1888,7 +1939,10 @@ mod tests {
                     let tol_qd = 1e-11 + 4.0 * tail(QD_ORDER) * (QD_ORDER + 1) as f64;
                     eprintln!("|ω| = {:.2}, dt = {dt}: Φ error {e_phi:.2e}, Qd relative error {e_qd:.2e}", omega.norm());
                     assert!(e_phi < tol_phi, "Φ vs Van Loan at ‖F‖dt = {fdt:.3e}: max error {e_phi:.3e} (tol {tol_phi:.1e})");
-                    assert!(e_qd < tol_qd, "Qd vs Van Loan at ‖F‖dt = {fdt:.3e}: max relative error {e_qd:.3e} (tol {tol_qd:.1e})");
+                    assert!(
+                        e_qd < tol_qd,
+                        "Qd vs Van Loan at ‖F‖dt = {fdt:.3e}: max relative error {e_qd:.3e} (tol {tol_qd:.1e})"
+                    );
                     let qd_only = process_noise(&body, &s, &u, &noise, dt);
                     assert_eq!(qd_only, qd, "process_noise and transition_and_noise must agree exactly");
                 }
@@ -1901,8 +1955,13 @@ mod tests {
     #[test]
     fn val_discretisation_converges_at_its_order() {
         let body = spheres();
-        let noise = ProcessNoise::from_config(&FilterConfig::new(body, Matrix3::identity() * 4e-6, Matrix3::identity() * 1e-7).unwrap());
-        let u = Inputs { force_body_n: Vector3::new(0.112, -0.05, 0.02), torque_obs_nm: Vector3::new(3e-3, -2e-3, 1e-3), ..Inputs::default() };
+        let noise =
+            ProcessNoise::from_config(&FilterConfig::new(body, Matrix3::identity() * 4e-6, Matrix3::identity() * 1e-7).unwrap());
+        let u = Inputs {
+            force_body_n: Vector3::new(0.112, -0.05, 0.02),
+            torque_obs_nm: Vector3::new(3e-3, -2e-3, 1e-3),
+            ..Inputs::default()
+        };
         let s = sample_state(Vector3::new(2.0, -1.5, 1.0));
         let f = body.error_jacobian(&s, &u);
         let mut gqg = ErrorMatrix::zeros();
@@ -1919,16 +1978,23 @@ mod tests {
         let (p2, q2) = errors(0.05);
         let (rp, rq) = (p1 / p2, q1 / q2);
         let want_p = 2f64.powi(PHI_ORDER as i32 + 1);
-        assert!(rp > 0.6 * want_p && rp < 1.6 * want_p, "Φ error ratio for dt/2 should be ~{want_p}, got {rp:.2} ({p1:.2e} -> {p2:.2e})");
+        assert!(
+            rp > 0.6 * want_p && rp < 1.6 * want_p,
+            "Φ error ratio for dt/2 should be ~{want_p}, got {rp:.2} ({p1:.2e} -> {p2:.2e})"
+        );
         // Qd's error relative to Qd (which itself scales as dt): one order fewer than Φ(s)B's tail.
         let want_q = 2f64.powi(QD_ORDER as i32 + 1);
-        assert!(rq > 0.6 * want_q && rq < 1.6 * want_q, "Qd relative error ratio for dt/2 should be ~{want_q}, got {rq:.2} ({q1:.2e} -> {q2:.2e})");
+        assert!(
+            rq > 0.6 * want_q && rq < 1.6 * want_q,
+            "Qd relative error ratio for dt/2 should be ~{want_q}, got {rq:.2} ({q1:.2e} -> {q2:.2e})"
+        );
     }
 
     #[test]
     fn interval_mean_inputs_preserve_the_impulse() {
         let t: Vec<f64> = (0..=10).map(|k| k as f64 * 0.01).collect();
-        let u: Vec<Vector3<f64>> = (0..10).map(|k| Vector3::new(k as f64, -(k as f64), if k % 2 == 0 { 1.0 } else { 0.0 })).collect();
+        let u: Vec<Vector3<f64>> =
+            (0..10).map(|k| Vector3::new(k as f64, -(k as f64), if k % 2 == 0 { 1.0 } else { 0.0 })).collect();
         let t_img = [0.0, 0.01, 0.02, 0.03, 0.05, 0.1];
         let valid = [true, true, false, true, true, true];
         let mut out = [Vector3::zeros(); 6];
@@ -1941,7 +2007,10 @@ mod tests {
         let mean5: Vector3<f64> = (5..10).map(|k| u[k]).sum::<Vector3<f64>>() / 5.0;
         assert!((out[5] - mean5).norm() < 1e-12, "camera slower than the inputs: mean over the interval");
         assert!(matches!(interval_mean_inputs(&t, &u, &[0.0, 0.2], &[true, true], &mut out[..2]), Err(FilterError::BadTime(_))));
-        assert!(matches!(interval_mean_inputs(&t, &u, &[0.05, 0.02], &[true, true], &mut out[..2]), Err(FilterError::TimeWentBackwards { .. })));
+        assert!(matches!(
+            interval_mean_inputs(&t, &u, &[0.05, 0.02], &[true, true], &mut out[..2]),
+            Err(FilterError::TimeWentBackwards { .. })
+        ));
     }
 
     #[test]
@@ -2033,7 +2102,10 @@ mod tests {
         let z = Matrix3::zeros();
         assert!(FilterConfig::new(body, z, z).is_ok(), "zero noise is allowed");
         let neg = Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, 1.0));
-        assert!(matches!(FilterConfig::new(body, neg, z), Err(FilterError::NotPositiveSemidefinite { what: "force_psd_n2_s", .. })));
+        assert!(matches!(
+            FilterConfig::new(body, neg, z),
+            Err(FilterError::NotPositiveSemidefinite { what: "force_psd_n2_s", .. })
+        ));
         let c = FilterConfig::new(body, z, z).unwrap();
         assert!(matches!(c.with_gate(Some(1.0)), Err(FilterError::BadGateProbability(_))));
         assert!(matches!(c.with_gate(Some(f64::NAN)), Err(FilterError::BadGateProbability(_))));
@@ -2095,7 +2167,11 @@ mod tests {
         // and the suboptimal gain gives a larger covariance than the optimal one, by δK S δKᵀ
         let dk = k - k_opt;
         let excess = got - joseph_update(&p, &k_opt, &b, &s) - dk * s * dk.transpose();
-        assert!(excess.abs().max() < 1e-13 * dense.abs().max(), "P⁺(K) − P⁺(K*) should be δK S δKᵀ, off by {:.3e}", excess.abs().max());
+        assert!(
+            excess.abs().max() < 1e-13 * dense.abs().max(),
+            "P⁺(K) − P⁺(K*) should be δK S δKᵀ, off by {:.3e}",
+            excess.abs().max()
+        );
     }
 
     #[test]
@@ -2168,7 +2244,8 @@ mod scenario_tests {
     fn run_paper<F: Filter>(seed: u64) -> Run {
         let mut rng = Rng::new(seed);
         let truth = truth(&spheres(), &paper_x0(), DT, 2000, |_| Inputs::default(), FORCE_PSD, TORQUE_PSD, &mut rng);
-        let ms: Vec<Measurement> = truth.iter().enumerate().map(|(k, x)| measure(x, k as f64 * DT, &meas_cov(), &mut rng)).collect();
+        let ms: Vec<Measurement> =
+            truth.iter().enumerate().map(|(k, x)| measure(x, k as f64 * DT, &meas_cov(), &mut rng)).collect();
         let mut f: F = filter_from_measurement(&config(), &ms[0], &p0_default(), None).unwrap();
         let mut run = Run { truth: truth.clone(), est: vec![f.state()], cov: vec![f.covariance()], reports: vec![] };
         for m in &ms[1..] {
@@ -2181,15 +2258,17 @@ mod scenario_tests {
 
     fn rms(run: &Run, group: usize, from: usize) -> f64 {
         let n = run.est.len() - from;
-        let ss: f64 = (from..run.est.len()).map(|k| error_state(&run.est[k], &run.truth[k]).fixed_rows::<3>(3 * group).norm_squared()).sum();
+        let ss: f64 = (from..run.est.len())
+            .map(|k| error_state(&run.est[k], &run.truth[k]).fixed_rows::<3>(3 * group).norm_squared())
+            .sum();
         (ss / n as f64).sqrt()
     }
 
     fn converges<F: Filter>(name: &str) {
         let run = run_paper::<F>(11);
         let after = 500; // 5 s
-        // Bounds: the measurement noise per axis (√3 σ for the 3-vector) for r and θ, which the
-        // filter must beat by smoothing; for v and ω (not measured) a tenth of their P0 σ.
+                         // Bounds: the measurement noise per axis (√3 σ for the 3-vector) for r and θ, which the
+                         // filter must beat by smoothing; for v and ω (not measured) a tenth of their P0 σ.
         let bounds = [("r", SIGMA_R * 3f64.sqrt()), ("v", 0.02), ("θ", SIGMA_TH * 3f64.sqrt()), ("ω", 0.03)];
         for (g, (label, bound)) in bounds.iter().enumerate() {
             let e = rms(&run, g, after);
@@ -2226,7 +2305,10 @@ mod scenario_tests {
             accepted.push(f.process(&m, &Inputs::default()).unwrap().accepted);
         }
         let first = accepted.iter().position(|&a| a).unwrap();
-        assert_eq!(first, GATE_LOCKOUT_REJECTIONS as usize, "{name}: should reject exactly the lock-out count first, took {first}");
+        assert_eq!(
+            first, GATE_LOCKOUT_REJECTIONS as usize,
+            "{name}: should reject exactly the lock-out count first, took {first}"
+        );
         let err = (f.state().r_m - s.r_m).norm();
         assert!(err < 5.0 * SIGMA_R, "{name}: should have recovered, position error {err:.3e} m");
         let late = accepted[200..].iter().filter(|&&a| a).count();
@@ -2358,7 +2440,10 @@ mod scenario_tests {
         };
         let mut m = good;
         m.r_m.y = f64::NAN;
-        assert!(matches!(f.process(&m, &Inputs::default()), Err(FilterError::NonFinite { what: "measurement r_m", index: 1, .. })));
+        assert!(matches!(
+            f.process(&m, &Inputs::default()),
+            Err(FilterError::NonFinite { what: "measurement r_m", index: 1, .. })
+        ));
         unchanged(&f, "NaN position");
         let mut m = good;
         m.q_obs_from_body *= 1.01;
@@ -2366,7 +2451,10 @@ mod scenario_tests {
         unchanged(&f, "non-unit quaternion");
         let mut m = good;
         m.cov[(4, 4)] = -1.0;
-        assert!(matches!(f.process(&m, &Inputs::default()), Err(FilterError::NotPositiveDefinite { what: "measurement covariance R", .. })));
+        assert!(matches!(
+            f.process(&m, &Inputs::default()),
+            Err(FilterError::NotPositiveDefinite { what: "measurement covariance R", .. })
+        ));
         unchanged(&f, "indefinite R");
         let mut m = good;
         m.t_s = 0.005;
@@ -2400,7 +2488,10 @@ mod scenario_tests {
         assert!(matches!(F::new(&config(), &s0, &neg_p0, 0.0), Err(FilterError::NotPositiveDefinite { what: "P0", .. })));
         let mut bad_s = s0;
         bad_s.q_obs_from_body *= 2.0;
-        assert!(matches!(F::new(&config(), &bad_s, &p0_default(), 0.0), Err(FilterError::Model(ModelError::QuaternionNotUnit { .. }))));
+        assert!(matches!(
+            F::new(&config(), &bad_s, &p0_default(), 0.0),
+            Err(FilterError::Model(ModelError::QuaternionNotUnit { .. }))
+        ));
     }
 
     #[test]
@@ -2450,7 +2541,12 @@ mod scenario_tests {
         }
         let rate = good_rejected as f64 / good as f64;
         let sd = ((1.0 - p_gate) * p_gate / good as f64).sqrt();
-        assert!((rate - (1.0 - p_gate)).abs() < 4.0 * sd, "{name}: good measurements rejected at {rate:.4}, expected {:.4} ± {:.4} (4σ)", 1.0 - p_gate, 4.0 * sd);
+        assert!(
+            (rate - (1.0 - p_gate)).abs() < 4.0 * sd,
+            "{name}: good measurements rejected at {rate:.4}, expected {:.4} ± {:.4} (4σ)",
+            1.0 - p_gate,
+            4.0 * sd
+        );
         assert_eq!(bad_rejected, bad, "{name}: every 10σ outlier must be rejected ({bad_rejected} of {bad})");
     }
 
@@ -2510,7 +2606,9 @@ mod scenario_tests {
         assert!(processed > 850_000, "{name}: processed {processed}");
         assert!(min_eig > 0.0, "{name}: smallest eigenvalue of P seen {min_eig:.3e}");
         assert!(max_eig / min_eig < 1e12, "{name}: P condition number grew to {:.3e}", max_eig / min_eig);
-        eprintln!("{name}: {processed} updates, worst checkpoint error {worst_err:.2} σ, eig(P) in [{min_eig:.3e}, {max_eig:.3e}]");
+        eprintln!(
+            "{name}: {processed} updates, worst checkpoint error {worst_err:.2} σ, eig(P) in [{min_eig:.3e}, {max_eig:.3e}]"
+        );
         assert!(worst_err < 6.0, "{name}: estimation error at the checkpoints reached {worst_err:.2} σ");
     }
 

@@ -47,8 +47,8 @@
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
 use crate::filter::{
-    check_covariance, check_finite, check_initial, Gate, correct_shared, symmetrize, transition_and_noise, Filter, FilterConfig, FilterError, FilterKind,
-    Measurement, ProcessNoise, UpdateReport,
+    check_covariance, check_finite, check_initial, correct_shared, symmetrize, transition_and_noise, Filter, FilterConfig,
+    FilterError, FilterKind, Gate, Measurement, ProcessNoise, UpdateReport,
 };
 use crate::propagate::rk4_step;
 

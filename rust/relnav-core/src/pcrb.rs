@@ -191,13 +191,23 @@ mod tests {
     fn gaps_lose_information() {
         let b = body();
         let model = BoundModel::new(b, Matrix3::identity() * 1e-8, Matrix3::identity() * 1e-10).unwrap();
-        let truth = vec![RigidState { r_m: Vector3::x(), v_m_s: Vector3::zeros(), q_obs_from_body: Quaternion::identity(), omega_b_rad_s: Vector3::new(0.1, 0.0, 0.0) }.to_vector(); 200];
+        let truth = vec![
+            RigidState {
+                r_m: Vector3::x(),
+                v_m_s: Vector3::zeros(),
+                q_obs_from_body: Quaternion::identity(),
+                omega_b_rad_s: Vector3::new(0.1, 0.0, 0.0)
+            }
+            .to_vector();
+            200
+        ];
         let r = Matrix6::identity() * 1e-4;
         let p0 = ErrorMatrix::identity() * 1e-2;
         let mut full = vec![ErrorMatrix::zeros(); 200];
         let mut gappy = vec![ErrorMatrix::zeros(); 200];
         information_along(&model, &truth, 0.01, 0, &p0, |_| Inputs::default(), |_| Some(r), &mut full).unwrap();
-        information_along(&model, &truth, 0.01, 0, &p0, |_| Inputs::default(), |k| (k % 2 == 0).then_some(r), &mut gappy).unwrap();
+        information_along(&model, &truth, 0.01, 0, &p0, |_| Inputs::default(), |k| (k % 2 == 0).then_some(r), &mut gappy)
+            .unwrap();
         let a = spd_inverse("t", &full[198]).unwrap();
         let g = spd_inverse("t", &gappy[198]).unwrap();
         for i in 0..12 {

@@ -45,13 +45,7 @@ pub fn check_dt(dt_s: f64) -> Result<(), ModelError> {
 ///
 /// Validates `x0` (finite, unit quaternion), `dt_s` and every input before integrating, so
 /// that an error leaves `out` untouched.
-pub fn propagate<F>(
-    body: &RigidBody,
-    x0: &StateVector,
-    dt_s: f64,
-    inputs: F,
-    out: &mut [StateVector],
-) -> Result<(), ModelError>
+pub fn propagate<F>(body: &RigidBody, x0: &StateVector, dt_s: f64, inputs: F, out: &mut [StateVector]) -> Result<(), ModelError>
 where
     F: Fn(usize) -> Inputs,
 {
@@ -89,11 +83,7 @@ mod tests {
     }
 
     fn spheres_full() -> RigidBody {
-        RigidBody::new(
-            4.616,
-            Matrix3::new(0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214),
-        )
-        .unwrap()
+        RigidBody::new(4.616, Matrix3::new(0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214)).unwrap()
     }
 
     #[test]
@@ -129,8 +119,8 @@ mod tests {
         let body = RigidBody::new(4.6, Matrix3::from_diagonal(&Vector3::new(it, it, ia))).unwrap();
         let w0 = Vector3::new(0.3, -0.1, 0.8);
         let q0 = quat_from_rotvec(&Vector3::new(0.4, -0.7, 0.2));
-        let x0 = RigidState { r_m: Vector3::zeros(), v_m_s: Vector3::zeros(), q_obs_from_body: q0, omega_b_rad_s: w0 }
-            .to_vector();
+        let x0 =
+            RigidState { r_m: Vector3::zeros(), v_m_s: Vector3::zeros(), q_obs_from_body: q0, omega_b_rad_s: w0 }.to_vector();
         let dt = 0.01;
         let n = 2000;
         let mut traj = vec![StateVector::zeros(); n + 1];
@@ -193,6 +183,9 @@ mod tests {
         assert!(matches!(err, ModelError::NonFinite { what: "force_body_n", index: 0, .. }), "{err}");
         assert!(out.iter().all(|x| x == &StateVector::repeat(7.0)), "nothing written on error");
         assert!(matches!(propagate(&body, &paper_x0(), 0.0, |_| Inputs::default(), &mut out), Err(ModelError::NonPositiveDt(_))));
-        assert!(matches!(propagate(&body, &paper_x0(), -1.0, |_| Inputs::default(), &mut out), Err(ModelError::NonPositiveDt(_))));
+        assert!(matches!(
+            propagate(&body, &paper_x0(), -1.0, |_| Inputs::default(), &mut out),
+            Err(ModelError::NonPositiveDt(_))
+        ));
     }
 }

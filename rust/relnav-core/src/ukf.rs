@@ -53,8 +53,8 @@ use nalgebra::Vector3;
 use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, Quat};
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::filter::{
-    check_finite, check_initial, mirror_lower, Gate, cholesky, correct_shared, health_factor, process_noise, symmetrize, Filter, FilterConfig, FilterError, FilterKind,
-    Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F,
+    check_finite, check_initial, cholesky, correct_shared, health_factor, mirror_lower, process_noise, symmetrize, Filter,
+    FilterConfig, FilterError, FilterKind, Gate, Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F,
 };
 use crate::propagate::rk4_step;
 
@@ -169,7 +169,10 @@ impl Filter for Ukf {
         let l = match &self.chol {
             Some(l) => l,
             None => {
-                fresh = cholesky(&self.p).ok_or(FilterError::NotPositiveDefinite { what: "P before sigma points", min_diagonal: self.p.diagonal().min() })?;
+                fresh = cholesky(&self.p).ok_or(FilterError::NotPositiveDefinite {
+                    what: "P before sigma points",
+                    min_diagonal: self.p.diagonal().min(),
+                })?;
                 &fresh
             }
         };

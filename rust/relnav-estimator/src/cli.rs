@@ -125,7 +125,11 @@ impl Args {
         if self.zenoh_config.is_none() {
             // Reconnect soon after a router restart or a link drop (Zenoh's default waits
             // up to 4 s between attempts).
-            set(&mut c, "connect/retry", r#"{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}"#.into())?;
+            set(
+                &mut c,
+                "connect/retry",
+                r#"{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}"#.into(),
+            )?;
         }
         let on = if self.scouting { "true" } else { "false" };
         set(&mut c, "scouting/multicast/enabled", on.into())?;

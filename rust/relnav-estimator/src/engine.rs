@@ -583,11 +583,7 @@ impl Engine {
     /// Close the run if its end-of-run has seen every message it announced.
     fn maybe_finish(&mut self, target: TargetId, out: &mut Vec<Outgoing>) {
         let Some(st) = self.targets.get(&target) else { return };
-        let complete = st
-            .run
-            .as_ref()
-            .and_then(|r| r.ending.as_ref())
-            .is_some_and(|(e, _)| st.counters.received >= e.sent);
+        let complete = st.run.as_ref().and_then(|r| r.ending.as_ref()).is_some_and(|(e, _)| st.counters.received >= e.sent);
         if complete {
             self.finish(target, out);
         }
@@ -686,10 +682,7 @@ mod tests {
     }
 
     fn decode_estimates(outs: &[Outgoing], kind: FilterKind) -> Vec<Estimate> {
-        outs.iter()
-            .filter(|o| o.channel == OutChannel::Estimate(kind))
-            .map(|o| Estimate::decode(&o.bytes).unwrap())
-            .collect()
+        outs.iter().filter(|o| o.channel == OutChannel::Estimate(kind)).map(|o| Estimate::decode(&o.bytes).unwrap()).collect()
     }
 
     fn last_status(outs: &[Outgoing]) -> Status {
@@ -741,7 +734,9 @@ mod tests {
                     let nis = match f.as_mut() {
                         Some(f) => f.process(&m, &u).unwrap().nis,
                         None => {
-                            f = Some(AnyFilter::from_measurement(core_kind(kind), &cfg, &m, &p0, Some(x0.omega_b_rad_s)).unwrap());
+                            f = Some(
+                                AnyFilter::from_measurement(core_kind(kind), &cfg, &m, &p0, Some(x0.omega_b_rad_s)).unwrap(),
+                            );
                             0.0
                         }
                     };

@@ -235,9 +235,15 @@ pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
         c.publish(outs);
         let t = c.engine.totals();
         info!(
-            targets = c.engine.target_count(), received = t.received, rejected = t.rejected, estimates = t.estimates, bad_keys = t.bad_keys,
-            refused_targets = t.refused_targets, expired_targets = t.expired_targets,
-            warnings_suppressed = t.warnings_suppressed, "estimator totals"
+            targets = c.engine.target_count(),
+            received = t.received,
+            rejected = t.rejected,
+            estimates = t.estimates,
+            bad_keys = t.bad_keys,
+            refused_targets = t.refused_targets,
+            expired_targets = t.expired_targets,
+            warnings_suppressed = t.warnings_suppressed,
+            "estimator totals"
         );
         c.publishers.clear();
         t

@@ -19,9 +19,8 @@ fn psd3(name: &str, obj: &Bound<'_, PyAny>) -> BindingResult<Matrix3<f64>> {
     if let Ok(s) = obj.extract::<f64>() {
         return Ok(Matrix3::identity() * s);
     }
-    let arr: PyReadonlyArrayDyn<'_, f64> = obj
-        .extract()
-        .map_err(|_| BindingError::Argument(format!("{name} must be a number, a (3,) or a (3, 3) float array")))?;
+    let arr: PyReadonlyArrayDyn<'_, f64> =
+        obj.extract().map_err(|_| BindingError::Argument(format!("{name} must be a number, a (3,) or a (3, 3) float array")))?;
     let a = arr.as_array();
     match a.shape() {
         [3] => Ok(Matrix3::from_diagonal(&Vector3::new(a[[0]], a[[1]], a[[2]]))),
@@ -39,7 +38,10 @@ fn input3(name: &str, a: Option<&PyReadonlyArray1<'_, f64>>) -> BindingResult<Ve
 }
 
 /// The body-frame thruster inputs of a `predict`/`predict_to`/`process` call (zero if not given).
-fn body_inputs(force_body_n: Option<&PyReadonlyArray1<'_, f64>>, torque_body_nm: Option<&PyReadonlyArray1<'_, f64>>) -> BindingResult<Inputs> {
+fn body_inputs(
+    force_body_n: Option<&PyReadonlyArray1<'_, f64>>,
+    torque_body_nm: Option<&PyReadonlyArray1<'_, f64>>,
+) -> BindingResult<Inputs> {
     Ok(Inputs::body(input3("force_body_n", force_body_n)?, input3("torque_body_nm", torque_body_nm)?))
 }
 
@@ -272,9 +274,13 @@ pub fn run_filter<'py>(
     let tb = crate::convert::rows3("torque_body_nm", torque_body_nm.as_ref(), n)?;
     let p0 = square::<12>("P0", &P0)?;
     let omega0 = omega0_b_rad_s.as_ref().map(|w| vector::<3>("omega0_b_rad_s", w)).transpose()?;
-    let start: Option<RigidState> = x0.as_ref().map(|x| vector::<STATE_DIM>("x0", x).map(|v| RigidState::from_vector(&v))).transpose()?;
+    let start: Option<RigidState> =
+        x0.as_ref().map(|x| vector::<STATE_DIM>("x0", x).map(|v| RigidState::from_vector(&v))).transpose()?;
     if start.is_none() && !valid[0] {
-        return Err(BindingError::Argument("without x0 the filter starts from the first measurement, but valid[0] is False".into()).into());
+        return Err(BindingError::Argument(
+            "without x0 the filter starts from the first measurement, but valid[0] is False".into(),
+        )
+        .into());
     }
     // Measurements of the valid rows (invalid rows may hold anything, e.g. NaN).
     let meas: Vec<Option<Measurement>> = (0..n)
@@ -313,7 +319,8 @@ pub fn run_filter<'py>(
             accepted: vec![false; n],
             updated: vec![false; n],
         };
-        let row_err = |k: usize, e: core::FilterError| BindingError::Argument(format!("run_filter row {k} (t_s = {}): {e}", times[k]));
+        let row_err =
+            |k: usize, e: core::FilterError| BindingError::Argument(format!("run_filter row {k} (t_s = {}): {e}", times[k]));
         let (mut f, first) = match start {
             Some(s) => (AnyFilter::new_kind(kind, &cfg, &s, &p0, t0_s.unwrap_or(times[0]))?, 0),
             None => {

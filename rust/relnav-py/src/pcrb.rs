@@ -42,7 +42,8 @@ pub fn pcrb_information<'py>(
     }
     let truth: Vec<StateVector> = x.outer_iter().map(|r| StateVector::from_iterator(r.iter().copied())).collect();
     let body = RigidBody::new(mass_kg, matrix3("inertia_kg_m2", &inertia_kg_m2)?)?;
-    let model = BoundModel::new(body, matrix3("force_psd_n2_s", &force_psd_n2_s)?, matrix3("torque_psd_n2m2_s", &torque_psd_n2m2_s)?)?;
+    let model =
+        BoundModel::new(body, matrix3("force_psd_n2_s", &force_psd_n2_s)?, matrix3("torque_psd_n2m2_s", &torque_psd_n2m2_s)?)?;
     let p0m: ErrorMatrix = square::<12>("p0", &p0)?;
     let rc = meas_cov.as_array();
     if rc.shape() != [n, 6, 6] {
@@ -52,8 +53,7 @@ pub fn pcrb_information<'py>(
     if valid.len() != n {
         return Err(BindingError::Argument(format!("meas_valid must have shape ({n},), got ({},)", valid.len())));
     }
-    let rs: Vec<Option<Matrix6>> =
-        (0..n).map(|k| valid[k].then(|| Matrix6::from_fn(|i, j| rc[[k, i, j]]))).collect();
+    let rs: Vec<Option<Matrix6>> = (0..n).map(|k| valid[k].then(|| Matrix6::from_fn(|i, j| rc[[k, i, j]]))).collect();
     let steps = n - 1;
     let fb: Vec<Vector3<f64>> = rows3("force_body_n", force_body_n.as_ref(), steps)?;
     let tb: Vec<Vector3<f64>> = rows3("torque_body_nm", torque_body_nm.as_ref(), steps)?;

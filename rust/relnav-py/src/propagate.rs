@@ -37,12 +37,7 @@ pub fn propagate<'py>(
     let to = rows3("torque_obs_nm", torque_obs_nm.as_ref(), steps)?;
     let traj = py.detach(move || -> BindingResult<Vec<StateVector>> {
         let mut out = vec![StateVector::zeros(); steps + 1];
-        let inputs = |k: usize| Inputs {
-            force_body_n: fb[k],
-            torque_body_nm: tb[k],
-            force_obs_n: fo[k],
-            torque_obs_nm: to[k],
-        };
+        let inputs = |k: usize| Inputs { force_body_n: fb[k], torque_body_nm: tb[k], force_obs_n: fo[k], torque_obs_nm: to[k] };
         core_propagate(&body, &x0, dt_s, inputs, &mut out)?;
         Ok(out)
     })?;

@@ -10,8 +10,8 @@ use numpy::{IntoPyArray, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
 use relnav_wire::{
-    decode, field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Kind, Message, RunPhase,
-    Status, TargetId, REASON_NAMES,
+    decode, field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Kind, Message, RunPhase, Status,
+    TargetId, REASON_NAMES,
 };
 
 use crate::error::{BindingError, BindingResult};
@@ -61,8 +61,7 @@ fn checked(bytes: Vec<u8>, validate: bool) -> BindingResult<Vec<u8>> {
 }
 
 fn filter_kind(name: &str) -> BindingResult<FilterKind> {
-    FilterKind::from_name(name)
-        .ok_or_else(|| BindingError::Argument(format!("filter must be \"mekf\" or \"ukf\", got {name:?}")))
+    FilterKind::from_name(name).ok_or_else(|| BindingError::Argument(format!("filter must be \"mekf\" or \"ukf\", got {name:?}")))
 }
 
 /// Encode one camera pose measurement (448 bytes).
@@ -194,9 +193,7 @@ pub fn wire_encode_configure<'py>(
     let init = match init {
         "given" => InitMode::Given,
         "first_measurement" => InitMode::FromFirstMeasurement,
-        other => {
-            return Err(BindingError::Argument(format!("init must be \"given\" or \"first_measurement\", got {other:?}")))
-        }
+        other => return Err(BindingError::Argument(format!("init must be \"given\" or \"first_measurement\", got {other:?}"))),
     };
     let mut mask = 0u8;
     for f in &filters {
@@ -223,7 +220,13 @@ pub fn wire_encode_configure<'py>(
 /// Encode an end-of-run: `sent` messages were put on the pose key in this run.
 #[pyfunction]
 #[pyo3(signature = (target, run_id, sent, shutdown=false))]
-pub fn wire_encode_end_of_run<'py>(py: Python<'py>, target: &str, run_id: u64, sent: u64, shutdown: bool) -> BindingResult<Bound<'py, PyBytes>> {
+pub fn wire_encode_end_of_run<'py>(
+    py: Python<'py>,
+    target: &str,
+    run_id: u64,
+    sent: u64,
+    shutdown: bool,
+) -> BindingResult<Bound<'py, PyBytes>> {
     let e = EndOfRun { target: self::target(target)?, run_id, sent, shutdown };
     Ok(PyBytes::new(py, &e.encode()))
 }
@@ -281,9 +284,7 @@ pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyD
     let d = PyDict::new(py);
     let set = |k: &str, v: Bound<'py, PyAny>| d.set_item(k, v);
     let v1 = |a: &[f64]| Array1::from(a.to_vec()).into_pyarray(py).into_any();
-    let m2 = |a: &[f64], n: usize| {
-        Array2::from_shape_vec((n, n), a.to_vec()).expect("n*n elements").into_pyarray(py).into_any()
-    };
+    let m2 = |a: &[f64], n: usize| Array2::from_shape_vec((n, n), a.to_vec()).expect("n*n elements").into_pyarray(py).into_any();
     set("kind", msg.kind().name().into_pyobject(py)?.into_any())?;
     set("target", msg.target().as_str().into_pyobject(py)?.into_any())?;
     match msg {
@@ -329,7 +330,11 @@ pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyD
             set("inertia_kg_m2", m2(&c.inertia_kg_m2, 3))?;
             set("force_psd_n2_s", m2(&c.force_psd_n2_s, 3))?;
             set("torque_psd_n2m2_s", m2(&c.torque_psd_n2m2_s, 3))?;
-            let gate = if c.gate_probability > 0.0 { c.gate_probability.into_pyobject(py)?.into_any() } else { py.None().into_bound(py) };
+            let gate = if c.gate_probability > 0.0 {
+                c.gate_probability.into_pyobject(py)?.into_any()
+            } else {
+                py.None().into_bound(py)
+            };
             set("gate_probability", gate)?;
             set("max_substep_s", c.max_substep_s.into_pyobject(py)?.into_any())?;
             set("t0_s", c.t0_s.into_pyobject(py)?.into_any())?;

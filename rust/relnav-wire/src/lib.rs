@@ -22,9 +22,7 @@ mod target;
 mod validator;
 
 pub use error::{WireError, REASON_COUNT, REASON_NAMES, REASON_NOT_CONFIGURED};
-pub use messages::{
-    field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Message, RunPhase, Status,
-};
+pub use messages::{field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Message, RunPhase, Status};
 pub use target::{TargetId, TARGET_FIELD_LEN, TARGET_MAX_LEN};
 pub use validator::{StreamStep, StreamValidator};
 

@@ -323,13 +323,8 @@ const CONFIGURE_FIELDS: &[(&str, usize, usize)] = &[
     ("x0", 304, 104),
     ("p0_12x12", 408, 1152),
 ];
-const END_OF_RUN_FIELDS: &[(&str, usize, usize)] = &[
-    ("target", 8, 32),
-    ("run_id", 40, 8),
-    ("sent", 48, 8),
-    ("flags", 56, 1),
-    ("reserved", 57, 7),
-];
+const END_OF_RUN_FIELDS: &[(&str, usize, usize)] =
+    &[("target", 8, 32), ("run_id", 40, 8), ("sent", 48, 8), ("flags", 56, 1), ("reserved", 57, 7)];
 const STATUS_FIELDS: &[(&str, usize, usize)] = &[
     ("target", 8, 32),
     ("run_id", 40, 8),
@@ -623,15 +618,7 @@ impl Status {
             RunPhase::ConfigRefused => 3,
         });
         w.zeros(7);
-        for c in [
-            self.received,
-            self.rejected,
-            self.lost,
-            self.missing,
-            self.gated_mekf,
-            self.gated_ukf,
-            self.filter_errors,
-        ] {
+        for c in [self.received, self.rejected, self.lost, self.missing, self.gated_mekf, self.gated_ukf, self.filter_errors] {
             w.u64(c);
         }
         for c in self.rejected_by_reason {

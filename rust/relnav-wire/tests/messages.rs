@@ -112,10 +112,7 @@ fn wrong_lengths_and_headers_are_typed() {
     // One byte too many.
     let mut long = good.clone();
     long.push(0);
-    assert_eq!(
-        decode(&long),
-        Err(WireError::WrongLength { kind: "camera_pose", expected: 448, got: 449 })
-    );
+    assert_eq!(decode(&long), Err(WireError::WrongLength { kind: "camera_pose", expected: 448, got: 449 }));
     // The header declares another body length.
     let mut declared = good.clone();
     declared[4..8].copy_from_slice(&441u32.to_le_bytes());
@@ -173,10 +170,7 @@ fn covariances_must_be_symmetric_positive_definite() {
     let off = offset_of(Kind::CameraPose, "cov_6x6");
     let mut asym = pose().encode();
     put_f64(&mut asym, off + 8 * (2 * 6 + 4), 5e-5);
-    assert!(matches!(
-        decode(&asym),
-        Err(WireError::NotSymmetric { field: "cov_6x6", row: 2, col: 4, .. })
-    ));
+    assert!(matches!(decode(&asym), Err(WireError::NotSymmetric { field: "cov_6x6", row: 2, col: 4, .. })));
     let mut neg = pose().encode();
     put_f64(&mut neg, off + 8 * (3 * 6 + 3), -1e-4);
     assert!(matches!(decode(&neg), Err(WireError::NotPositiveDefinite { field: "cov_6x6", pivot: 3, .. })));

@@ -46,7 +46,9 @@ pub fn thrust() -> Inputs {
 pub fn measurements(u: &Inputs) -> Vec<Measurement> {
     let b = body();
     let mut x = x0().to_vector();
-    let cov = SMatrix::<f64, 6, 6>::from_diagonal(&nalgebra::SVector::<f64, 6>::from_column_slice(&[2.5e-5, 2.5e-5, 2.5e-5, 3e-4, 3e-4, 3e-4]));
+    let cov = SMatrix::<f64, 6, 6>::from_diagonal(&nalgebra::SVector::<f64, 6>::from_column_slice(&[
+        2.5e-5, 2.5e-5, 2.5e-5, 3e-4, 3e-4, 3e-4,
+    ]));
     (1..=200)
         .map(|k| {
             x = rk4_step(&b, &x, u, 0.01);

@@ -183,7 +183,8 @@ impl Args {
             Some(p) => zenoh::Config::from_file(p).map_err(|e| format!("--zenoh-config {}: {e}", p.display()))?,
             None => zenoh::Config::default(),
         };
-        let mut set = |key: &str, value: String| c.insert_json5(key, &value).map_err(|e| format!("zenoh config {key} = {value}: {e}"));
+        let mut set =
+            |key: &str, value: String| c.insert_json5(key, &value).map_err(|e| format!("zenoh config {key} = {value}: {e}"));
         set("mode", "\"client\"".into())?;
         set("listen/endpoints", "[]".into())?;
         if !self.connect.is_empty() {
@@ -292,7 +293,9 @@ struct Offsets {
 
 impl Offsets {
     fn new() -> Self {
-        let at = |name: &str| relnav_wire::field_offsets(Kind::Estimate).iter().find(|f| f.0 == name).map(|f| f.1).expect("estimate field");
+        let at = |name: &str| {
+            relnav_wire::field_offsets(Kind::Estimate).iter().find(|f| f.0 == name).map(|f| f.1).expect("estimate field")
+        };
         Self { seq: at("seq"), flags: at("flags"), nis: at("nis") }
     }
 }
@@ -341,7 +344,8 @@ fn on_estimate(track: &Mutex<Track>, epoch: Instant, at: Offsets, s: &Sample) {
 /// (0.1, −0.02, 1.0) rad/s drawn from the seed.
 fn initial_state(noise: &mut Noise) -> StateVector {
     let q = quat_from_rotvec(&noise.normal3(1.0));
-    let w = Vector3::new(0.1, -0.02, 1.0) + Vector3::new(noise.normal(), noise.normal(), noise.normal()).component_mul(&Vector3::new(0.05, 0.05, 0.2));
+    let w = Vector3::new(0.1, -0.02, 1.0)
+        + Vector3::new(noise.normal(), noise.normal(), noise.normal()).component_mul(&Vector3::new(0.05, 0.05, 0.2));
     let s = RigidState {
         r_m: Vector3::new(1.0, 0.1 * noise.normal(), 0.1 * noise.normal()),
         v_m_s: noise.normal3(1e-3),
@@ -420,7 +424,9 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), String> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
     let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path)).map_err(|e| format!("cannot write {}: {e}", path.display()))
+    std::fs::write(&tmp, bytes)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))
 }
 
 /// Open the session, retrying while the router does not answer yet.
@@ -546,7 +552,10 @@ fn run(args: &Args) -> Result<String, String> {
     }
     let matched = |p: &Publisher<'_>| p.matching_status().wait().map(|m| m.matching()).unwrap_or(false);
     if !wait_until(setup_timeout, || targets.iter().all(|t| matched(&t.pose_pub) && matched(&t.control_pub))) {
-        return Err(format!("no estimator subscribes to the pose and control keys of every target within {} s", args.setup_timeout_s));
+        return Err(format!(
+            "no estimator subscribes to the pose and control keys of every target within {} s",
+            args.setup_timeout_s
+        ));
     }
 
     // 3. Configure, repeated until every target's `configured` status is in.
@@ -564,7 +573,10 @@ fn run(args: &Args) -> Result<String, String> {
         }
         for t in &pending {
             let run_id = lock(&t.track).run_id;
-            t.control_pub.put(configure(t.name, run_id, &t.x0).encode()).wait().map_err(|e| format!("configure {}: {e}", t.name))?;
+            t.control_pub
+                .put(configure(t.name, run_id, &t.x0).encode())
+                .wait()
+                .map_err(|e| format!("configure {}: {e}", t.name))?;
         }
         wait_until(CONFIGURE_REPEAT, || pending.iter().all(|t| lock(&t.track).configured || lock(&t.track).refused));
     }
@@ -648,7 +660,9 @@ fn run(args: &Args) -> Result<String, String> {
 
     // 6. The numbers.
     // Poses go out up to one slot early: the warm-up ends one slot before its due time.
-    let warm_ns = if args.warmup_s > 0.0 { ((t0 - epoch).as_secs_f64() + args.warmup_s) * 1e9 - slot.as_nanos() as f64 } else { 0.0 } as u64;
+    let warm_ns =
+        if args.warmup_s > 0.0 { ((t0 - epoch).as_secs_f64() + args.warmup_s) * 1e9 - slot.as_nanos() as f64 } else { 0.0 }
+            as u64;
     let (mut lat, mut lat_all): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
     let (mut ukf, mut mekf, mut dup, mut unexpected, mut finals) = (0u64, 0u64, 0u64, 0u64, 0u64);
     let (mut nis_sum, mut updates) = (0.0, 0u64);
@@ -671,7 +685,9 @@ fn run(args: &Args) -> Result<String, String> {
         updates += tr.ukf_updates;
         if let Some(f) = &tr.finished {
             finals += 1;
-            for (a, b) in st.iter_mut().zip([f.received, f.rejected, f.lost, f.missing, f.gated_mekf, f.gated_ukf, f.filter_errors]) {
+            for (a, b) in
+                st.iter_mut().zip([f.received, f.rejected, f.lost, f.missing, f.gated_mekf, f.gated_ukf, f.filter_errors])
+            {
                 *a += b;
             }
         }
