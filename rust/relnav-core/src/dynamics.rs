@@ -114,7 +114,7 @@ impl RigidState {
         let s = Self::from_vector(x);
         let n = s.q_obs_from_body.norm();
         if (n - 1.0).abs() > 1e-6 {
-            return Err(ModelError::QuaternionNotUnit { norm: n });
+            return Err(ModelError::QuaternionNotUnit { what: "attitude quaternion", norm: n });
         }
         Ok(Self { q_obs_from_body: s.q_obs_from_body / n, ..s })
     }

@@ -43,11 +43,12 @@ use std::fmt;
 use std::str::FromStr;
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
-use thiserror::Error;
 
 use crate::attitude::{attitude_error, grp_from_quat, quat_conj, quat_from_grp, quat_mul, sign_continuous, Quat};
 use crate::dynamics::{ErrorMatrix, Inputs, RigidBody, RigidState};
+pub use crate::error::FilterError;
 use crate::error::ModelError;
+use crate::propagate::check_dt;
 
 /// Dimension of a pose measurement `[r (3), δθ (3)]`.
 pub const MEAS_DIM: usize = 6;
@@ -73,101 +74,6 @@ pub const QUAT_NORM_TOL: f64 = 1e-6;
 pub const SYMMETRY_TOL: f64 = 1e-9;
 
 // ---------------------------------------------------------------------------------------
-// Errors
-// ---------------------------------------------------------------------------------------
-
-/// Why a filter call failed. A failed call leaves the filter unchanged.
-#[derive(Debug, Clone, PartialEq, Error)]
-pub enum FilterError {
-    /// Invalid model input (mass properties, non-finite inputs, bad state).
-    #[error(transparent)]
-    Model(#[from] ModelError),
-    /// A number that must be finite was NaN or infinite.
-    #[error("{what}[{index}] must be finite, got {value}")]
-    NonFinite {
-        /// Which quantity (e.g. `"measurement r_m"`, `"P after predict"`).
-        what: &'static str,
-        /// Flat (column-major) index of the element.
-        index: usize,
-        /// The value found.
-        value: f64,
-    },
-    /// A covariance that must be symmetric is not.
-    #[error("{what} is not symmetric: largest |A - Aᵀ| element is {asymmetry:.3e}, largest element {scale:.3e}")]
-    NotSymmetric {
-        /// Which matrix.
-        what: &'static str,
-        /// Largest absolute asymmetry.
-        asymmetry: f64,
-        /// Largest absolute element.
-        scale: f64,
-    },
-    /// A covariance that must be positive definite is not (its Cholesky factorisation failed).
-    #[error("{what} is not positive definite: Cholesky factorisation failed (smallest diagonal element {min_diagonal:.3e})")]
-    NotPositiveDefinite {
-        /// Which matrix.
-        what: &'static str,
-        /// Smallest diagonal element, a hint at the offending direction.
-        min_diagonal: f64,
-    },
-    /// A noise intensity must be symmetric positive semi-definite.
-    #[error("{what} must be symmetric positive semi-definite, smallest eigenvalue {min_eigenvalue:.3e}")]
-    NotPositiveSemidefinite {
-        /// Which matrix.
-        what: &'static str,
-        /// Smallest eigenvalue.
-        min_eigenvalue: f64,
-    },
-    /// A measured quaternion must have unit norm.
-    #[error("measurement quaternion must have unit norm (to 1e-6), got norm {norm}")]
-    QuaternionNotUnit {
-        /// Norm found.
-        norm: f64,
-    },
-    /// Time must not go backwards.
-    #[error("time went backwards: the filter is at t = {filter_s} s, asked for t = {requested_s} s")]
-    TimeWentBackwards {
-        /// Filter time (s).
-        filter_s: f64,
-        /// Requested time (s).
-        requested_s: f64,
-    },
-    /// An update must happen at the filter's time.
-    #[error("measurement time t = {measurement_s} s is not the filter time t = {filter_s} s: predict to it first (Filter::process does)")]
-    TimeMismatch {
-        /// Measurement time (s).
-        measurement_s: f64,
-        /// Filter time (s).
-        filter_s: f64,
-    },
-    /// A time or time step that must be finite (and, for a step, positive) is not.
-    #[error("time step must be positive and finite, got dt = {0} s")]
-    BadDt(f64),
-    /// A time stamp must be finite.
-    #[error("time stamp must be finite, got t = {0} s")]
-    BadTime(f64),
-    /// The gate probability must lie strictly between 0 and 1.
-    #[error("gate_probability must be in (0, 1), got {0}")]
-    BadGateProbability(f64),
-    /// The longest substep must be positive and finite.
-    #[error("max_dt_s must be positive and finite, got {0}")]
-    BadMaxDt(f64),
-    /// A prediction across an enormous gap.
-    #[error("predicting over {span_s} s would take {substeps} substeps of max_dt_s = {max_dt_s} s (limit {MAX_SUBSTEPS})")]
-    GapTooLong {
-        /// Requested span (s).
-        span_s: f64,
-        /// Substeps it would take.
-        substeps: f64,
-        /// Configured substep (s).
-        max_dt_s: f64,
-    },
-    /// Unknown filter name.
-    #[error("unknown filter kind {0:?}: expected \"mekf\" or \"ukf\"")]
-    UnknownKind(String),
-}
-
-// ---------------------------------------------------------------------------------------
 // Health checks
 // ---------------------------------------------------------------------------------------
 
@@ -184,9 +90,9 @@ fn first_non_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> O
 }
 
 /// Reject a matrix with a NaN or infinite element.
-pub fn check_finite<const R: usize, const C: usize>(what: &'static str, m: &SMatrix<f64, R, C>) -> Result<(), FilterError> {
+pub fn check_finite<const R: usize, const C: usize>(what: &'static str, m: &SMatrix<f64, R, C>) -> Result<(), ModelError> {
     match first_non_finite(m) {
-        Some((index, value)) => Err(FilterError::NonFinite { what, index, value }),
+        Some((index, value)) => Err(ModelError::NonFinite { what, index, value }),
         None => Ok(()),
     }
 }
@@ -332,7 +238,7 @@ fn check_symmetric<const N: usize>(what: &'static str, p: &SMatrix<f64, N, N>) -
         scale = if m > scale { m } else { scale };
     }
     if !finite {
-        return check_finite(what, p);
+        return Ok(check_finite(what, p)?);
     }
     let mut asymmetry = 0.0_f64;
     for j in 0..N {
@@ -403,7 +309,7 @@ impl Measurement {
         check_finite("measurement q", &self.q_obs_from_body.coords)?;
         let norm = self.q_obs_from_body.norm();
         if (norm - 1.0).abs() > QUAT_NORM_TOL {
-            return Err(FilterError::QuaternionNotUnit { norm });
+            return Err(ModelError::QuaternionNotUnit { what: "measurement quaternion", norm }.into());
         }
         check_covariance("measurement covariance R", &self.cov)
     }
@@ -622,9 +528,7 @@ pub trait Filter: Clone {
 
     /// Predict by `dt_s > 0` (as [`Filter::predict_to`]`(time_s + dt_s)`).
     fn predict(&mut self, dt_s: f64, u: &Inputs) -> Result<usize, FilterError> {
-        if !(dt_s.is_finite() && dt_s > 0.0) {
-            return Err(FilterError::BadDt(dt_s));
-        }
+        check_dt("time step", dt_s)?;
         self.predict_to(self.time_s() + dt_s, u)
     }
 
@@ -671,7 +575,7 @@ fn advance<F: Filter>(f: &mut F, t_s: f64, u: &Inputs) -> Result<usize, FilterEr
     let max_dt = f.config().max_dt_s;
     let n_f = (span / max_dt - 1e-9).ceil().max(1.0);
     if n_f > MAX_SUBSTEPS as f64 {
-        return Err(FilterError::GapTooLong { span_s: span, substeps: n_f, max_dt_s: max_dt });
+        return Err(FilterError::GapTooLong { span_s: span, substeps: n_f, max_dt_s: max_dt, limit: MAX_SUBSTEPS });
     }
     let n = n_f as usize;
     for k in 1..n {
@@ -699,7 +603,7 @@ pub fn init_state(
     check_finite("measurement q", &q_obs_from_body.coords)?;
     let norm = q_obs_from_body.norm();
     if (norm - 1.0).abs() > QUAT_NORM_TOL {
-        return Err(FilterError::QuaternionNotUnit { norm });
+        return Err(ModelError::QuaternionNotUnit { what: "measurement quaternion", norm }.into());
     }
     let omega = omega0_b_rad_s.unwrap_or_else(Vector3::zeros);
     check_finite("omega0_b_rad_s", &omega)?;
@@ -1509,7 +1413,7 @@ pub(crate) fn innovation_statistics(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6) 
     // NIS = |y|² with L y = ν
     let nis = forward_substitute(&l, &inverse_diagonal(&l), nu).norm_squared();
     if !nis.is_finite() {
-        return Err(FilterError::NonFinite { what: "NIS", index: 0, value: nis });
+        return Err(ModelError::NonFinite { what: "NIS", index: 0, value: nis }.into());
     }
     Ok(InnovationStatistics { b, s, l, nis })
 }
@@ -2041,9 +1945,13 @@ mod tests {
         let r = Matrix6::identity() * 1e-4;
         assert!(Measurement::new(0.0, Vector3::zeros(), q, r).is_ok());
         let e = Measurement::new(0.0, Vector3::new(f64::NAN, 0.0, 0.0), q, r).unwrap_err();
-        assert!(matches!(e, FilterError::NonFinite { what: "measurement r_m", index: 0, .. }), "{e}");
+        assert!(matches!(e, FilterError::Model(ModelError::NonFinite { what: "measurement r_m", index: 0, .. })), "{e}");
         let e = Measurement::new(0.0, Vector3::zeros(), q * 1.1, r).unwrap_err();
-        assert!(matches!(e, FilterError::QuaternionNotUnit { .. }) && e.to_string().contains("1.1"), "{e}");
+        assert!(
+            matches!(e, FilterError::Model(ModelError::QuaternionNotUnit { what: "measurement quaternion", .. }))
+                && e.to_string().contains("1.1"),
+            "{e}"
+        );
         let mut bad = r;
         bad[(3, 3)] = -1e-4;
         let e = Measurement::new(0.0, Vector3::zeros(), q, bad).unwrap_err();
@@ -2442,12 +2350,12 @@ mod scenario_tests {
         m.r_m.y = f64::NAN;
         assert!(matches!(
             f.process(&m, &Inputs::default()),
-            Err(FilterError::NonFinite { what: "measurement r_m", index: 1, .. })
+            Err(FilterError::Model(ModelError::NonFinite { what: "measurement r_m", index: 1, .. }))
         ));
         unchanged(&f, "NaN position");
         let mut m = good;
         m.q_obs_from_body *= 1.01;
-        assert!(matches!(f.process(&m, &Inputs::default()), Err(FilterError::QuaternionNotUnit { .. })));
+        assert!(matches!(f.process(&m, &Inputs::default()), Err(FilterError::Model(ModelError::QuaternionNotUnit { .. }))));
         unchanged(&f, "non-unit quaternion");
         let mut m = good;
         m.cov[(4, 4)] = -1.0;
@@ -2466,7 +2374,10 @@ mod scenario_tests {
         let u = Inputs::body(Vector3::new(f64::INFINITY, 0.0, 0.0), Vector3::zeros());
         assert!(matches!(f.process(&good, &u), Err(FilterError::Model(ModelError::NonFinite { what: "force_body_n", .. }))));
         unchanged(&f, "infinite force");
-        assert!(matches!(f.predict(-0.01, &Inputs::default()), Err(FilterError::BadDt(_))));
+        assert!(matches!(
+            f.predict(-0.01, &Inputs::default()),
+            Err(FilterError::Model(ModelError::NonPositiveDt { what: "time step", .. }))
+        ));
         assert!(matches!(f.predict_to(f64::NAN, &Inputs::default()), Err(FilterError::BadTime(_))));
         assert!(matches!(f.predict_to(1e9, &Inputs::default()), Err(FilterError::GapTooLong { .. })));
         unchanged(&f, "bad prediction times");

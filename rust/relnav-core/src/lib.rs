@@ -23,7 +23,7 @@ pub mod propagate;
 pub mod ukf;
 
 pub use dynamics::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector, ERROR_DIM, STATE_DIM};
-pub use error::ModelError;
-pub use filter::{AnyFilter, Filter, FilterConfig, FilterError, FilterKind, Measurement, UpdateReport};
+pub use error::{FilterError, ModelError};
+pub use filter::{AnyFilter, Filter, FilterConfig, FilterKind, Measurement, UpdateReport};
 pub use mekf::Mekf;
 pub use ukf::Ukf;

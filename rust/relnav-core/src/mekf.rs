@@ -46,11 +46,12 @@
 //! Cholesky factor and the RK4 step the rest (`examples/step_parts.rs`, docs/filters.md).
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
+use crate::error::FilterError;
 use crate::filter::{
     check_covariance, check_finite, check_initial, correct_shared, symmetrize, transition_and_noise, Filter, FilterConfig,
-    FilterError, FilterKind, Gate, Measurement, ProcessNoise, UpdateReport,
+    FilterKind, Gate, Measurement, ProcessNoise, UpdateReport,
 };
-use crate::propagate::rk4_step;
+use crate::propagate::{check_dt, rk4_step};
 
 /// The multiplicative EKF. Build with [`Filter::new`] or [`crate::filter::filter_from_measurement`].
 #[derive(Clone, Debug)]
@@ -83,9 +84,7 @@ impl Filter for Mekf {
 
     fn step_to(&mut self, t_end_s: f64, u: &Inputs) -> Result<(), FilterError> {
         let dt = t_end_s - self.t_s;
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(FilterError::BadDt(dt));
-        }
+        check_dt("time step", dt)?;
         let body = &self.config.body;
         // Φ and Qd at the start of the step (eqs. 29–30)
         let (phi, qd) = transition_and_noise(body, &self.state, u, &self.noise, dt);

@@ -32,7 +32,9 @@
 use nalgebra::{Cholesky, Matrix3};
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector};
-use crate::filter::{check_covariance, symmetrize, transition_and_noise, FilterConfig, FilterError, Matrix6, ProcessNoise};
+use crate::error::FilterError;
+use crate::filter::{check_covariance, symmetrize, transition_and_noise, FilterConfig, Matrix6, ProcessNoise};
+use crate::propagate::check_dt;
 
 /// Error-state rows a pose measurement sees (`δr`, `δθ`).
 const POSE_ROWS: [usize; 6] = [0, 1, 2, 6, 7, 8];
@@ -97,9 +99,7 @@ where
     I: Fn(usize) -> Inputs,
     M: Fn(usize) -> Option<Matrix6>,
 {
-    if !(dt_s.is_finite() && dt_s > 0.0) {
-        return Err(FilterError::BadDt(dt_s));
-    }
+    check_dt("time step", dt_s)?;
     check_covariance("P0", p0)?;
     let n = truth.len();
     debug_assert_eq!(out.len(), n);
@@ -214,6 +214,6 @@ mod tests {
             assert!(g[(i, i)] > a[(i, i)], "state {i}: fewer measurements must not tighten the bound");
         }
         let err = information_along(&model, &truth, 0.0, 0, &p0, |_| Inputs::default(), |_| Some(r), &mut full).unwrap_err();
-        assert!(matches!(err, FilterError::BadDt(_)), "{err}");
+        assert!(matches!(err, FilterError::Model(crate::error::ModelError::NonPositiveDt { .. })), "{err}");
     }
 }

@@ -31,12 +31,13 @@ pub fn step(body: &RigidBody, state: &RigidState, u: &Inputs, dt_s: f64) -> Rigi
     RigidState::from_vector(&rk4_step(body, &state.to_vector(), u, dt_s))
 }
 
-/// Check a step length: positive and finite.
-pub fn check_dt(dt_s: f64) -> Result<(), ModelError> {
+/// Check a step length `dt_s`: positive and finite (the one time-step check of the crate;
+/// `what` names the step in the error, e.g. `"dt_s"`, `"time step"`).
+pub fn check_dt(what: &'static str, dt_s: f64) -> Result<(), ModelError> {
     if dt_s.is_finite() && dt_s > 0.0 {
         Ok(())
     } else {
-        Err(ModelError::NonPositiveDt(dt_s))
+        Err(ModelError::NonPositiveDt { what, dt_s })
     }
 }
 
@@ -49,7 +50,7 @@ pub fn propagate<F>(body: &RigidBody, x0: &StateVector, dt_s: f64, inputs: F, ou
 where
     F: Fn(usize) -> Inputs,
 {
-    check_dt(dt_s)?;
+    check_dt("dt_s", dt_s)?;
     let start = RigidState::validated(x0)?.to_vector();
     let steps = out.len().saturating_sub(1);
     for k in 0..steps {
@@ -182,10 +183,13 @@ mod tests {
         let err = propagate(&body, &paper_x0(), 0.01, bad, &mut out).unwrap_err();
         assert!(matches!(err, ModelError::NonFinite { what: "force_body_n", index: 0, .. }), "{err}");
         assert!(out.iter().all(|x| x == &StateVector::repeat(7.0)), "nothing written on error");
-        assert!(matches!(propagate(&body, &paper_x0(), 0.0, |_| Inputs::default(), &mut out), Err(ModelError::NonPositiveDt(_))));
+        assert!(matches!(
+            propagate(&body, &paper_x0(), 0.0, |_| Inputs::default(), &mut out),
+            Err(ModelError::NonPositiveDt { what: "dt_s", .. })
+        ));
         assert!(matches!(
             propagate(&body, &paper_x0(), -1.0, |_| Inputs::default(), &mut out),
-            Err(ModelError::NonPositiveDt(_))
+            Err(ModelError::NonPositiveDt { what: "dt_s", .. })
         ));
     }
 }

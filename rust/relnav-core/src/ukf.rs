@@ -52,11 +52,12 @@ use nalgebra::Vector3;
 
 use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, Quat};
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
+use crate::error::FilterError;
 use crate::filter::{
     check_finite, check_initial, cholesky, correct_shared, health_factor, mirror_lower, process_noise, symmetrize, Filter,
-    FilterConfig, FilterError, FilterKind, Gate, Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F,
+    FilterConfig, FilterKind, Gate, Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F,
 };
-use crate::propagate::rk4_step;
+use crate::propagate::{check_dt, rk4_step};
 
 /// Error-state dimension `n`.
 const N: usize = 12;
@@ -156,9 +157,7 @@ impl Filter for Ukf {
 
     fn step_to(&mut self, t_end_s: f64, u: &Inputs) -> Result<(), FilterError> {
         let dt = t_end_s - self.t_s;
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(FilterError::BadDt(dt));
-        }
+        check_dt("time step", dt)?;
         let body = &self.config.body;
         let lam = UKF_LAMBDA;
         let w0 = lam / (N as f64 + lam);
