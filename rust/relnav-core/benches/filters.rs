@@ -3,17 +3,22 @@
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use relnav_core::filter::Filter;
 use relnav_core::propagate::rk4_step;
-use relnav_core::{Inputs, Mekf, StateVector, Ukf};
+use relnav_core::{Filter, FilterError, Inputs, Mekf, StateVector, Ukf};
 
+#[path = "../tests/common/mod.rs"]
 mod common;
-use common::{body, coast, config, measurements, p0, thrust, x0};
+use common::{bench_config, bench_measurements, bench_p0, coast, paper_x0, spheres, thrust};
 
-/// One 100 Hz step: `process` (predict 10 ms with `u`, update, health check).
-fn bench_step<F: Filter>(c: &mut Criterion, name: &str, u: Inputs) {
-    let ms = measurements(&u);
-    let start = F::new(&config(), &x0(), &p0(), 0.0).unwrap();
+/// A filter's constructor (`Mekf::new`, `Ukf::new`).
+type NewFilter<F> =
+    fn(&relnav_core::FilterConfig, &relnav_core::RigidState, &relnav_core::ErrorMatrix, f64) -> Result<F, FilterError>;
+
+/// One 100 Hz step: `process` (predict 10 ms with `u`, update, health check) of the filter
+/// `new` builds from the fixture.
+fn bench_step<F: Filter>(c: &mut Criterion, name: &str, u: Inputs, new: NewFilter<F>) {
+    let ms = bench_measurements(&u);
+    let start = new(&bench_config(), &paper_x0(), &bench_p0(), 0.0).unwrap();
     let mut f = start.clone();
     let mut k = 0usize;
     c.bench_function(name, |b| {
@@ -30,12 +35,12 @@ fn bench_step<F: Filter>(c: &mut Criterion, name: &str, u: Inputs) {
 }
 
 fn bench(c: &mut Criterion) {
-    bench_step::<Mekf>(c, "mekf_step_100hz_coast", coast());
-    bench_step::<Ukf>(c, "ukf_step_100hz_coast", coast());
-    bench_step::<Mekf>(c, "mekf_step_100hz_thrust", thrust());
-    bench_step::<Ukf>(c, "ukf_step_100hz_thrust", thrust());
-    let b = body();
-    let x: StateVector = x0().to_vector();
+    bench_step(c, "mekf_step_100hz_coast", coast(), Mekf::new);
+    bench_step(c, "ukf_step_100hz_coast", coast(), Ukf::new);
+    bench_step(c, "mekf_step_100hz_thrust", thrust(), Mekf::new);
+    bench_step(c, "ukf_step_100hz_thrust", thrust(), Ukf::new);
+    let b = spheres();
+    let x: StateVector = paper_x0().to_vector();
     let u = thrust();
     let xs = [x; 25];
     c.bench_function("rk4_step_x25", |bn| {

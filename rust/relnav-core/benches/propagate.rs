@@ -1,16 +1,17 @@
 //! Criterion benchmarks of the propagator: one RK4 step and a 2000-step propagation, on the
-//! filter benchmark's fixture (`benches/common`).
+//! filter benchmark's fixture (`tests/common`).
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use relnav_core::propagate::{propagate, rk4_step};
 use relnav_core::{Inputs, StateVector};
 
+#[path = "../tests/common/mod.rs"]
 mod common;
-use common::{body, thrust, x0};
+use common::{paper_x0, spheres, thrust};
 
 fn bench(c: &mut Criterion) {
-    let (body, x0, u) = (body(), x0().to_vector(), thrust());
+    let (body, x0, u) = (spheres(), paper_x0().to_vector(), thrust());
     c.bench_function("rk4_step", |b| b.iter(|| rk4_step(&body, black_box(&x0), black_box(&u), 0.01)));
     let mut out = vec![StateVector::zeros(); 2001];
     c.bench_function("propagate_2000_steps", |b| {

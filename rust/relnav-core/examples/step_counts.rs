@@ -8,19 +8,17 @@
 //! gives the reported numbers).
 use std::hint::black_box;
 
-use relnav_core::filter::Filter;
 use relnav_core::propagate::rk4_step;
-use relnav_core::{Inputs, Mekf, StateVector, Ukf};
+use relnav_core::{Filter, Inputs, Mekf, StateVector, Ukf};
 
-#[path = "../benches/common/mod.rs"]
+#[path = "../tests/common/mod.rs"]
 mod common;
-use common::{body, coast, config, measurements, p0, thrust, x0};
+use common::{bench_config, bench_measurements, bench_p0, coast, paper_x0, spheres, thrust};
 
-/// Runs `steps` filter steps in cycles of one pass over the measurements; returns the
-/// fastest cycle's time per step (ns).
-fn run<F: Filter>(u: Inputs, steps: usize) -> f64 {
-    let ms = measurements(&u);
-    let start = F::new(&config(), &x0(), &p0(), 0.0).unwrap();
+/// Runs `steps` filter steps from `start` in cycles of one pass over the measurements;
+/// returns the fastest cycle's time per step (ns).
+fn run<F: Filter>(start: F, u: Inputs, steps: usize) -> f64 {
+    let ms = bench_measurements(&u);
     let mut best = f64::INFINITY;
     for _ in 0..steps.div_ceil(ms.len()) {
         let mut f = start.clone();
@@ -41,11 +39,11 @@ fn main() {
     let u = if args.get(3).is_some_and(|s| s == "thrust") { thrust() } else { coast() };
     let t0 = std::time::Instant::now();
     let best = match what {
-        "mekf" => run::<Mekf>(u, steps),
-        "ukf" => run::<Ukf>(u, steps),
+        "mekf" => run(Mekf::new(&bench_config(), &paper_x0(), &bench_p0(), 0.0).unwrap(), u, steps),
+        "ukf" => run(Ukf::new(&bench_config(), &paper_x0(), &bench_p0(), 0.0).unwrap(), u, steps),
         "rk4x25" => {
-            let b = body();
-            let xs: [StateVector; 25] = [x0().to_vector(); 25];
+            let b = spheres();
+            let xs: [StateVector; 25] = [paper_x0().to_vector(); 25];
             let mut best = f64::INFINITY;
             for _ in 0..steps.div_ceil(200) {
                 let t = std::time::Instant::now();

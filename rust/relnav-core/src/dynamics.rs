@@ -40,6 +40,8 @@ pub const ERROR_DIM: usize = 12;
 pub type StateVector = SVector<f64, STATE_DIM>;
 /// A 12×12 error-state matrix (Jacobian, covariance).
 pub type ErrorMatrix = SMatrix<f64, ERROR_DIM, ERROR_DIM>;
+/// A 12-element error-state vector `[δr, δv, δθ, δω]`.
+pub type ErrorVector = SVector<f64, ERROR_DIM>;
 
 /// Index ranges of the 13-element state vector `x = [r(3), v(3), q(4: w, x, y, z), ω(3)]`.
 pub mod idx {

@@ -19,7 +19,7 @@
 //! ```
 //!
 //! when `Φ` is the same in every realisation. [`information_along`] evaluates that form
-//! along one truth trajectory, with `Φ` and `Qd` from [`crate::filter::transition_and_noise`]
+//! along one truth trajectory, with `Φ` and `Qd` from [`crate::filter::discretize::transition_and_noise`]
 //! (the MEKF's discretisation of the core Jacobian) at the *true* state and the true noise
 //! intensities. The expectation over truth trajectories is then taken by averaging the
 //! per-trajectory information over Monte Carlo trials (the Python side); that average
@@ -33,11 +33,12 @@ use nalgebra::{Cholesky, Matrix3};
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector};
 use crate::error::FilterError;
-use crate::filter::{check_covariance, symmetrize, transition_and_noise, FilterConfig, Matrix6, ProcessNoise};
+use crate::filter::config::FilterConfig;
+use crate::filter::discretize::{transition_and_noise, ProcessNoise};
+use crate::filter::health::check_covariance;
+use crate::filter::measurement::{Matrix6, POSE_ROWS};
+use crate::linalg::symmetrize;
 use crate::propagate::check_dt;
-
-/// Error-state rows a pose measurement sees (`δr`, `δθ`).
-const POSE_ROWS: [usize; 6] = [0, 1, 2, 6, 7, 8];
 
 /// The true noise and mass properties the bound is computed for.
 #[derive(Clone, Copy, Debug)]
@@ -129,14 +130,13 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::filter::{Filter, Measurement};
-    use crate::mekf::Mekf;
+    use crate::filter::measurement::Measurement;
+    use crate::filter::mekf::Mekf;
+    use crate::filter::Filter;
     use crate::propagate::rk4_step;
+    use crate::testkit::{paper_x0, spheres as body};
+    use crate::ErrorVector;
     use nalgebra::{Quaternion, Vector3};
-
-    fn body() -> RigidBody {
-        RigidBody::new(4.616, Matrix3::from_diagonal(&Vector3::new(0.023, 0.0242, 0.0214))).unwrap()
-    }
 
     /// With measurements every step and small errors the MEKF is nearly the optimal linear
     /// filter about the truth, so its covariance must approach the bound computed along the
@@ -151,18 +151,12 @@ mod tests {
         let dt = 0.01;
         let n = 500;
         let mut truth = vec![StateVector::zeros(); n];
-        truth[0] = RigidState {
-            r_m: Vector3::new(1.0, 0.0, 0.0),
-            v_m_s: Vector3::new(-0.1, 0.0, 0.0),
-            q_obs_from_body: Quaternion::new(0.0, 0.0, 0.0, 1.0),
-            omega_b_rad_s: Vector3::new(0.1, -0.02, -0.0001),
-        }
-        .to_vector();
+        truth[0] = paper_x0().to_vector();
         for k in 1..n {
             truth[k] = rk4_step(&b, &truth[k - 1], &Inputs::default(), dt);
         }
         let r = Matrix6::from_diagonal(&nalgebra::SVector::<f64, 6>::from_column_slice(&[1e-6, 1e-6, 1e-6, 1e-4, 1e-4, 1e-4]));
-        let p0 = ErrorMatrix::from_diagonal(&crate::filter::ErrorVector::from_column_slice(&[
+        let p0 = ErrorMatrix::from_diagonal(&ErrorVector::from_column_slice(&[
             1e-6, 1e-6, 1e-6, 1e-2, 1e-2, 1e-2, 1e-4, 1e-4, 1e-4, 1e-2, 1e-2, 1e-2,
         ]));
         let mut info = vec![ErrorMatrix::zeros(); n];

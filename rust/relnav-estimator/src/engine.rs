@@ -19,9 +19,8 @@ use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, Quaternion, Vector3};
-use relnav_core::dynamics::ErrorMatrix;
-use relnav_core::filter::{AnyFilter, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6, Measurement};
-use relnav_core::{Inputs, RigidBody, RigidState, StateVector};
+use relnav_core::{AnyFilter, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6, Measurement};
+use relnav_core::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector};
 use relnav_wire::{
     decode, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Message, RunPhase, Status, StreamValidator,
     TargetId, WireError, REASON_COUNT, REASON_NOT_CONFIGURED,

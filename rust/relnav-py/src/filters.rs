@@ -1,4 +1,4 @@
-//! Bindings of `relnav_core::{filter, mekf, ukf}`: the `Mekf` and `Ukf` classes, the batch
+//! Bindings of `relnav_core::filter` and `relnav_core::stats`: the `Mekf` and `Ukf` classes, the batch
 //! `run_filter`, and the consistency helpers (`nees`, `chi2_quantile`,
 //! `init_from_measurement`). Conversion and delegation only: every filter step is
 //! `relnav_core::filter::Filter::process` / `predict_to`, the same calls the estimator makes.
@@ -8,7 +8,11 @@ use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use relnav_core::filter::{self as core, AnyFilter, Filter, FilterConfig, FilterKind, Matrix6, Measurement};
+use relnav_core::filter::config::DEFAULT_MAX_DT_S;
+use relnav_core::filter::inputs::interval_mean_inputs;
+use relnav_core::filter::measurement::init_state;
+use relnav_core::stats;
+use relnav_core::{AnyFilter, Filter, FilterConfig, FilterError, FilterKind, Matrix6, Measurement};
 use relnav_core::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector, ERROR_DIM, STATE_DIM};
 
 use crate::convert::{matrix3, square, vector};
@@ -88,7 +92,7 @@ macro_rules! filter_class {
             /// `x0` (13,) `[r, v, q(w,x,y,z), omega]`; `P0` (12, 12) on `[dr, dv, dtheta, domega]`;
             /// the PSDs (the paper's Wc1, Wc2) as a number, (3,) or (3, 3).
             #[new]
-            #[pyo3(signature = (x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=core::DEFAULT_MAX_DT_S, t0_s=0.0))]
+            #[pyo3(signature = (x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, t0_s=0.0))]
             #[allow(non_snake_case, clippy::too_many_arguments)]
             fn new(
                 x0: PyReadonlyArray1<'_, f64>,
@@ -168,7 +172,7 @@ macro_rules! filter_class {
             /// NEES of the current estimate against a true state `x_true` (13,).
             fn nees(&self, x_true: PyReadonlyArray1<'_, f64>) -> BindingResult<f64> {
                 let t = RigidState::validated(&vector::<STATE_DIM>("x_true", &x_true)?)?;
-                Ok(core::nees(&self.inner.state(), &self.inner.covariance(), &t)?)
+                Ok(stats::nees(&self.inner.state(), &self.inner.covariance(), &t)?)
             }
 
             /// The estimate (13,) `[r, v, q(w,x,y,z), omega]`.
@@ -210,7 +214,7 @@ filter_class!(Ukf, FilterKind::Ukf, "The multiplicative UKF (USQUE) of relnav-co
 /// frame: the filter does not see it (as the estimator process would not) and the row
 /// reports a prediction made on a copy.
 #[pyfunction]
-#[pyo3(signature = (kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=core::DEFAULT_MAX_DT_S))]
+#[pyo3(signature = (kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 pub fn run_filter<'py>(
     py: Python<'py>,
@@ -319,8 +323,7 @@ pub fn run_filter<'py>(
             accepted: vec![false; n],
             updated: vec![false; n],
         };
-        let row_err =
-            |k: usize, e: core::FilterError| BindingError::Argument(format!("run_filter row {k} (t_s = {}): {e}", times[k]));
+        let row_err = |k: usize, e: FilterError| BindingError::Argument(format!("run_filter row {k} (t_s = {}): {e}", times[k]));
         let (mut f, first) = match start {
             Some(s) => (AnyFilter::new_kind(kind, &cfg, &s, &p0, t0_s.unwrap_or(times[0]))?, 0),
             None => {
@@ -393,7 +396,7 @@ pub fn nees<'py>(
             .map(|(k, (x, p, xt))| {
                 let est = RigidState::validated(x).map_err(|e| BindingError::Argument(format!("nees row {k}: states: {e}")))?;
                 let tru = RigidState::validated(xt).map_err(|e| BindingError::Argument(format!("nees row {k}: truth: {e}")))?;
-                core::nees(&est, p, &tru).map_err(|e| BindingError::Argument(format!("nees row {k}: {e}")))
+                stats::nees(&est, p, &tru).map_err(|e| BindingError::Argument(format!("nees row {k}: {e}")))
             })
             .collect()
     })?;
@@ -406,7 +409,7 @@ pub fn chi2_quantile(p: f64, dof: f64) -> BindingResult<f64> {
     if !(p > 0.0 && p < 1.0 && dof > 0.0 && dof.is_finite()) {
         return Err(BindingError::Argument(format!("chi2_quantile needs 0 < p < 1 and dof > 0, got p = {p}, dof = {dof}")));
     }
-    Ok(core::chi2_quantile(p, dof))
+    Ok(stats::chi2_quantile(p, dof))
 }
 
 /// The initial state from a measured pose: `[r, 0, q, omega0]` (13,).
@@ -419,13 +422,13 @@ pub fn init_from_measurement<'py>(
     omega_b_rad_s: Option<PyReadonlyArray1<'py, f64>>,
 ) -> BindingResult<Bound<'py, PyArray1<f64>>> {
     let w = omega_b_rad_s.as_ref().map(|w| vector::<3>("omega_b_rad_s", w)).transpose()?;
-    let s = core::init_state(&vector::<3>("r_m", &r_m)?, &quat("q", &q)?, w)?;
+    let s = init_state(&vector::<3>("r_m", &r_m)?, &quat("q", &q)?, w)?;
     Ok(state_array(py, &s))
 }
 
 /// The per-image inputs for `run_filter`/the bus from a per-step history: `u_steps` (N-1, 3)
 /// held over `[t_steps[k], t_steps[k+1])`; for each image the mean over the interval since
-/// the previous valid image (`relnav_core::filter::interval_mean_inputs`).
+/// the previous valid image (`relnav_core::filter::inputs::interval_mean_inputs`).
 #[pyfunction]
 #[pyo3(signature = (t_steps, u_steps, t_images, valid=None))]
 pub fn interval_inputs<'py>(
@@ -449,7 +452,7 @@ pub fn interval_inputs<'py>(
         None => vec![true; m],
     };
     let mut out = vec![Vector3::zeros(); m];
-    core::interval_mean_inputs(&ts, &u, &ti, &v, &mut out)?;
+    interval_mean_inputs(&ts, &u, &ti, &v, &mut out)?;
     Ok(Array2::from_shape_fn((m, 3), |(k, i)| out[k][i]).into_pyarray(py))
 }
 

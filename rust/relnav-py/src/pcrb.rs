@@ -4,9 +4,8 @@ use nalgebra::Vector3;
 use numpy::ndarray::Array3;
 use numpy::{IntoPyArray, PyArray3, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
-use relnav_core::filter::Matrix6;
 use relnav_core::pcrb::{information_along, BoundModel};
-use relnav_core::{ErrorMatrix, Inputs, RigidBody, StateVector, STATE_DIM};
+use relnav_core::{ErrorMatrix, Inputs, Matrix6, RigidBody, StateVector, STATE_DIM};
 
 use crate::convert::{matrix3, rows3, square};
 use crate::error::{BindingError, BindingResult};

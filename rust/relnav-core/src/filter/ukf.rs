@@ -24,11 +24,11 @@
 //! to first order), so re-expressing the deviations about `q̂⁻` would change `P⁻` only at
 //! that order, for 25 more quaternion products per step.
 //!
-//! `Qd` is the same discretised process noise as the MEKF's (`filter::process_noise`),
+//! `Qd` is the same discretised process noise as the MEKF's (`filter::discretize::process_noise`),
 //! added after the transform: the noise is additive white acceleration, so it need not be
 //! sampled.
 //!
-//! The update is the MEKF's (`filter::linear_update`, Joseph form): the pose measurement is
+//! The update is the MEKF's (`filter::update::linear_update`, Joseph form): the pose measurement is
 //! `[r, GRP(q̂⁻* ⊗ q)]` in the error coordinates of each sigma point, i.e. linear in them, so
 //! the unscented measurement prediction, innovation covariance and cross covariance equal
 //! `H P⁻ Hᵀ + R` and `P⁻ Hᵀ` exactly, and redrawing sigma points would change nothing (the
@@ -51,23 +51,44 @@
 use nalgebra::Vector3;
 
 use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, Quat};
+use crate::dynamics::{eidx, idx};
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::error::FilterError;
-use crate::filter::{
-    check_finite, check_initial, cholesky, correct_shared, health_factor, mirror_lower, process_noise, symmetrize, Filter,
-    FilterConfig, FilterKind, Gate, Measurement, ProcessNoise, UpdateReport, GRP_A, GRP_F,
-};
+use crate::filter::config::FilterConfig;
+use crate::filter::discretize::{process_noise, ProcessNoise};
+use crate::filter::gate::Gate;
+use crate::filter::health::{check_initial, health_factor};
+use crate::filter::measurement::Measurement;
+use crate::filter::update::correct_shared;
+use crate::filter::{Filter, FilterKind, UpdateReport, GRP_A, GRP_F};
+use crate::linalg::{check_finite, cholesky, mirror_lower, symmetrize};
 use crate::propagate::{check_dt, rk4_step};
 
 /// Error-state dimension `n`.
 const N: usize = 12;
+/// Where `r, v, q, ω` start in the flat state (`dynamics::idx`).
+const XR: usize = idx::R.start;
+/// See [`XR`].
+const XV: usize = idx::V.start;
+/// See [`XR`].
+const XQ: usize = idx::Q.start;
+/// See [`XR`].
+const XW: usize = idx::W.start;
+/// Where `δr, δv, δθ (as GRP), δω` start in the error state (`dynamics::eidx`).
+const ER: usize = eidx::R.start;
+/// See [`ER`].
+const EV: usize = eidx::V.start;
+/// See [`ER`].
+const ETH: usize = eidx::THETA.start;
+/// See [`ER`].
+const EW: usize = eidx::W.start;
 /// Number of sigma points `2n + 1`.
 pub const SIGMA_POINTS: usize = 2 * N + 1;
 /// The sigma-point parameter `λ` (see the module doc: all weights positive).
 pub const UKF_LAMBDA: f64 = 1.0;
 
-/// The multiplicative UKF (USQUE). Build with [`Filter::new`] or
-/// [`crate::filter::filter_from_measurement`].
+/// The multiplicative UKF (USQUE). Build with [`Ukf::new`] (or, chosen at run time,
+/// [`crate::filter::any::AnyFilter`]).
 #[derive(Clone, Debug)]
 pub struct Ukf {
     config: FilterConfig,
@@ -114,30 +135,39 @@ fn gram_add(e: &Deviations, p: &mut ErrorMatrix) {
 /// serves both points.
 #[inline]
 fn boxplus_pair(x: &StateVector, dx: &[f64; N]) -> [StateVector; 2] {
-    let (q, dq) = (quat_of(x), quat_from_grp(&Vector3::new(dx[6], dx[7], dx[8]), GRP_A, GRP_F));
+    let (q, dq) = (quat_of(x), quat_from_grp(&Vector3::new(dx[ETH], dx[ETH + 1], dx[ETH + 2]), GRP_A, GRP_F));
     let qs = [quat_mul(&q, &dq), quat_mul(&q, &quat_conj(&dq))];
     let mut out = [*x; 2];
     for (o, (sign, qk)) in out.iter_mut().zip([(1.0, &qs[0]), (-1.0, &qs[1])]) {
         for i in 0..3 {
-            o[i] += sign * dx[i];
-            o[3 + i] += sign * dx[3 + i];
-            o[10 + i] += sign * dx[9 + i];
+            o[XR + i] += sign * dx[ER + i];
+            o[XV + i] += sign * dx[EV + i];
+            o[XW + i] += sign * dx[EW + i];
         }
-        o[6] = qk.w;
-        o[7] = qk.i;
-        o[8] = qk.j;
-        o[9] = qk.k;
+        set_quat(o, qk);
     }
     out
 }
 
+/// The attitude quaternion of a flat state.
 #[inline]
 fn quat_of(x: &StateVector) -> Quat {
-    Quat::new(x[6], x[7], x[8], x[9])
+    Quat::new(x[XQ], x[XQ + 1], x[XQ + 2], x[XQ + 3])
 }
 
-impl Filter for Ukf {
-    fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
+/// Write the attitude quaternion of a flat state.
+#[inline]
+fn set_quat(x: &mut StateVector, q: &Quat) {
+    x[XQ] = q.w;
+    x[XQ + 1] = q.i;
+    x[XQ + 2] = q.j;
+    x[XQ + 3] = q.k;
+}
+
+impl Ukf {
+    /// A UKF at time `t0_s` with estimate `state` and error covariance `p0` (on
+    /// `[δr, δv, δθ, δω]`, δθ in rad). Validates all four arguments.
+    pub fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
         config.validate()?;
         let state = check_initial(state, p0, t0_s)?;
         Ok(Self {
@@ -150,7 +180,9 @@ impl Filter for Ukf {
             t_s: t0_s,
         })
     }
+}
 
+impl Filter for Ukf {
     fn kind(&self) -> FilterKind {
         FilterKind::Ukf
     }
@@ -211,10 +243,10 @@ impl Filter for Ukf {
         for (i, (x, gi)) in prop.iter().zip(&g).enumerate() {
             let sw = if i == 0 { sw0 } else { swi };
             for k in 0..3 {
-                e[k][i] = (x[k] - lin[k]) * sw;
-                e[3 + k][i] = (x[3 + k] - lin[3 + k]) * sw;
-                e[6 + k][i] = (gi[k] - g_mean[k]) * sw;
-                e[9 + k][i] = (x[10 + k] - lin[10 + k]) * sw;
+                e[ER + k][i] = (x[XR + k] - lin[XR + k]) * sw;
+                e[EV + k][i] = (x[XV + k] - lin[XV + k]) * sw;
+                e[ETH + k][i] = (gi[k] - g_mean[k]) * sw;
+                e[EW + k][i] = (x[XW + k] - lin[XW + k]) * sw;
             }
         }
         let mut p = process_noise(body, &self.state, u, &self.noise, dt);
@@ -222,10 +254,7 @@ impl Filter for Ukf {
         // (P's finiteness is part of the health check that ends every predict_to/process)
 
         let mut x = lin;
-        x[6] = q_mean.w;
-        x[7] = q_mean.i;
-        x[8] = q_mean.j;
-        x[9] = q_mean.k;
+        set_quat(&mut x, &q_mean);
         check_finite("state after predict", &x)?;
         self.state = RigidState::from_vector(&x);
         self.p = p;

@@ -19,7 +19,7 @@
 //! x̂⁻ = RK4(x̂, u, dt)                      full nonlinear dynamics, eqs. 6–9
 //! F   = ∂δx'/∂δx at (x̂, u)                 analytic, full inertia tensor (dynamics::error_jacobian)
 //! Φ   ≈ exp(F dt),  Qd = ∫ Φ G Qc Gᵀ Φᵀ     truncated series on the block structure of F
-//! P⁻  = Φ P Φᵀ + Qd, symmetrised
+//! P⁻  = Φ P Φᵀ + Qd                        exactly symmetric: Φ P Φᵀ's lower triangle is mirrored
 //! ```
 //!
 //! Update with a pose measurement `y = [r, q]` (eq. 13) of covariance `R`:
@@ -31,7 +31,7 @@
 //! NIS = νᵀ S⁻¹ ν  → gate against χ²₆(p) if configured (reject: keep the prediction)
 //! K  = P⁻ Hᵀ S⁻¹                                                    eq. 42
 //! δx = K ν                                                          eq. 43
-//! P⁺ = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ, symmetrised                Joseph form of eq. 44
+//! P⁺ = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ                            Joseph form of eq. 44 (exactly symmetric)
 //! r̂ += δr,  v̂ += δv,  q̂ ← q̂ ⊗ δq(a),  ω̂ += δω,  a ← 0            reset, eq. 19
 //! ```
 //!
@@ -40,20 +40,23 @@
 //! gain. The reset leaves `P` as it is
 //! (its Jacobian is `I − ½[a×]`, a second-order correction that is the usual practice to drop).
 //!
-//! A 100 Hz step costs ~1.5 µs coasting, ~1.8 µs thrusting; the update (gain and Joseph
-//! sum) and the discretisation (`Φ`, `Qd`: a few dozen 3×3 products along `F`'s chain,
-//! `filter::transition_and_noise`) take about a quarter each, `Φ P Φᵀ`, the health check's
-//! Cholesky factor and the RK4 step the rest (`examples/step_parts.rs`, docs/filters.md).
+//! The shared parts are `filter::discretize` (`Φ`, `Qd`, `Φ P Φᵀ`) and `filter::update`;
+//! where a step's time goes is measured by `examples/step_parts.rs` (docs/filters.md).
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
 use crate::error::FilterError;
-use crate::filter::{
-    check_covariance, check_finite, check_initial, correct_shared, symmetrize, transition_and_noise, Filter, FilterConfig,
-    FilterKind, Gate, Measurement, ProcessNoise, UpdateReport,
-};
+use crate::filter::config::FilterConfig;
+use crate::filter::discretize::{transition_and_noise, ProcessNoise};
+use crate::filter::gate::Gate;
+use crate::filter::health::{check_covariance, check_initial};
+use crate::filter::measurement::Measurement;
+use crate::filter::update::correct_shared;
+use crate::filter::{Filter, FilterKind, UpdateReport};
+use crate::linalg::{check_finite, symmetrize};
 use crate::propagate::{check_dt, rk4_step};
 
-/// The multiplicative EKF. Build with [`Filter::new`] or [`crate::filter::filter_from_measurement`].
+/// The multiplicative EKF. Build with [`Mekf::new`] (or, chosen at run time,
+/// [`crate::filter::any::AnyFilter`]).
 #[derive(Clone, Debug)]
 pub struct Mekf {
     config: FilterConfig,
@@ -64,8 +67,10 @@ pub struct Mekf {
     t_s: f64,
 }
 
-impl Filter for Mekf {
-    fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
+impl Mekf {
+    /// A MEKF at time `t0_s` with estimate `state` and error covariance `p0` (on
+    /// `[δr, δv, δθ, δω]`, δθ in rad). Validates all four arguments.
+    pub fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
         config.validate()?;
         let state = check_initial(state, p0, t0_s)?;
         Ok(Self {
@@ -77,7 +82,9 @@ impl Filter for Mekf {
             t_s: t0_s,
         })
     }
+}
 
+impl Filter for Mekf {
     fn kind(&self) -> FilterKind {
         FilterKind::Mekf
     }
