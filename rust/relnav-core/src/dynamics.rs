@@ -267,19 +267,11 @@ impl RigidBody {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::attitude::{normalized, quat_from_rotvec};
-
-    fn spheres() -> RigidBody {
-        RigidBody::new(4.616, Matrix3::new(0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214)).unwrap()
-    }
+    use crate::attitude::quat_from_rotvec;
+    use crate::testkit::spheres;
 
     fn sample_state() -> RigidState {
-        RigidState {
-            r_m: Vector3::new(1.0, 0.2, -0.3),
-            v_m_s: Vector3::new(-0.1, 0.02, 0.01),
-            q_obs_from_body: normalized(&Quaternion::new(0.3, -0.2, 0.9, 0.1)),
-            omega_b_rad_s: Vector3::new(0.4, -0.3, 0.25),
-        }
+        crate::testkit::sample_state(Vector3::new(0.4, -0.3, 0.25))
     }
 
     /// Error-state map: x ⊞ δx, with q ⊗ exp(δθ).

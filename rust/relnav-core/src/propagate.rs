@@ -70,21 +70,12 @@ where
 mod tests {
     use super::*;
     use crate::attitude::{quat_from_rotvec, quat_mul, rotation_matrix};
-    use nalgebra::{Matrix3, Quaternion, Vector3};
+    use crate::testkit::spheres as spheres_full;
+    use nalgebra::{Matrix3, Vector3};
 
+    /// The paper's initial state as a flat vector.
     fn paper_x0() -> StateVector {
-        RigidState {
-            r_m: Vector3::new(1.0, 0.0, 0.0),
-            v_m_s: Vector3::new(-0.1, 0.0, 0.0),
-            // the paper's q0 = [0 0 1 0] scalar-last
-            q_obs_from_body: Quaternion::new(0.0, 0.0, 0.0, 1.0),
-            omega_b_rad_s: Vector3::new(0.1, -0.02, -0.0001),
-        }
-        .to_vector()
-    }
-
-    fn spheres_full() -> RigidBody {
-        RigidBody::new(4.616, Matrix3::new(0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214)).unwrap()
+        crate::testkit::paper_x0().to_vector()
     }
 
     #[test]

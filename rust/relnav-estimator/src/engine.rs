@@ -614,6 +614,8 @@ mod tests {
     use relnav_core::propagate::rk4_step;
     use relnav_wire::REASON_NAMES;
 
+    use crate::spheres::{SPHERES_INERTIA_KG_M2, SPHERES_MASS_KG};
+
     fn target() -> TargetId {
         TargetId::new("t0").unwrap()
     }
@@ -635,8 +637,8 @@ mod tests {
             run_id: 7,
             filters: 3,
             init,
-            mass_kg: 4.616,
-            inertia_kg_m2: [0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214],
+            mass_kg: SPHERES_MASS_KG,
+            inertia_kg_m2: SPHERES_INERTIA_KG_M2,
             force_psd_n2_s: d3(1e-8),
             torque_psd_n2m2_s: d3(1e-10),
             gate_probability: 0.0,

@@ -4,8 +4,12 @@
 mod cli;
 /// The I/O-free state machine: payloads in, estimates and statuses out.
 mod engine;
-/// Zenoh session, subscribers, publishers, liveliness, worker thread.
+/// Zenoh session, subscribers, publishers, liveliness; the work runs in the subscriber callback.
 mod node;
+/// The SPHERES mass properties of the Rust test kit (relnav-core's `tests/common`).
+#[cfg(test)]
+#[path = "../../relnav-core/tests/common/spheres.rs"]
+mod spheres;
 
 use std::process::ExitCode;
 

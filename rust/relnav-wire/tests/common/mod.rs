@@ -3,6 +3,11 @@
 
 use relnav_wire::*;
 
+/// The SPHERES mass properties of the Rust test kit (relnav-core's `tests/common`).
+#[path = "../../../relnav-core/tests/common/spheres.rs"]
+mod spheres;
+use spheres::{SPHERES_INERTIA_KG_M2, SPHERES_MASS_KG};
+
 pub fn target(name: &str) -> TargetId {
     TargetId::new(name).expect("valid test target")
 }
@@ -83,8 +88,8 @@ pub fn configure() -> Configure {
         run_id: 42,
         filters: 3,
         init: InitMode::FromFirstMeasurement,
-        mass_kg: 4.616,
-        inertia_kg_m2: [0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214],
+        mass_kg: SPHERES_MASS_KG,
+        inertia_kg_m2: SPHERES_INERTIA_KG_M2,
         force_psd_n2_s: [1e-8, 0.0, 0.0, 0.0, 1e-8, 0.0, 0.0, 0.0, 1e-8],
         torque_psd_n2m2_s: [1e-10, 0.0, 0.0, 0.0, 1e-10, 0.0, 0.0, 0.0, 1e-10],
         gate_probability: 0.999,
