@@ -45,9 +45,12 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Session, Wait};
 
-/// The SPHERES satellite the soak flies (tests/bus_support.py `default_setup`).
-const MASS_KG: f64 = 4.616;
-const INERTIA_KG_M2: [f64; 9] = [0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214];
+/// The SPHERES satellite the soak flies (the Rust test kit's fixture, the same numbers as
+/// tests/bus_support.py `default_setup`).
+#[path = "../../relnav-core/tests/common/spheres.rs"]
+mod spheres;
+use spheres::{SPHERES_INERTIA_KG_M2 as INERTIA_KG_M2, SPHERES_MASS_KG as MASS_KG};
+
 /// Pose noise (1 σ): position (m) and attitude (rad), white; the covariance says the same.
 const SIGMA_R_M: f64 = 1e-3;
 const SIGMA_THETA_RAD: f64 = 1e-2;
