@@ -83,9 +83,9 @@ fn spd_inverse(what: &'static str, m: &ErrorMatrix) -> Result<ErrorMatrix, Filte
 ///   there is none (dropout, between frames);
 /// * `p0`: the prior covariance at step `start` (the filters' P0 at their first measurement).
 ///
-/// Writes `J_k` into `out[k]` for `k ≥ start` (zeros before) and returns nothing else.
-/// `J_start = P0⁻¹` (the filters start from the first measurement, whose information P0
-/// already reflects).
+/// Returns `J_k` for every `k` (zero for `k < start`), or the first error, with nothing
+/// half-computed handed out. `J_start = P0⁻¹` (the filters start from the first
+/// measurement, whose information P0 already reflects).
 pub fn information_along<I, M>(
     model: &BoundModel,
     truth: &[StateVector],
@@ -94,8 +94,7 @@ pub fn information_along<I, M>(
     p0: &ErrorMatrix,
     inputs: I,
     measurement: M,
-    out: &mut [ErrorMatrix],
-) -> Result<(), FilterError>
+) -> Result<Vec<ErrorMatrix>, FilterError>
 where
     I: Fn(usize) -> Inputs,
     M: Fn(usize) -> Option<Matrix6>,
@@ -103,12 +102,9 @@ where
     check_dt("time step", dt_s)?;
     check_covariance("P0", p0)?;
     let n = truth.len();
-    debug_assert_eq!(out.len(), n);
-    for o in out.iter_mut() {
-        *o = ErrorMatrix::zeros();
-    }
+    let mut out = vec![ErrorMatrix::zeros(); n];
     if start >= n {
-        return Ok(());
+        return Ok(out);
     }
     let mut p = *p0;
     out[start] = spd_inverse("P0", p0)?;
@@ -124,7 +120,7 @@ where
         p = spd_inverse("PCRB information", &j)?;
         out[k + 1] = j;
     }
-    Ok(())
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -150,24 +146,23 @@ mod tests {
         let model = BoundModel::new(b, fpsd, tpsd).unwrap();
         let dt = 0.01;
         let n = 500;
-        let mut truth = vec![StateVector::zeros(); n];
-        truth[0] = paper_x0().to_vector();
-        for k in 1..n {
-            truth[k] = rk4_step(&b, &truth[k - 1], &Inputs::default(), dt);
+        let mut truth = vec![paper_x0().to_vector()];
+        while truth.len() < n {
+            let next = rk4_step(&b, &truth[truth.len() - 1], &Inputs::default(), dt);
+            truth.push(next);
         }
         let r = Matrix6::from_diagonal(&nalgebra::SVector::<f64, 6>::from_column_slice(&[1e-6, 1e-6, 1e-6, 1e-4, 1e-4, 1e-4]));
         let p0 = ErrorMatrix::from_diagonal(&ErrorVector::from_column_slice(&[
             1e-6, 1e-6, 1e-6, 1e-2, 1e-2, 1e-2, 1e-4, 1e-4, 1e-4, 1e-2, 1e-2, 1e-2,
         ]));
-        let mut info = vec![ErrorMatrix::zeros(); n];
-        information_along(&model, &truth, dt, 0, &p0, |_| Inputs::default(), |_| Some(r), &mut info).unwrap();
+        let info = information_along(&model, &truth, dt, 0, &p0, |_| Inputs::default(), |_| Some(r)).unwrap();
         // The MEKF fed noise-free measurements of the truth, started at the truth: its
         // covariance recursion is the same Riccati equation, linearised at its estimate
         // (= truth here, as the measurements are exact).
         let config = FilterConfig::new(b, fpsd, tpsd).unwrap();
         let mut f = Mekf::new(&config, &RigidState::from_vector(&truth[0]), &p0, 0.0).unwrap();
-        for k in 1..n {
-            let s = RigidState::from_vector(&truth[k]);
+        for (k, x) in truth.iter().enumerate().skip(1) {
+            let s = RigidState::from_vector(x);
             let m = Measurement::new(k as f64 * dt, s.r_m, s.q_obs_from_body, r).unwrap();
             f.process(&m, &Inputs::default()).unwrap();
         }
@@ -197,17 +192,15 @@ mod tests {
         ];
         let r = Matrix6::identity() * 1e-4;
         let p0 = ErrorMatrix::identity() * 1e-2;
-        let mut full = vec![ErrorMatrix::zeros(); 200];
-        let mut gappy = vec![ErrorMatrix::zeros(); 200];
-        information_along(&model, &truth, 0.01, 0, &p0, |_| Inputs::default(), |_| Some(r), &mut full).unwrap();
-        information_along(&model, &truth, 0.01, 0, &p0, |_| Inputs::default(), |k| (k % 2 == 0).then_some(r), &mut gappy)
-            .unwrap();
+        let full = information_along(&model, &truth, 0.01, 0, &p0, |_| Inputs::default(), |_| Some(r)).unwrap();
+        let gappy =
+            information_along(&model, &truth, 0.01, 0, &p0, |_| Inputs::default(), |k| (k % 2 == 0).then_some(r)).unwrap();
         let a = spd_inverse("t", &full[198]).unwrap();
         let g = spd_inverse("t", &gappy[198]).unwrap();
         for i in 0..12 {
             assert!(g[(i, i)] > a[(i, i)], "state {i}: fewer measurements must not tighten the bound");
         }
-        let err = information_along(&model, &truth, 0.0, 0, &p0, |_| Inputs::default(), |_| Some(r), &mut full).unwrap_err();
+        let err = information_along(&model, &truth, 0.0, 0, &p0, |_| Inputs::default(), |_| Some(r)).unwrap_err();
         assert!(matches!(err, FilterError::Model(crate::error::ModelError::NonPositiveDt { .. })), "{err}");
     }
 }

@@ -57,9 +57,7 @@ pub fn pcrb_information<'py>(
     let fb: Vec<Vector3<f64>> = rows3("force_body_n", force_body_n.as_ref(), steps)?;
     let tb: Vec<Vector3<f64>> = rows3("torque_body_nm", torque_body_nm.as_ref(), steps)?;
     let info = py.detach(move || -> BindingResult<Vec<ErrorMatrix>> {
-        let mut out = vec![ErrorMatrix::zeros(); n];
-        information_along(&model, &truth, dt_s, start, &p0m, |k| Inputs::body(fb[k], tb[k]), |k| rs[k], &mut out)?;
-        Ok(out)
+        Ok(information_along(&model, &truth, dt_s, start, &p0m, |k| Inputs::body(fb[k], tb[k]), |k| rs[k])?)
     })?;
     let arr = Array3::from_shape_fn((n, 12, 12), |(k, i, j)| info[k][(i, j)]);
     Ok(arr.into_pyarray(py))

@@ -176,7 +176,7 @@ fn covariances_must_be_symmetric_positive_definite() {
     assert!(matches!(decode(&neg), Err(WireError::NotPositiveDefinite { field: "cov_6x6", pivot: 3, .. })));
     // Indefinite although every diagonal element is positive.
     let mut indef = pose().encode();
-    put_f64(&mut indef, off + 8 * 1, 1e-3);
+    put_f64(&mut indef, off + 8, 1e-3);
     put_f64(&mut indef, off + 8 * 6, 1e-3);
     assert!(matches!(decode(&indef), Err(WireError::NotPositiveDefinite { field: "cov_6x6", pivot: 1, .. })));
     // Configure: inertia and P0.
