@@ -3,11 +3,12 @@
 //! quantile) used for the NIS gate and for NEES/NIS bands.
 //!
 //! The chi-square functions are written here rather than taken from `statrs`: measured
-//! side by side (docs/filters.md), `statrs` 0.19's `ChiSquared::inverse_cdf` stops its
-//! root search early, up to 1.7e-10 relative from scipy's quantile (dof 2, p = 0.95) and
-//! 2.4e-11 at the gate's χ²₆(0.999), whereas this Newton iteration lands within a few ulps
-//! of the CDF's root (`cdf(quantile(p)) − p` ≲ 1e-15 over the tested grid). The quantile
-//! is computed once per filter configuration, so its speed does not matter.
+//! side by side (docs/filters.md), `statrs` 0.19's `ChiSquared::inverse_cdf` ends its root
+//! search early, up to 1.7e-10 relative off (dof 2, p = 0.95, whose exact quantile is
+//! `−2 ln 0.05`) and 2.4e-11 at the gate's χ²₆(0.999), which would fail the 1e-10 scipy
+//! cross-check of the Python tests and move the gate threshold; this Newton iteration
+//! ends with `cdf(quantile(p)) − p` below 1.2e-14 on that grid. The quantile is computed
+//! once per filter configuration, so its speed does not matter.
 //!
 //! `ln Γ` is Lanczos (g = 7, 9 terms); the regularised incomplete gamma `P(a, x)` its
 //! series below `x = a + 1` and a Lentz continued fraction above; the quantile a

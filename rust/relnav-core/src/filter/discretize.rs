@@ -338,15 +338,18 @@ fn add_att_columns<const ROW0: usize>(a: &[[f64; 12]; 6], m: &[[f64; 12]; 12], o
     }
 }
 
-/// State transition `Φ ≈ exp(F dt)` (in its structured form, [`Transition`]) and discrete process noise `Qd` of the error state over
-/// one step of `dt_s`, with `F` the Jacobian at `state` and `u` (the paper's eqs. 29–30).
+/// State transition `Φ ≈ exp(F dt)` (in its structured form, [`Transition`]) and discrete
+/// process noise `Qd` of the error state over one step of `dt_s`, with `F` the Jacobian at
+/// `state` and `u` (the paper's eqs. 29–30).
 ///
 /// Both come from the column powers `F^k [δθ cols]`, `F^k [δω cols]`, computed with the block
 /// sparsity of `F` (3×3 products only; no 12×12 products, no 24×24 exponential):
-/// `Φ[:, θω] = Σ_{k≤4} dt^k/k! F^k[:, θω]`; the `δr, δv` columns of `Φ` are exact (`F²`
-/// vanishes on them); `Qd` as in [`process_noise`]. The truncation error is about
-/// `(|ω| dt)⁵/120` in `Φ` and relative `(|ω| dt)⁴` in `Qd`: ~1e-12 at |ω| = 1 rad/s,
-/// dt = 10 ms (checked against a Van Loan 24×24 matrix exponential in the tests).
+/// `Φ[:, θω] = Σ_{k ≤ PHI_ORDER} dt^k/k! F^k[:, θω]` with [`PHI_ORDER`] = 3; the `δr, δv`
+/// columns of `Φ` are exact (`F²` vanishes on them); `Qd` as in [`process_noise`]. The
+/// truncation errors are of order `(‖F‖ dt)⁴/4!` in `Φ` and, relative, `(‖F‖ dt)³` in `Qd`
+/// ([`QD_ORDER`] = 2). Against a Van Loan 24×24 matrix exponential at dt = 10 ms (the
+/// tests): `Φ` to 1.2e-11 and `Qd` to 1.2e-9 relative at |ω| = 0.1 rad/s, 1.4e-9 and 5e-8
+/// at 1.4 rad/s.
 #[allow(clippy::needless_range_loop)] // block-index arithmetic reads better with indices
 #[inline(always)]
 pub fn transition_and_noise(

@@ -121,9 +121,9 @@ fn gain(b: &SMatrix<f64, 12, 6>, l: &Matrix6) -> SMatrix<f64, 12, 6> {
 /// `B = P Hᵀ` and `S = H P Hᵀ + R`. Multiplied out it is
 /// `P − K Bᵀ − B Kᵀ + K S Kᵀ = P + D Kᵀ − K Bᵀ` with `D = K S − B`; relnav evaluates that
 /// on the lower triangle rounded out to 2×2 blocks (column pieces of even fixed length,
-/// which vectorise into whole two-lane registers: 300 → 200 ns against whole columns, where
-/// 4×4 blocks gained 3 %) and mirrors it, so `P⁺` is exactly symmetric. Nothing here assumes `K` is
-/// optimal: a gain error `δK` changes `P⁺` by `δK S δKᵀ` only (second order), which is the
+/// which vectorise into whole two-lane registers; the measurements behind that choice are
+/// in docs/filters.md) and mirrors it, so `P⁺` is exactly symmetric. Nothing here assumes
+/// `K` is optimal: a gain error `δK` changes `P⁺` by `δK S δKᵀ` only (second order), which is the
 /// property the Joseph form is chosen for (`D` ≈ 0 for the optimal gain, and carries its
 /// rounding).
 #[inline(always)]
