@@ -6,6 +6,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use relnav_core::propagate::rk4_step;
 use relnav_core::{Filter, FilterError, Inputs, Mekf, StateVector, Ukf};
 
+/// The shared test kit (the benchmark fixture).
 #[path = "../tests/common/mod.rs"]
 mod common;
 use common::{bench_config, bench_measurements, bench_p0, coast, paper_x0, spheres, thrust};

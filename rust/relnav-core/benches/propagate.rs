@@ -6,6 +6,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use relnav_core::propagate::{propagate, rk4_step};
 use relnav_core::{Inputs, StateVector};
 
+/// The shared test kit (the benchmark fixture).
 #[path = "../tests/common/mod.rs"]
 mod common;
 use common::{paper_x0, spheres, thrust};

@@ -11,6 +11,7 @@ use std::hint::black_box;
 use relnav_core::propagate::rk4_step;
 use relnav_core::{Filter, Inputs, Mekf, StateVector, Ukf};
 
+/// The shared test kit (the benchmark fixture).
 #[path = "../tests/common/mod.rs"]
 mod common;
 use common::{bench_config, bench_measurements, bench_p0, coast, paper_x0, spheres, thrust};

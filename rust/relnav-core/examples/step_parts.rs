@@ -15,6 +15,7 @@ use relnav_core::linalg::{cholesky, cholesky_solve};
 use relnav_core::propagate::rk4_step;
 use relnav_core::{ErrorMatrix, ErrorVector, Matrix6, Vector6};
 
+/// The shared test kit (the benchmark fixture).
 #[path = "../tests/common/mod.rs"]
 mod common;
 use common::{bench_config, bench_measurements, bench_p0, coast, paper_x0, thrust};

@@ -54,7 +54,7 @@ pub enum ModelError {
         norm: f64,
     },
     /// A time step must be positive and finite.
-    #[error("{what} must be positive and finite, got {dt_s} s")]
+    #[error("{what} must be positive and finite, got dt = {dt_s} s")]
     NonPositiveDt {
         /// Which step (`"dt_s"` for the propagator, `"time step"` for a filter).
         what: &'static str,

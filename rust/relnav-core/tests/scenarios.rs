@@ -3,6 +3,7 @@
 //! `tests/common`). Each scenario runs the MEKF and the UKF through [`AnyFilter`], the type
 //! the estimator and the bindings hold, so the same code path is tested.
 
+/// The shared test kit (fixtures, seeded noise, truth and measurements).
 mod common;
 
 use common::*;
@@ -264,10 +265,10 @@ fn bad_input_leaves_filter_unchanged(kind: FilterKind) {
     let u = Inputs::body(Vector3::new(f64::INFINITY, 0.0, 0.0), Vector3::zeros());
     assert!(matches!(f.process(&good, &u), Err(FilterError::Model(ModelError::NonFinite { what: "force_body_n", .. }))));
     unchanged(&f, "infinite force");
-    assert!(matches!(
-        f.predict(-0.01, &Inputs::default()),
-        Err(FilterError::Model(ModelError::NonPositiveDt { what: "time step", .. }))
-    ));
+    let e = f.predict(-0.01, &Inputs::default()).unwrap_err();
+    assert!(matches!(e, FilterError::Model(ModelError::NonPositiveDt { what: "time step", .. })), "{e}");
+    // the text the Python side matches on (tests/test_filters.py, tests/test_pcrb.py)
+    assert_eq!(e.to_string(), "time step must be positive and finite, got dt = -0.01 s");
     assert!(matches!(f.predict_to(f64::NAN, &Inputs::default()), Err(FilterError::BadTime(_))));
     assert!(matches!(f.predict_to(1e9, &Inputs::default()), Err(FilterError::GapTooLong { .. })));
     unchanged(&f, "bad prediction times");
