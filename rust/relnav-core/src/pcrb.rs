@@ -18,7 +18,7 @@
 //! J_{k+1} = (Qd + Φ J_k⁻¹ Φᵀ)⁻¹ + Hᵀ R_{k+1}⁻¹ H
 //! ```
 //!
-//! when `Φ` is the same in every realisation. [`information_along`] evaluates that form
+//! when `Φ` is the same in every realisation. [`information_along`](crate::pcrb::information_along) evaluates that form
 //! along one truth trajectory, with `Φ` and `Qd` from [`crate::filter::discretize::transition_and_noise`]
 //! (the MEKF's discretisation of the core Jacobian) at the *true* state and the true noise
 //! intensities. The expectation over truth trajectories is then taken by averaging the

@@ -6,10 +6,10 @@
 //!
 //! * Process noise (the paper's eqs. 62–64): white force noise of PSD `Wc1` (N²·s, observer
 //!   axes) on `v'`, white torque noise of PSD `Wc2` (N²·m²·s, body axes) on `ω'`,
-//!   uncorrelated: [`ProcessNoise`].
+//!   uncorrelated: [`ProcessNoise`](crate::filter::discretize::ProcessNoise).
 //! * `Φ`: the series `Σ_{k ≤ PHI_ORDER} dt^k/k! F^k` on the `δθ, δω` columns (the `δr, δv`
-//!   columns are exact): [`transition_and_noise`].
-//! * `Qd`: the same powers, each row block kept to the same relative order: [`process_noise`].
+//!   columns are exact): [`transition_and_noise`](crate::filter::discretize::transition_and_noise).
+//! * `Qd`: the same powers, each row block kept to the same relative order: [`process_noise`](crate::filter::discretize::process_noise).
 //!
 //! Both are checked against a Van Loan 24×24 matrix exponential in the tests, and their
 //! errors shown to shrink at the orders of the truncations.
@@ -380,7 +380,7 @@ pub fn transition_and_noise(
 }
 
 /// Discrete process noise `Qd` alone (the UKF's additive noise); identical to the `Qd` of
-/// [`transition_and_noise`]. See [`noise_from_powers`] for the formula.
+/// [`transition_and_noise`]. See `noise_from_powers` for the formula.
 #[inline(always)]
 pub fn process_noise(body: &RigidBody, state: &RigidState, u: &Inputs, noise: &ProcessNoise, dt_s: f64) -> ErrorMatrix {
     let blocks = JacobianBlocks::new(body, state, u);

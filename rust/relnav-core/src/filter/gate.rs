@@ -1,6 +1,6 @@
 //! The NIS gate with lock-out recovery: a measurement whose normalised innovation squared
 //! exceeds `χ²₆(p)` is reported and not applied, unless the filter has rejected
-//! [`GATE_LOCKOUT_REJECTIONS`] in a row, when the estimate rather than the camera is the
+//! [`GATE_LOCKOUT_REJECTIONS`](crate::filter::gate::GATE_LOCKOUT_REJECTIONS) in a row, when the estimate rather than the camera is the
 //! suspect (see that constant).
 
 /// Consecutive gated rejections after which a filter takes itself to be locked out.

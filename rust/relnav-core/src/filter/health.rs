@@ -1,6 +1,6 @@
 //! The covariance health check and the validation of what a filter is started with.
 //!
-//! A covariance passes when it is finite, symmetric to [`SYMMETRY_TOL`] relative to its
+//! A covariance passes when it is finite, symmetric to [`SYMMETRY_TOL`](crate::filter::health::SYMMETRY_TOL) relative to its
 //! largest element, and positive definite (its Cholesky factorisation succeeds). The
 //! filters run it on P at the end of every `predict_to`/`process` (the one time path,
 //! `filter` module doc), on P0 and on every measurement covariance; on failure the error

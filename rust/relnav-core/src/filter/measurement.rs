@@ -4,7 +4,7 @@
 //! A measurement is a position `r` (observer axes, m) and an attitude `q_obs_from_body`
 //! with a 6×6 noise covariance on `[r (m), δθ (rad)]`, `q_meas = q_true ⊗ exp(n_θ)`.
 //! Measured this way the pose is linear in the error state: `H = [I 0 0 0; 0 0 I 0]`, the
-//! rows [`POSE_ROWS`] of `[δr, δv, δθ, δω]`.
+//! rows [`POSE_ROWS`](crate::filter::measurement::POSE_ROWS) of `[δr, δv, δθ, δω]`.
 
 use nalgebra::{SMatrix, SVector, Vector3};
 

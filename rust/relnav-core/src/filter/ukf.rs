@@ -6,7 +6,7 @@
 //! The estimate is `x̂ = [r̂, v̂, q̂, ω̂]` with covariance `P` of the error state
 //! `δx = [δr, δv, g, δω]`, `g` the generalized Rodrigues parameters (`a = 1, f = 4`,
 //! `g = 4 δq_v / (1 + δq_w) ≈ δθ`) of the error quaternion, `q_true = q̂ ⊗ δq(g)`.
-//! With `n = 12` and `λ` = [`UKF_LAMBDA`], one prediction over `dt`:
+//! With `n = 12` and `λ` = [`UKF_LAMBDA`](crate::filter::ukf::UKF_LAMBDA), one prediction over `dt`:
 //!
 //! ```text
 //! L      = chol(P),  σ_j = ±√(n+λ) L e_j                              24 directions

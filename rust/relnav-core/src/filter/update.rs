@@ -1,7 +1,7 @@
 //! The measurement update both filters share (the paper's eqs. 18, 19, 42–44).
 //!
 //! The pose measurement is linear in the error state (`H` a row selection,
-//! [`POSE_ROWS`]), so one update serves both filters: for the UKF the unscented
+//! [`POSE_ROWS`](crate::filter::measurement::POSE_ROWS)), so one update serves both filters: for the UKF the unscented
 //! measurement prediction, innovation covariance and cross covariance equal `H P⁻ Hᵀ + R`
 //! and `P⁻ Hᵀ` exactly. In order:
 //!
@@ -173,7 +173,7 @@ fn joseph_block<const R0: usize>(
 
 /// The Kalman update with the linear pose measurement (the paper's eqs. 42–44):
 /// `S = H P Hᵀ + R`, `NIS = νᵀ S⁻¹ ν`, gate, `K = P Hᵀ S⁻¹`, `δx = K ν`, and the Joseph form
-/// (see [`joseph_update`]), exactly symmetric.
+/// (see `joseph_update`), exactly symmetric.
 #[inline(always)]
 pub fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f64>) -> Result<LinearUpdate, FilterError> {
     let st = innovation_statistics(p, nu, r)?;
