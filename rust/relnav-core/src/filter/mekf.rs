@@ -45,42 +45,26 @@
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
 use crate::error::FilterError;
+use crate::filter::common::Common;
 use crate::filter::config::FilterConfig;
-use crate::filter::discretize::{transition_and_noise, ProcessNoise};
-use crate::filter::gate::Gate;
-use crate::filter::health::{check_covariance, check_initial};
+use crate::filter::discretize::transition_and_noise;
+use crate::filter::health::check_covariance;
 use crate::filter::measurement::Measurement;
-use crate::filter::update::correct_shared;
 use crate::filter::{Filter, FilterKind, UpdateReport};
-use crate::linalg::{check_finite, symmetrize};
-use crate::propagate::{check_dt, rk4_step};
+use crate::propagate::rk4_step;
 
 /// The multiplicative EKF. Build with [`Mekf::new`] (or, chosen at run time,
 /// [`crate::filter::any::AnyFilter`]).
 #[derive(Clone, Debug)]
 pub struct Mekf {
-    config: FilterConfig,
-    noise: ProcessNoise,
-    gate: Gate,
-    state: RigidState,
-    p: ErrorMatrix,
-    t_s: f64,
+    c: Common,
 }
 
 impl Mekf {
     /// A MEKF at time `t0_s` with estimate `state` and error covariance `p0` (on
     /// `[δr, δv, δθ, δω]`, δθ in rad). Validates all four arguments.
     pub fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
-        config.validate()?;
-        let state = check_initial(state, p0, t0_s)?;
-        Ok(Self {
-            config: *config,
-            noise: ProcessNoise::from_config(config),
-            gate: Gate::new(config.gate_threshold()),
-            state,
-            p: symmetrize(p0),
-            t_s: t0_s,
-        })
+        Ok(Self { c: Common::new(config, state, p0, t0_s)? })
     }
 }
 
@@ -90,45 +74,41 @@ impl Filter for Mekf {
     }
 
     fn step_to(&mut self, t_end_s: f64, u: &Inputs) -> Result<(), FilterError> {
-        let dt = t_end_s - self.t_s;
-        check_dt("time step", dt)?;
-        let body = &self.config.body;
+        let c = &self.c;
+        let dt = c.step_length(t_end_s)?;
+        let body = &c.config.body;
         // Φ and Qd at the start of the step (eqs. 29–30)
-        let (phi, qd) = transition_and_noise(body, &self.state, u, &self.noise, dt);
+        let (phi, qd) = transition_and_noise(body, &c.state, u, &c.noise, dt);
         // the mean through the full nonlinear dynamics (eqs. 6–9)
-        let x = rk4_step(body, &self.state.to_vector(), u, dt);
-        check_finite("state after predict", &x)?;
+        let x = rk4_step(body, &c.state.to_vector(), u, dt);
         // P⁻ = Φ P Φᵀ + Qd (both exactly symmetric by construction, so the sum is too)
-        let p = phi.propagate_covariance(&self.p) + qd;
+        let p = phi.propagate_covariance(&c.p) + qd;
         // (P's finiteness is part of the health check that ends every predict_to/process)
-        self.state = RigidState::from_vector(&x);
-        self.p = p;
-        self.t_s = t_end_s;
-        Ok(())
+        self.c.commit_prediction(t_end_s, &x, p)
     }
 
     fn correct(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
         // sign flip, residual (eq. 18), eqs. 42–44 in Joseph form, reset (eq. 19), health
-        correct_shared(&mut self.state, &mut self.p, self.t_s, m, &mut self.gate).map(|(report, _)| report)
+        self.c.correct(m).map(|(report, _)| report)
     }
 
     fn check_health(&mut self) -> Result<(), FilterError> {
-        check_covariance("P after predict", &self.p)
+        check_covariance("P after predict", &self.c.p)
     }
 
     fn state(&self) -> RigidState {
-        self.state
+        self.c.state
     }
 
     fn covariance(&self) -> ErrorMatrix {
-        self.p
+        self.c.p
     }
 
     fn time_s(&self) -> f64 {
-        self.t_s
+        self.c.t_s
     }
 
     fn config(&self) -> &FilterConfig {
-        &self.config
+        &self.c.config
     }
 }

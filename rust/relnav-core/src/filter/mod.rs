@@ -45,6 +45,8 @@
 
 /// Either filter chosen at run time ([`any::AnyFilter`]): the one place naming both.
 pub mod any;
+/// What both filters carry: configuration, noise, gate, estimate, covariance, time.
+mod common;
 /// The filter configuration: assumed model, process noise, gate, longest substep.
 pub mod config;
 /// Process noise and the per-step discretisation `Φ`, `Qd`, and `Φ P Φᵀ`.

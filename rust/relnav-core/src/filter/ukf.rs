@@ -54,15 +54,14 @@ use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, Quat};
 use crate::dynamics::{eidx, idx};
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::error::FilterError;
+use crate::filter::common::Common;
 use crate::filter::config::FilterConfig;
-use crate::filter::discretize::{process_noise, ProcessNoise};
-use crate::filter::gate::Gate;
-use crate::filter::health::{check_initial, health_factor};
+use crate::filter::discretize::process_noise;
+use crate::filter::health::health_factor;
 use crate::filter::measurement::Measurement;
-use crate::filter::update::correct_shared;
 use crate::filter::{Filter, FilterKind, UpdateReport, GRP_A, GRP_F};
-use crate::linalg::{check_finite, cholesky, mirror_lower, symmetrize};
-use crate::propagate::{check_dt, rk4_step};
+use crate::linalg::{cholesky, mirror_lower};
+use crate::propagate::rk4_step;
 
 /// Error-state dimension `n`.
 const N: usize = 12;
@@ -91,16 +90,11 @@ pub const UKF_LAMBDA: f64 = 1.0;
 /// [`crate::filter::any::AnyFilter`]).
 #[derive(Clone, Debug)]
 pub struct Ukf {
-    config: FilterConfig,
-    noise: ProcessNoise,
-    gate: Gate,
-    state: RigidState,
-    p: ErrorMatrix,
-    /// Lower Cholesky factor of `p` when known (from the last health check); the next
+    c: Common,
+    /// Lower Cholesky factor of `P` when known (from the last health check); the next
     /// prediction's sigma points reuse it. Identical to recomputing it, so results do not
     /// depend on whether it is cached.
     chol: Option<ErrorMatrix>,
-    t_s: f64,
 }
 
 /// Sigma points padded to an even count (the Gram sum runs in two-lane partial sums).
@@ -168,17 +162,7 @@ impl Ukf {
     /// A UKF at time `t0_s` with estimate `state` and error covariance `p0` (on
     /// `[δr, δv, δθ, δω]`, δθ in rad). Validates all four arguments.
     pub fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
-        config.validate()?;
-        let state = check_initial(state, p0, t0_s)?;
-        Ok(Self {
-            config: *config,
-            noise: ProcessNoise::from_config(config),
-            gate: Gate::new(config.gate_threshold()),
-            state,
-            p: symmetrize(p0),
-            chol: None,
-            t_s: t0_s,
-        })
+        Ok(Self { c: Common::new(config, state, p0, t0_s)?, chol: None })
     }
 }
 
@@ -188,9 +172,9 @@ impl Filter for Ukf {
     }
 
     fn step_to(&mut self, t_end_s: f64, u: &Inputs) -> Result<(), FilterError> {
-        let dt = t_end_s - self.t_s;
-        check_dt("time step", dt)?;
-        let body = &self.config.body;
+        let c = &self.c;
+        let dt = c.step_length(t_end_s)?;
+        let body = &c.config.body;
         let lam = UKF_LAMBDA;
         let w0 = lam / (N as f64 + lam);
         let wi = 0.5 / (N as f64 + lam);
@@ -200,9 +184,9 @@ impl Filter for Ukf {
         let l = match &self.chol {
             Some(l) => l,
             None => {
-                fresh = cholesky(&self.p).ok_or(FilterError::NotPositiveDefinite {
+                fresh = cholesky(&c.p).ok_or(FilterError::NotPositiveDefinite {
                     what: "P before sigma points",
-                    min_diagonal: self.p.diagonal().min(),
+                    min_diagonal: c.p.diagonal().min(),
                 })?;
                 &fresh
             }
@@ -211,7 +195,7 @@ impl Filter for Ukf {
         let cols: [[f64; N]; N] = std::array::from_fn(|j| l.data.0[j].map(|v| v * scale));
 
         // Sigma states, each through the full nonlinear dynamics (RK4).
-        let x0 = self.state.to_vector();
+        let x0 = c.state.to_vector();
         // (χ₀ = x̂, χ_j = x̂ ⊞ σ_j, χ_{n+j} = x̂ ⊞ (−σ_j), built and propagated in place)
         let mut prop = [x0; SIGMA_POINTS];
         for (j, col) in cols.iter().enumerate() {
@@ -249,45 +233,42 @@ impl Filter for Ukf {
                 e[EW + k][i] = (x[XW + k] - lin[XW + k]) * sw;
             }
         }
-        let mut p = process_noise(body, &self.state, u, &self.noise, dt);
+        let mut p = process_noise(body, &c.state, u, &c.noise, dt);
         gram_add(&e, &mut p);
         // (P's finiteness is part of the health check that ends every predict_to/process)
 
         let mut x = lin;
         set_quat(&mut x, &q_mean);
-        check_finite("state after predict", &x)?;
-        self.state = RigidState::from_vector(&x);
-        self.p = p;
+        self.c.commit_prediction(t_end_s, &x, p)?;
         self.chol = None;
-        self.t_s = t_end_s;
         Ok(())
     }
 
     fn correct(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {
         // The measurement is linear in the error coordinates: the shared update is exact.
-        let (report, chol) = correct_shared(&mut self.state, &mut self.p, self.t_s, m, &mut self.gate)?;
+        let (report, chol) = self.c.correct(m)?;
         self.chol = Some(chol);
         Ok(report)
     }
 
     fn check_health(&mut self) -> Result<(), FilterError> {
-        self.chol = Some(health_factor("P after predict", &self.p)?);
+        self.chol = Some(health_factor("P after predict", &self.c.p)?);
         Ok(())
     }
 
     fn state(&self) -> RigidState {
-        self.state
+        self.c.state
     }
 
     fn covariance(&self) -> ErrorMatrix {
-        self.p
+        self.c.p
     }
 
     fn time_s(&self) -> f64 {
-        self.t_s
+        self.c.t_s
     }
 
     fn config(&self) -> &FilterConfig {
-        &self.config
+        &self.c.config
     }
 }

@@ -1,0 +1,76 @@
+//! What both filters carry besides their own workspace: the configuration, the process
+//! noise and the gate derived from it, the estimate `x̂`, its error covariance `P` and its
+//! time; with the validated construction and the steps of the time path that do not
+//! depend on the filter (the step length, committing a prediction, the shared update).
+
+use crate::dynamics::{ErrorMatrix, RigidState, StateVector};
+use crate::error::FilterError;
+use crate::filter::config::FilterConfig;
+use crate::filter::discretize::ProcessNoise;
+use crate::filter::gate::Gate;
+use crate::filter::health::check_initial;
+use crate::filter::measurement::Measurement;
+use crate::filter::update::correct_shared;
+use crate::filter::UpdateReport;
+use crate::linalg::{check_finite, symmetrize};
+use crate::propagate::check_dt;
+
+/// The state both filters share (module doc).
+#[derive(Clone, Debug)]
+pub(crate) struct Common {
+    /// The configuration the filter was built with.
+    pub(crate) config: FilterConfig,
+    /// The noise intensities as the error dynamics see them.
+    pub(crate) noise: ProcessNoise,
+    /// The NIS gate and its lock-out count.
+    pub(crate) gate: Gate,
+    /// The estimate.
+    pub(crate) state: RigidState,
+    /// Its error covariance on `[δr, δv, δθ, δω]`.
+    pub(crate) p: ErrorMatrix,
+    /// Its time (s).
+    pub(crate) t_s: f64,
+}
+
+impl Common {
+    /// Validated: the configuration, the state (finite, unit quaternion, renormalised), `p0`
+    /// (symmetric positive definite; stored symmetrised) and `t0_s` (finite).
+    pub(crate) fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
+        config.validate()?;
+        let state = check_initial(state, p0, t0_s)?;
+        Ok(Self {
+            config: *config,
+            noise: ProcessNoise::from_config(config),
+            gate: Gate::new(config.gate_threshold()),
+            state,
+            p: symmetrize(p0),
+            t_s: t0_s,
+        })
+    }
+
+    /// The length of one prediction step to `t_end_s`, which must be positive and finite.
+    #[inline(always)]
+    pub(crate) fn step_length(&self, t_end_s: f64) -> Result<f64, FilterError> {
+        let dt = t_end_s - self.t_s;
+        check_dt("time step", dt)?;
+        Ok(dt)
+    }
+
+    /// Commit a prediction to `t_end_s`: the predicted flat state `x` (checked finite) and
+    /// covariance `p` (its health is checked where the time path ends).
+    #[inline(always)]
+    pub(crate) fn commit_prediction(&mut self, t_end_s: f64, x: &StateVector, p: ErrorMatrix) -> Result<(), FilterError> {
+        check_finite("state after predict", x)?;
+        self.state = RigidState::from_vector(x);
+        self.p = p;
+        self.t_s = t_end_s;
+        Ok(())
+    }
+
+    /// The shared update at the filter time (`update::correct_shared`): the report and the
+    /// lower Cholesky factor of the new P.
+    #[inline(always)]
+    pub(crate) fn correct(&mut self, m: &Measurement) -> Result<(UpdateReport, ErrorMatrix), FilterError> {
+        correct_shared(&mut self.state, &mut self.p, self.t_s, m, &mut self.gate)
+    }
+}
