@@ -40,6 +40,8 @@ pub const ERROR_DIM: usize = 12;
 pub type StateVector = SVector<f64, STATE_DIM>;
 /// A 12×12 error-state matrix (Jacobian, covariance).
 pub type ErrorMatrix = SMatrix<f64, ERROR_DIM, ERROR_DIM>;
+/// A 12-element error-state vector `[δr, δv, δθ, δω]`.
+pub type ErrorVector = SVector<f64, ERROR_DIM>;
 
 /// Index ranges of the 13-element state vector `x = [r(3), v(3), q(4: w, x, y, z), ω(3)]`.
 pub mod idx {
@@ -114,7 +116,7 @@ impl RigidState {
         let s = Self::from_vector(x);
         let n = s.q_obs_from_body.norm();
         if (n - 1.0).abs() > 1e-6 {
-            return Err(ModelError::QuaternionNotUnit { norm: n });
+            return Err(ModelError::QuaternionNotUnit { what: "attitude quaternion", norm: n });
         }
         Ok(Self { q_obs_from_body: s.q_obs_from_body / n, ..s })
     }
@@ -193,9 +195,8 @@ impl RigidBody {
         if eig[0] + eig[1] < eig[2] * (1.0 - 1e-9) {
             return Err(ModelError::InertiaTriangleInequality { principal: [eig[0], eig[1], eig[2]] });
         }
-        let inertia_inv = sym.try_inverse().ok_or(ModelError::InertiaNotPositiveDefinite {
-            eigenvalues: [eig[0], eig[1], eig[2]],
-        })?;
+        let inertia_inv =
+            sym.try_inverse().ok_or(ModelError::InertiaNotPositiveDefinite { eigenvalues: [eig[0], eig[1], eig[2]] })?;
         Ok(Self { mass_kg, inertia_kg_m2: sym, inertia_inv })
     }
 
@@ -266,23 +267,11 @@ impl RigidBody {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::attitude::{normalized, quat_from_rotvec};
-
-    fn spheres() -> RigidBody {
-        RigidBody::new(
-            4.616,
-            Matrix3::new(0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214),
-        )
-        .unwrap()
-    }
+    use crate::attitude::quat_from_rotvec;
+    use crate::testkit::spheres;
 
     fn sample_state() -> RigidState {
-        RigidState {
-            r_m: Vector3::new(1.0, 0.2, -0.3),
-            v_m_s: Vector3::new(-0.1, 0.02, 0.01),
-            q_obs_from_body: normalized(&Quaternion::new(0.3, -0.2, 0.9, 0.1)),
-            omega_b_rad_s: Vector3::new(0.4, -0.3, 0.25),
-        }
+        crate::testkit::sample_state(Vector3::new(0.4, -0.3, 0.25))
     }
 
     /// Error-state map: x ⊞ δx, with q ⊗ exp(δθ).

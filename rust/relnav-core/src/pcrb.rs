@@ -18,8 +18,8 @@
 //! J_{k+1} = (Qd + Φ J_k⁻¹ Φᵀ)⁻¹ + Hᵀ R_{k+1}⁻¹ H
 //! ```
 //!
-//! when `Φ` is the same in every realisation. [`information_along`] evaluates that form
-//! along one truth trajectory, with `Φ` and `Qd` from [`crate::filter::transition_and_noise`]
+//! when `Φ` is the same in every realisation. [`information_along`](crate::pcrb::information_along) evaluates that form
+//! along one truth trajectory, with `Φ` and `Qd` from [`crate::filter::discretize::transition_and_noise`]
 //! (the MEKF's discretisation of the core Jacobian) at the *true* state and the true noise
 //! intensities. The expectation over truth trajectories is then taken by averaging the
 //! per-trajectory information over Monte Carlo trials (the Python side); that average
@@ -32,10 +32,13 @@
 use nalgebra::{Cholesky, Matrix3};
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector};
-use crate::filter::{check_covariance, symmetrize, transition_and_noise, FilterConfig, FilterError, Matrix6, ProcessNoise};
-
-/// Error-state rows a pose measurement sees (`δr`, `δθ`).
-const POSE_ROWS: [usize; 6] = [0, 1, 2, 6, 7, 8];
+use crate::error::FilterError;
+use crate::filter::config::FilterConfig;
+use crate::filter::discretize::{transition_and_noise, ProcessNoise};
+use crate::filter::health::check_covariance;
+use crate::filter::measurement::{Matrix6, POSE_ROWS};
+use crate::linalg::symmetrize;
+use crate::propagate::check_dt;
 
 /// The true noise and mass properties the bound is computed for.
 #[derive(Clone, Copy, Debug)]
@@ -80,9 +83,9 @@ fn spd_inverse(what: &'static str, m: &ErrorMatrix) -> Result<ErrorMatrix, Filte
 ///   there is none (dropout, between frames);
 /// * `p0`: the prior covariance at step `start` (the filters' P0 at their first measurement).
 ///
-/// Writes `J_k` into `out[k]` for `k ≥ start` (zeros before) and returns nothing else.
-/// `J_start = P0⁻¹` (the filters start from the first measurement, whose information P0
-/// already reflects).
+/// Returns `J_k` for every `k` (zero for `k < start`), or the first error, with nothing
+/// half-computed handed out. `J_start = P0⁻¹` (the filters start from the first
+/// measurement, whose information P0 already reflects).
 pub fn information_along<I, M>(
     model: &BoundModel,
     truth: &[StateVector],
@@ -91,23 +94,17 @@ pub fn information_along<I, M>(
     p0: &ErrorMatrix,
     inputs: I,
     measurement: M,
-    out: &mut [ErrorMatrix],
-) -> Result<(), FilterError>
+) -> Result<Vec<ErrorMatrix>, FilterError>
 where
     I: Fn(usize) -> Inputs,
     M: Fn(usize) -> Option<Matrix6>,
 {
-    if !(dt_s.is_finite() && dt_s > 0.0) {
-        return Err(FilterError::BadDt(dt_s));
-    }
+    check_dt("time step", dt_s)?;
     check_covariance("P0", p0)?;
     let n = truth.len();
-    debug_assert_eq!(out.len(), n);
-    for o in out.iter_mut() {
-        *o = ErrorMatrix::zeros();
-    }
+    let mut out = vec![ErrorMatrix::zeros(); n];
     if start >= n {
-        return Ok(());
+        return Ok(out);
     }
     let mut p = *p0;
     out[start] = spd_inverse("P0", p0)?;
@@ -123,20 +120,19 @@ where
         p = spd_inverse("PCRB information", &j)?;
         out[k + 1] = j;
     }
-    Ok(())
+    Ok(out)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::filter::{Filter, Measurement};
-    use crate::mekf::Mekf;
+    use crate::filter::measurement::Measurement;
+    use crate::filter::mekf::Mekf;
+    use crate::filter::Filter;
     use crate::propagate::rk4_step;
+    use crate::testkit::{paper_x0, spheres as body};
+    use crate::ErrorVector;
     use nalgebra::{Quaternion, Vector3};
-
-    fn body() -> RigidBody {
-        RigidBody::new(4.616, Matrix3::from_diagonal(&Vector3::new(0.023, 0.0242, 0.0214))).unwrap()
-    }
 
     /// With measurements every step and small errors the MEKF is nearly the optimal linear
     /// filter about the truth, so its covariance must approach the bound computed along the
@@ -150,30 +146,23 @@ mod tests {
         let model = BoundModel::new(b, fpsd, tpsd).unwrap();
         let dt = 0.01;
         let n = 500;
-        let mut truth = vec![StateVector::zeros(); n];
-        truth[0] = RigidState {
-            r_m: Vector3::new(1.0, 0.0, 0.0),
-            v_m_s: Vector3::new(-0.1, 0.0, 0.0),
-            q_obs_from_body: Quaternion::new(0.0, 0.0, 0.0, 1.0),
-            omega_b_rad_s: Vector3::new(0.1, -0.02, -0.0001),
-        }
-        .to_vector();
-        for k in 1..n {
-            truth[k] = rk4_step(&b, &truth[k - 1], &Inputs::default(), dt);
+        let mut truth = vec![paper_x0().to_vector()];
+        while truth.len() < n {
+            let next = rk4_step(&b, &truth[truth.len() - 1], &Inputs::default(), dt);
+            truth.push(next);
         }
         let r = Matrix6::from_diagonal(&nalgebra::SVector::<f64, 6>::from_column_slice(&[1e-6, 1e-6, 1e-6, 1e-4, 1e-4, 1e-4]));
-        let p0 = ErrorMatrix::from_diagonal(&crate::filter::ErrorVector::from_column_slice(&[
+        let p0 = ErrorMatrix::from_diagonal(&ErrorVector::from_column_slice(&[
             1e-6, 1e-6, 1e-6, 1e-2, 1e-2, 1e-2, 1e-4, 1e-4, 1e-4, 1e-2, 1e-2, 1e-2,
         ]));
-        let mut info = vec![ErrorMatrix::zeros(); n];
-        information_along(&model, &truth, dt, 0, &p0, |_| Inputs::default(), |_| Some(r), &mut info).unwrap();
+        let info = information_along(&model, &truth, dt, 0, &p0, |_| Inputs::default(), |_| Some(r)).unwrap();
         // The MEKF fed noise-free measurements of the truth, started at the truth: its
         // covariance recursion is the same Riccati equation, linearised at its estimate
         // (= truth here, as the measurements are exact).
         let config = FilterConfig::new(b, fpsd, tpsd).unwrap();
         let mut f = Mekf::new(&config, &RigidState::from_vector(&truth[0]), &p0, 0.0).unwrap();
-        for k in 1..n {
-            let s = RigidState::from_vector(&truth[k]);
+        for (k, x) in truth.iter().enumerate().skip(1) {
+            let s = RigidState::from_vector(x);
             let m = Measurement::new(k as f64 * dt, s.r_m, s.q_obs_from_body, r).unwrap();
             f.process(&m, &Inputs::default()).unwrap();
         }
@@ -191,19 +180,27 @@ mod tests {
     fn gaps_lose_information() {
         let b = body();
         let model = BoundModel::new(b, Matrix3::identity() * 1e-8, Matrix3::identity() * 1e-10).unwrap();
-        let truth = vec![RigidState { r_m: Vector3::x(), v_m_s: Vector3::zeros(), q_obs_from_body: Quaternion::identity(), omega_b_rad_s: Vector3::new(0.1, 0.0, 0.0) }.to_vector(); 200];
+        let truth = vec![
+            RigidState {
+                r_m: Vector3::x(),
+                v_m_s: Vector3::zeros(),
+                q_obs_from_body: Quaternion::identity(),
+                omega_b_rad_s: Vector3::new(0.1, 0.0, 0.0)
+            }
+            .to_vector();
+            200
+        ];
         let r = Matrix6::identity() * 1e-4;
         let p0 = ErrorMatrix::identity() * 1e-2;
-        let mut full = vec![ErrorMatrix::zeros(); 200];
-        let mut gappy = vec![ErrorMatrix::zeros(); 200];
-        information_along(&model, &truth, 0.01, 0, &p0, |_| Inputs::default(), |_| Some(r), &mut full).unwrap();
-        information_along(&model, &truth, 0.01, 0, &p0, |_| Inputs::default(), |k| (k % 2 == 0).then_some(r), &mut gappy).unwrap();
+        let full = information_along(&model, &truth, 0.01, 0, &p0, |_| Inputs::default(), |_| Some(r)).unwrap();
+        let gappy =
+            information_along(&model, &truth, 0.01, 0, &p0, |_| Inputs::default(), |k| (k % 2 == 0).then_some(r)).unwrap();
         let a = spd_inverse("t", &full[198]).unwrap();
         let g = spd_inverse("t", &gappy[198]).unwrap();
         for i in 0..12 {
             assert!(g[(i, i)] > a[(i, i)], "state {i}: fewer measurements must not tighten the bound");
         }
-        let err = information_along(&model, &truth, 0.0, 0, &p0, |_| Inputs::default(), |_| Some(r), &mut full).unwrap_err();
-        assert!(matches!(err, FilterError::BadDt(_)), "{err}");
+        let err = information_along(&model, &truth, 0.0, 0, &p0, |_| Inputs::default(), |_| Some(r)).unwrap_err();
+        assert!(matches!(err, FilterError::Model(crate::error::ModelError::NonPositiveDt { .. })), "{err}");
     }
 }

@@ -31,12 +31,13 @@ pub fn step(body: &RigidBody, state: &RigidState, u: &Inputs, dt_s: f64) -> Rigi
     RigidState::from_vector(&rk4_step(body, &state.to_vector(), u, dt_s))
 }
 
-/// Check a step length: positive and finite.
-pub fn check_dt(dt_s: f64) -> Result<(), ModelError> {
+/// Check a step length `dt_s`: positive and finite (the one time-step check of the crate;
+/// `what` names the step in the error, e.g. `"dt_s"`, `"time step"`).
+pub fn check_dt(what: &'static str, dt_s: f64) -> Result<(), ModelError> {
     if dt_s.is_finite() && dt_s > 0.0 {
         Ok(())
     } else {
-        Err(ModelError::NonPositiveDt(dt_s))
+        Err(ModelError::NonPositiveDt { what, dt_s })
     }
 }
 
@@ -45,17 +46,11 @@ pub fn check_dt(dt_s: f64) -> Result<(), ModelError> {
 ///
 /// Validates `x0` (finite, unit quaternion), `dt_s` and every input before integrating, so
 /// that an error leaves `out` untouched.
-pub fn propagate<F>(
-    body: &RigidBody,
-    x0: &StateVector,
-    dt_s: f64,
-    inputs: F,
-    out: &mut [StateVector],
-) -> Result<(), ModelError>
+pub fn propagate<F>(body: &RigidBody, x0: &StateVector, dt_s: f64, inputs: F, out: &mut [StateVector]) -> Result<(), ModelError>
 where
     F: Fn(usize) -> Inputs,
 {
-    check_dt(dt_s)?;
+    check_dt("dt_s", dt_s)?;
     let start = RigidState::validated(x0)?.to_vector();
     let steps = out.len().saturating_sub(1);
     for k in 0..steps {
@@ -75,25 +70,12 @@ where
 mod tests {
     use super::*;
     use crate::attitude::{quat_from_rotvec, quat_mul, rotation_matrix};
-    use nalgebra::{Matrix3, Quaternion, Vector3};
+    use crate::testkit::spheres as spheres_full;
+    use nalgebra::{Matrix3, Vector3};
 
+    /// The paper's initial state as a flat vector.
     fn paper_x0() -> StateVector {
-        RigidState {
-            r_m: Vector3::new(1.0, 0.0, 0.0),
-            v_m_s: Vector3::new(-0.1, 0.0, 0.0),
-            // the paper's q0 = [0 0 1 0] scalar-last
-            q_obs_from_body: Quaternion::new(0.0, 0.0, 0.0, 1.0),
-            omega_b_rad_s: Vector3::new(0.1, -0.02, -0.0001),
-        }
-        .to_vector()
-    }
-
-    fn spheres_full() -> RigidBody {
-        RigidBody::new(
-            4.616,
-            Matrix3::new(0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214),
-        )
-        .unwrap()
+        crate::testkit::paper_x0().to_vector()
     }
 
     #[test]
@@ -129,8 +111,8 @@ mod tests {
         let body = RigidBody::new(4.6, Matrix3::from_diagonal(&Vector3::new(it, it, ia))).unwrap();
         let w0 = Vector3::new(0.3, -0.1, 0.8);
         let q0 = quat_from_rotvec(&Vector3::new(0.4, -0.7, 0.2));
-        let x0 = RigidState { r_m: Vector3::zeros(), v_m_s: Vector3::zeros(), q_obs_from_body: q0, omega_b_rad_s: w0 }
-            .to_vector();
+        let x0 =
+            RigidState { r_m: Vector3::zeros(), v_m_s: Vector3::zeros(), q_obs_from_body: q0, omega_b_rad_s: w0 }.to_vector();
         let dt = 0.01;
         let n = 2000;
         let mut traj = vec![StateVector::zeros(); n + 1];
@@ -192,7 +174,13 @@ mod tests {
         let err = propagate(&body, &paper_x0(), 0.01, bad, &mut out).unwrap_err();
         assert!(matches!(err, ModelError::NonFinite { what: "force_body_n", index: 0, .. }), "{err}");
         assert!(out.iter().all(|x| x == &StateVector::repeat(7.0)), "nothing written on error");
-        assert!(matches!(propagate(&body, &paper_x0(), 0.0, |_| Inputs::default(), &mut out), Err(ModelError::NonPositiveDt(_))));
-        assert!(matches!(propagate(&body, &paper_x0(), -1.0, |_| Inputs::default(), &mut out), Err(ModelError::NonPositiveDt(_))));
+        assert!(matches!(
+            propagate(&body, &paper_x0(), 0.0, |_| Inputs::default(), &mut out),
+            Err(ModelError::NonPositiveDt { what: "dt_s", .. })
+        ));
+        assert!(matches!(
+            propagate(&body, &paper_x0(), -1.0, |_| Inputs::default(), &mut out),
+            Err(ModelError::NonPositiveDt { what: "dt_s", .. })
+        ));
     }
 }

@@ -19,9 +19,8 @@ use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, Quaternion, Vector3};
-use relnav_core::dynamics::ErrorMatrix;
-use relnav_core::filter::{AnyFilter, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6, Measurement};
-use relnav_core::{Inputs, RigidBody, RigidState, StateVector};
+use relnav_core::{AnyFilter, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6, Measurement};
+use relnav_core::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector};
 use relnav_wire::{
     decode, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Message, RunPhase, Status, StreamValidator,
     TargetId, WireError, REASON_COUNT, REASON_NOT_CONFIGURED,
@@ -583,11 +582,7 @@ impl Engine {
     /// Close the run if its end-of-run has seen every message it announced.
     fn maybe_finish(&mut self, target: TargetId, out: &mut Vec<Outgoing>) {
         let Some(st) = self.targets.get(&target) else { return };
-        let complete = st
-            .run
-            .as_ref()
-            .and_then(|r| r.ending.as_ref())
-            .is_some_and(|(e, _)| st.counters.received >= e.sent);
+        let complete = st.run.as_ref().and_then(|r| r.ending.as_ref()).is_some_and(|(e, _)| st.counters.received >= e.sent);
         if complete {
             self.finish(target, out);
         }
@@ -619,6 +614,8 @@ mod tests {
     use relnav_core::propagate::rk4_step;
     use relnav_wire::REASON_NAMES;
 
+    use crate::spheres::{SPHERES_INERTIA_KG_M2, SPHERES_MASS_KG};
+
     fn target() -> TargetId {
         TargetId::new("t0").unwrap()
     }
@@ -640,8 +637,8 @@ mod tests {
             run_id: 7,
             filters: 3,
             init,
-            mass_kg: 4.616,
-            inertia_kg_m2: [0.0230, -0.0003, 0.0002, -0.0003, 0.0242, -0.0001, 0.0002, -0.0001, 0.0214],
+            mass_kg: SPHERES_MASS_KG,
+            inertia_kg_m2: SPHERES_INERTIA_KG_M2,
             force_psd_n2_s: d3(1e-8),
             torque_psd_n2m2_s: d3(1e-10),
             gate_probability: 0.0,
@@ -686,10 +683,7 @@ mod tests {
     }
 
     fn decode_estimates(outs: &[Outgoing], kind: FilterKind) -> Vec<Estimate> {
-        outs.iter()
-            .filter(|o| o.channel == OutChannel::Estimate(kind))
-            .map(|o| Estimate::decode(&o.bytes).unwrap())
-            .collect()
+        outs.iter().filter(|o| o.channel == OutChannel::Estimate(kind)).map(|o| Estimate::decode(&o.bytes).unwrap()).collect()
     }
 
     fn last_status(outs: &[Outgoing]) -> Status {
@@ -741,7 +735,9 @@ mod tests {
                     let nis = match f.as_mut() {
                         Some(f) => f.process(&m, &u).unwrap().nis,
                         None => {
-                            f = Some(AnyFilter::from_measurement(core_kind(kind), &cfg, &m, &p0, Some(x0.omega_b_rad_s)).unwrap());
+                            f = Some(
+                                AnyFilter::from_measurement(core_kind(kind), &cfg, &m, &p0, Some(x0.omega_b_rad_s)).unwrap(),
+                            );
                             0.0
                         }
                     };
