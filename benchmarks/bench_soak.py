@@ -16,7 +16,7 @@ driving its share of the targets (names ``soak<i>``, split evenly):
 - ``--load rust`` (the default): ``target/release/relnav-loadgen``, the same v1 protocol as
   the simulator (configure, poses with sequence numbers, end of run; estimates matched by
   sequence number) for a few percent of a core; build it with
-  ``cargo build --release -p relnav-estimator``;
+  ``cargo build --release -p relnav-loadgen``;
 - ``--load python``: ``Bus.run_many(pace="realtime", rate_hz=...)`` in Python processes,
   the simulator itself; at 50 targets x 100 Hz these need about two cores on their own (one
   pose round trip costs 0.4 ms of Python CPU), so on a 2-core machine they starve the
@@ -279,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "worker":
         return worker(args)
     if args.load == "rust" and not LOADGEN.is_file():
-        ap.error(f"{LOADGEN} not found: build it with `cargo build --release -p relnav-estimator` (or use --load python)")
+        ap.error(f"{LOADGEN} not found: build it with `cargo build --release -p relnav-loadgen` (or use --load python)")
     if args.queue_batches is not None and not 1 <= args.queue_batches <= 16:
         ap.error(f"--queue-batches must be in 1..16, got {args.queue_batches}")
     if args.targets < 1 or args.sim_procs < 1 or args.sim_procs > args.targets:

@@ -15,6 +15,6 @@ fi
 
 # The estimator binary (Zenoh) is a separate release build, kept out of the extension.
 if [ -d rust/relnav-estimator ]; then
-  cargo build --release --locked -p relnav-estimator
+  cargo build --release --locked -p relnav-estimator -p relnav-loadgen
 fi
 echo "relnav installed in $(pwd)/.venv"

@@ -22,7 +22,7 @@ LOADGEN = Path(__file__).resolve().parents[1] / "target" / "release" / "relnav-l
 
 def require_loadgen() -> Path:
     if not LOADGEN.is_file():
-        pytest.fail(f"{LOADGEN} is missing: `cargo build --release -p relnav-estimator` builds it (scripts/setup.sh does)")
+        pytest.fail(f"{LOADGEN} is missing: `cargo build --release -p relnav-loadgen` builds it (scripts/setup.sh does)")
     return LOADGEN
 
 
