@@ -185,8 +185,25 @@ class Body:
             unit="kg m^2",
         )
         t.finish()
+        if mass < MUJOCO_MIN_MASS_KG:
+            raise t.fail("mass_kg", mass, f"a mass of at least {MUJOCO_MIN_MASS_KG:g} kg "
+                         "(MuJoCo's mjMINVAL: its compiler refuses a lighter moving body)")
         check_inertia(inertia, t, "inertia_kg_m2")
+        eig = np.linalg.eigvalsh(0.5 * (inertia + inertia.T))
+        low = float(eig[0])
+        if low < MUJOCO_MIN_INERTIA_KG_M2 + 1e-12 * float(eig[-1]):
+            raise t.fail("inertia_kg_m2", inertia.tolist(), f"principal moments of at least {MUJOCO_MIN_INERTIA_KG_M2:g} "
+                         f"kg m^2 (MuJoCo's mjEPS: its compiler refuses smaller ones; the smallest is {low:.6g})")
         return Body(mass, inertia)
+
+
+#: MuJoCo's compiler refuses a moving body lighter than ``mjMINVAL`` (1e-15) and a full
+#: inertia tensor whose smallest eigenvalue, as its own eigensolver finds it, is below
+#: ``mjEPS`` (1e-14): checked here first, so the message names the key; the eigenvalue with
+#: a margin of 1e-12 of the largest moment, for the two solvers' rounding
+#: (tests/test_cli_preflight.py sweeps both limits).
+MUJOCO_MIN_MASS_KG = 1e-15
+MUJOCO_MIN_INERTIA_KG_M2 = 1e-14
 
 
 def check_inertia(j: np.ndarray, t: Table, name: str) -> None:
