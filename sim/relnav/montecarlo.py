@@ -24,19 +24,24 @@ true noise intensities.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import os
+import signal
 import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
 from relnav.metrics import ERROR_NAMES, STATE_NAMES, chi2_band, mean_confidence, paired_difference, rms, state_difference
 from relnav.results import json_default, machine_description
 from relnav.scenario import Scenario, scenario_from_dict
+
+_log = logging.getLogger(__name__)
 
 #: Keep every n-th truth step in the per-step arrays.
 RECORD_EVERY = 5
@@ -115,35 +120,36 @@ def run_campaign(
     figures: bool = True,
     command: str = "",
 ) -> CampaignResult:
-    """Run the missing trials on Dask, then aggregate all ``trials`` of them."""
-    from dask.distributed import Client, LocalCluster, as_completed
+    """Run the missing trials on Dask, then aggregate all ``trials`` of them.
 
+    Nothing is created in ``out_dir`` until the cluster is up (a scheduler that cannot be
+    reached within :data:`SCHEDULER_TIMEOUT_S` is a :class:`CampaignError`). A trial file
+    that cannot be read back whole (truncated, garbage, another layout) is reported in one
+    log line, deleted and run again."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers = {workers!r}: expected an integer >= 1")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed = {seed!r}: expected a non-negative integer")
     out = Path(out_dir)
-    (out / "trials").mkdir(parents=True, exist_ok=True)
-    _check_same_scenario(out, scenario)
+    _check_same_scenario(out, scenario, write=False)
     seeds = [seed + i for i in range(trials)]
-    todo = [s for s in seeds if not trial_path(out, s).exists()]
+    todo = _trials_to_run(out, scenario, seeds)
     t0 = time.perf_counter()
     if todo:
-        cluster = None
-        if scheduler:
-            client = Client(scheduler, timeout="30s")
-        else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=40)
-            client = Client(cluster)
-        try:
+        from dask.distributed import as_completed
+
+        with _dask_client(scheduler, workers) as client:
+            (out / "trials").mkdir(parents=True, exist_ok=True)
+            _check_same_scenario(out, scenario, write=True)
             futures = [client.submit(run_trial, scenario.raw, scenario.source, s, str(out.resolve()), pure=False, key=f"trial-{s}")
                        for s in todo]
             bar = _progress(len(todo), progress, "trials")
-            for fut in as_completed(futures):
-                fut.result()  # re-raises a trial's error here, with its traceback in the worker log
-                bar(1)
-            bar(0, close=True)
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            try:
+                for fut in as_completed(futures):
+                    fut.result()  # re-raises a trial's error here, with its traceback in the worker log
+                    bar(1)
+            finally:
+                bar(0, close=True)
     seconds = time.perf_counter() - t0
     summary = aggregate(scenario, out, seeds, figures=figures, command=command)
     summary["campaign"] = {
@@ -159,17 +165,109 @@ def run_campaign(
     return CampaignResult(seeds, len(todo), trials - len(todo), seconds, summary)
 
 
-def _check_same_scenario(out: Path, scenario: Scenario) -> None:
+#: How long to try to reach ``--scheduler`` before giving up, s.
+SCHEDULER_TIMEOUT_S = 5.0
+
+
+class CampaignError(RuntimeError):
+    """A campaign cannot run (its cluster cannot be reached or started); one line."""
+
+
+@contextlib.contextmanager
+def _dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
+    """A client of ``scheduler``, or of a local cluster of ``workers`` processes that
+    ignore SIGINT (Ctrl-C reaches the whole process group; only this process handles it,
+    and it stops the workers, so none prints a traceback)."""
+    from dask.distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
+        except (OSError, TimeoutError, ValueError) as e:
+            reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise CampaignError(f"--scheduler {scheduler}: cannot connect within {SCHEDULER_TIMEOUT_S:g} s ({reason})") from None
+    else:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main_thread() else None
+        try:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=40)
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
+        client = Client(cluster)
+    try:
+        yield client
+    finally:
+        with contextlib.suppress(Exception):
+            client.close()
+        if cluster is not None:
+            with contextlib.suppress(Exception):
+                cluster.close()
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _trial_problem(path: Path, scenario: Scenario) -> str | None:
+    """Why the trial file ``path`` cannot be used (None: it can): every array is read back
+    whole (the zip CRCs are checked) and has the layout :func:`run_trial` writes."""
+    n_rec = scenario.timing.steps // RECORD_EVERY + 1
+    want: dict[str, tuple[int, ...]] = {"t_s": (n_rec,), "valid_images": (), "outliers": ()}
+    for k in scenario.filter.kinds:
+        want |= {f"{k}_rms13": (13,), f"{k}_rms12": (12,), f"{k}_sq12": (n_rec, 12), f"{k}_nees": (n_rec,),
+                 f"{k}_nis": (n_rec,)}
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = sorted(set(want) - set(z.files))
+            if missing:
+                return f"lacks {', '.join(missing)}"
+            for k, shape in want.items():
+                a = z[k]
+                if a.shape != shape:
+                    return f"{k} has shape {a.shape}, expected {shape}"
+    except Exception as e:  # noqa: BLE001 - whatever the damage, the file is not usable
+        return str(e).splitlines()[0] if str(e) else type(e).__name__
+    return None
+
+
+def _trials_to_run(out: Path, scenario: Scenario, seeds: Sequence[int]) -> list[int]:
+    """Seeds without a usable trial file; unusable files are deleted (one log line)."""
+    todo, bad = [], []
+    for s in seeds:
+        p = trial_path(out, s)
+        if not p.exists():
+            todo.append(s)
+            continue
+        problem = _trial_problem(p, scenario)
+        if problem is not None:
+            bad.append((p, problem))
+            p.unlink(missing_ok=True)
+            todo.append(s)
+    if bad:
+        more = f" and {len(bad) - 1} more" if len(bad) > 1 else ""
+        _log.warning(f"{bad[0][0]}{more}: unreadable trial file ({bad[0][1]}); deleted, the trial is run again")
+    return todo
+
+
+def _check_same_scenario(out: Path, scenario: Scenario, *, write: bool = True) -> None:
     """A campaign directory belongs to one scenario: resuming with another is an error."""
     marker = out / "scenario.json"
     text = json.dumps(scenario.raw, sort_keys=True, default=json_default)
     if marker.exists():
-        if json.loads(marker.read_text(encoding="utf-8")) != json.loads(text):
+        try:
+            same = json.loads(marker.read_text(encoding="utf-8")) == json.loads(text)
+        except (OSError, ValueError):
+            raise FileExistsError(f"{marker}: unreadable; it says which scenario the campaign in {out} belongs to") from None
+        if not same:
             raise FileExistsError(
                 f"{out}: holds a campaign of a different scenario (see {marker}); use another --out"
             )
-    else:
-        tmp = marker.with_suffix(".tmp")
+    elif write:
+        tmp = marker.with_name(f".{marker.name}.tmp")
         tmp.write_text(text, encoding="utf-8")
         os.replace(tmp, marker)
 
