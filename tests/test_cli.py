@@ -11,32 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cli_support import REPO, SHORT, assert_one_line_error, first_fast
 from relnav.metrics import ERROR_NAMES, STATE_NAMES
 from relnav.runs import read_parquet
-
-REPO = Path(__file__).resolve().parents[1]
-SHORT = ["--set", "scenario.duration_s=2.0"]
-
-
-def first_fast(cases: list[tuple]) -> list:
-    """Parametrize cases where only the first runs in the fast loop (``-m "not slow"``): each
-    is a CLI subprocess (~1.5 s), the others only in the full run."""
-    return [pytest.param(*cases[0]), *(pytest.param(*c, marks=pytest.mark.slow) for c in cases[1:])]
 
 
 def relnav(*args: str, cwd: Path = REPO, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "relnav.cli", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=timeout)
-
-
-def assert_one_line_error(p: subprocess.CompletedProcess[str], *needles: str) -> None:
-    assert p.returncode == 2, f"exit status should be 2, got {p.returncode}\n{p.stderr}"
-    err = p.stderr.strip()
-    assert "Traceback" not in err, err
-    assert len(err.splitlines()) == 1, f"expected a one-line error, got:\n{err}"
-    assert err.startswith("relnav: error:"), err
-    for n in needles:
-        assert n in err, f"{n!r} not in {err!r}"
 
 
 @pytest.fixture(scope="module")

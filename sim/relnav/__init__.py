@@ -8,6 +8,9 @@ State layout everywhere: ``x = [r(3), v(3), q(4: w, x, y, z), omega(3)]``, see
 ``docs/conventions.md``.
 """
 
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from relnav._relnav import (
     Mekf,
     Ukf,
@@ -19,9 +22,30 @@ from relnav._relnav import (
     propagate,
     run_filter,
 )
-from relnav.camera import Measurements, simulate_measurements
 from relnav.scenario import ConfigError, load_scenario
-from relnav.truth import TruthRun, simulate_truth, simulate_truth_batch
+
+if TYPE_CHECKING:
+    from relnav.camera import Measurements, simulate_measurements
+    from relnav.truth import TruthRun, simulate_truth, simulate_truth_batch
+
+#: Names imported on first use: the camera (OpenCV) and truth (MuJoCo) modules take ~40 MB
+#: that a replay or report, which never uses them, should not pay for.
+_LAZY = {
+    "Measurements": "relnav.camera",
+    "simulate_measurements": "relnav.camera",
+    "TruthRun": "relnav.truth",
+    "simulate_truth": "relnav.truth",
+    "simulate_truth_batch": "relnav.truth",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'relnav' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
 
 __all__ = [
     "__version__",

@@ -46,8 +46,11 @@ def animate(
     ``estimates`` maps a filter name to its ``(r_m (N, 3), q (N, 4))``.
     """
     out_path = Path(out_path)
-    if out_path.suffix not in (".gif", ".mp4"):
+    if out_path.suffix.lower() not in (".gif", ".mp4"):
         raise ValueError(f"{out_path}: the animation must be a .gif or .mp4 file")
+    for name, v in (("fps", fps), ("max_frames", max_frames)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{name} = {v!r}: expected an integer >= 1")
     n = len(t_s)
     frames = np.unique(np.linspace(0, n - 1, min(n, max_frames)).astype(int))
     edges = _box_edges(HALF_SIZE_M)
@@ -102,7 +105,7 @@ def animate(
     anim = animation.FuncAnimation(fig, frame, frames=len(frames), blit=False)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_path.with_name(f".{out_path.stem}.tmp{out_path.suffix}")
-    if out_path.suffix == ".gif":
+    if out_path.suffix.lower() == ".gif":
         writer: animation.AbstractMovieWriter = animation.PillowWriter(fps=fps)
     else:
         import imageio_ffmpeg

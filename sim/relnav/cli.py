@@ -1,24 +1,34 @@
 """The ``relnav`` command.
 
-Every subcommand reports a bad scenario, log or argument as one line on stderr and exits
-with status 2, without a traceback and without leaving partial output behind.
+Every subcommand reports a bad scenario, log, argument or output location as one line on
+stderr and exits with status 2, without a traceback and without writing anything; all of
+that is found before the work starts (the scenario preflight, :mod:`relnav.preflight`; the
+output directory checks and lock, :mod:`relnav.results`). Ctrl-C (or SIGTERM) stops a
+command with one line and status 130 (143), leaving the output as it was.
+
+Diagnostics go through :mod:`logging` (logger ``relnav``) to stderr: warnings by default,
+more with ``-v`` / ``-vv`` or ``--log-level``. Results and tables go to stdout.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
+import logging
+import signal
 import sys
 from pathlib import Path
-from typing import Sequence
-
-import numpy as np
+from types import FrameType
+from typing import Any, NoReturn, Sequence
 
 from relnav.metrics import STATE_NAMES
+from relnav.preflight import DEFAULT_TIME_LIMIT_H, Preflight
 from relnav.replay import LogError
 from relnav.report import ReportError
-from relnav.results import atomic_output_dir
-from relnav.runs import RunError
+from relnav.results import OutputError, check_writable_parent, output_dir, register_file, relnav_version
 from relnav.scenario import ConfigError, load_scenario
+
+log = logging.getLogger("relnav")
 
 
 def parse_set(items: Sequence[str] | None) -> dict[str, str]:
@@ -32,89 +42,130 @@ def parse_set(items: Sequence[str] | None) -> dict[str, str]:
     return out
 
 
-def cmd_propagate(args: argparse.Namespace) -> int:
-    """Propagate the scenario's initial state torque-free with the Rust propagator."""
-    import relnav
-
-    sc = load_scenario(args.config, parse_set(args.set))
-    traj = relnav.propagate(sc.initial.x0, sc.timing.dt_s, sc.timing.steps, sc.body.mass_kg, sc.body.inertia_kg_m2)
-    t = np.arange(traj.shape[0]) * sc.timing.dt_s
-    print(f"{sc.name}: {sc.timing.steps} RK4 steps of {sc.timing.dt_s} s (torque-free)")
-    print(f"final state at t = {t[-1]:.2f} s:")
-    for label, value in zip(STATE_NAMES, traj[-1]):
-        print(f"  {label:>3} = {value: .9f}")
-    if args.out:
-        with atomic_output_dir(Path(args.out)) as tmp:
-            header = "t_s," + ",".join(STATE_NAMES)
-            np.savetxt(tmp / "propagation.csv", np.column_stack([t, traj]), delimiter=",", header=header, comments="")
-        print(f"wrote {Path(args.out) / 'propagation.csv'}")
-    return 0
+class RunFailure(RuntimeError):
+    """A command could not complete for a reason the user can act on."""
 
 
-def cmd_mjcf(args: argparse.Namespace) -> int:
-    """Write the scenario's MuJoCo model (MJCF) to a file, for MuJoCo's own viewer."""
-    from relnav.mjcf import build_model, write_mjcf
-
-    sc = load_scenario(args.config, parse_set(args.set))
-    build_model(sc)  # compile first: a model MuJoCo rejects is never written
-    try:
-        out = write_mjcf(sc, Path(args.out))
-    except OSError as e:
-        raise ConfigError(f"--out {args.out}: cannot write: {e.strerror or e}") from None
-    print(f"wrote {out} ({sc.thrusters.geometry.count} thrusters, dt = {sc.timing.dt_s} s)")
-    print(f"view it with: python -m mujoco.viewer --mjcf {out}")
-    return 0
+class Terminated(BaseException):
+    """SIGTERM arrived (raised in the main thread, so every cleanup runs)."""
 
 
 def _command_line() -> str:
     return "relnav " + " ".join(sys.argv[1:])
 
 
+def _show(pf: Preflight) -> None:
+    for w in pf.warnings:
+        log.warning(w)
+    log.info(f"preflight: {pf.estimate.what}; about {pf.estimate.peak_bytes / 1e6:.0f} MB, {pf.estimate.seconds:.3g} s")
+
+
+# ---------------------------------------------------------------------------------------
+# Commands
+# ---------------------------------------------------------------------------------------
+
+
+def cmd_propagate(args: argparse.Namespace) -> int:
+    """Propagate the scenario's initial state torque-free with the Rust propagator."""
+    import numpy as np
+
+    import relnav
+    from relnav.preflight import preflight_propagate
+
+    sc = load_scenario(args.config, parse_set(args.set))
+    _show(preflight_propagate(sc))
+
+    def compute() -> tuple[np.ndarray, np.ndarray]:
+        traj = relnav.propagate(sc.initial.x0, sc.timing.dt_s, sc.timing.steps, sc.body.mass_kg, sc.body.inertia_kg_m2)
+        return np.arange(traj.shape[0]) * sc.timing.dt_s, traj
+
+    if args.out:
+        with output_dir(Path(args.out), "propagation", force=args.force, command=_command_line()) as st:
+            t, traj = compute()
+            header = "t_s," + ",".join(STATE_NAMES)
+            np.savetxt(st.path / "propagation.csv", np.column_stack([t, traj]), delimiter=",", header=header, comments="")
+    else:
+        t, traj = compute()
+    print(f"{sc.name}: {sc.timing.steps} RK4 steps of {sc.timing.dt_s} s (torque-free)")
+    print(f"final state at t = {t[-1]:.2f} s:")
+    for label, value in zip(STATE_NAMES, traj[-1]):
+        print(f"  {label:>3} = {value: .9f}")
+    if args.out:
+        print(f"wrote {Path(args.out) / 'propagation.csv'}")
+    return 0
+
+
+def cmd_mjcf(args: argparse.Namespace) -> int:
+    """Write the scenario's MuJoCo model (MJCF) to a file, for MuJoCo's own viewer."""
+    from relnav.mjcf import write_mjcf
+    from relnav.preflight import preflight_model
+
+    sc = load_scenario(args.config, parse_set(args.set))
+    out = Path(args.out)
+    if out.is_dir():
+        raise OutputError(f"--out {out}: is a directory; give the MJCF file to write (e.g. {out / 'spheres.xml'})")
+    check_writable_parent(out, "--out")
+    preflight_model(sc)  # compile first: a model MuJoCo rejects is never written
+    try:
+        written = write_mjcf(sc, out)
+    except OSError as e:
+        raise OutputError(f"--out {args.out}: cannot write: {e.strerror or e}") from None
+    print(f"wrote {written} ({sc.thrusters.geometry.count} thrusters, dt = {sc.timing.dt_s} s)")
+    print(f"view it with: python -m mujoco.viewer --mjcf {written}")
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """One run: MuJoCo truth, camera, both filters, the native propagator; results written."""
+    from relnav.health import health_of_tracks
+    from relnav.preflight import preflight_run
     from relnav.runs import print_summary, run_once, write_run
 
     sc = load_scenario(args.config, parse_set(args.set))
-    _refuse_existing_run(Path(args.out), args.force)
-    if args.bus or args.connect or args.secure:
-        from relnav.bus import BusError, estimator_bus
+    _show(preflight_run(sc, figures=not args.no_figures, time_limit_h=args.time_limit_h))
+    with output_dir(Path(args.out), "run", force=args.force, command=_command_line()) as st:
+        if args.bus or args.connect or args.secure:
+            from relnav.bus import BusError, estimator_bus
 
-        try:
-            mode = "client" if args.secure and args.connect else args.mode
-            with estimator_bus(args.connect or (), mode=mode, secure=args.secure, config_file=args.zenoh_config,
-                               on_estimator_loss=args.on_estimator_loss) as bus:
-                res = run_once(sc, seed=args.seed, bus=bus, target=args.target)
-        except BusError as e:
-            raise RunFailure(f"bus run failed: {e}") from None
-    else:
-        res = run_once(sc, seed=args.seed)
-    s = write_run(res, Path(args.out), command=_command_line(), figures=not args.no_figures)
+            try:
+                mode = "client" if args.secure and args.connect else args.mode
+                with estimator_bus(args.connect or (), mode=mode, secure=args.secure, config_file=args.zenoh_config,
+                                   on_estimator_loss=args.on_estimator_loss) as bus:
+                    res = run_once(sc, seed=args.seed, bus=bus, target=args.target)
+            except BusError as e:
+                raise RunFailure(f"bus run failed: {e}") from None
+        else:
+            res = run_once(sc, seed=args.seed)
+        s = write_run(res, st.path, command=_command_line(), figures=not args.no_figures)
     print_summary(s)
+    health = health_of_tracks(res.tracks, sc.filter.gate_probability)
+    print("\nwhat the filters did")
+    for h in health:
+        print(f"  {h.line()}")
+    for h in health:
+        for w in h.warnings(expect_outliers=sc.camera.type1_rate > 0):
+            log.warning(w)
     figs = "" if args.no_figures else " and figures"
     print(f"\nwrote {Path(args.out) / 'run.parquet'}, summary.json{figs} in {args.out}")
     return 0
 
 
-def _refuse_existing_run(out: Path, force: bool = False) -> None:
-    if (out / "campaign.npz").exists() or (out / "trials").exists():
-        raise FileExistsError(f"--out {out}: holds a Monte Carlo campaign; choose another directory")
-    if (out / "run.parquet").exists() and not force:
-        raise FileExistsError(f"--out {out}: already holds results; choose another directory, or --force to replace them")
-
-
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     """N seeded trials in parallel (Dask), resumable; aggregate statistics and figures."""
     from relnav.montecarlo import run_campaign
+    from relnav.preflight import preflight_campaign
+    from relnav.results import campaign_dir
     from relnav.runs import print_summary
 
     sc = load_scenario(args.config, parse_set(args.set))
     if args.trials < 2:
         raise ConfigError(f"--trials {args.trials}: a campaign needs at least 2 trials")
-    if (Path(args.out) / "run.parquet").exists():
-        raise FileExistsError(f"--out {args.out}: holds a single run; choose another directory")
-    res = run_campaign(sc, Path(args.out), args.trials, seed=args.seed, workers=args.workers,
-                       scheduler=args.scheduler, progress=not args.quiet, figures=not args.no_figures,
-                       command=_command_line())
+    workers = args.workers if not args.scheduler else 1
+    _show(preflight_campaign(sc, args.trials, workers, figures=not args.no_figures, time_limit_h=args.time_limit_h))
+    with campaign_dir(Path(args.out), command=_command_line()) as out:
+        res = run_campaign(sc, out, args.trials, seed=args.seed, workers=args.workers,
+                           scheduler=args.scheduler, progress=not args.quiet, figures=not args.no_figures,
+                           command=_command_line())
     s = dict(res.summary)
     s.setdefault("measurements", {"valid": "-", "images": "-", "outliers_injected": "-"})
     s.setdefault("camera_model", sc.camera.model)
@@ -127,35 +178,40 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """Recorded poses (CSV) through both filters, without truth."""
-    from relnav import plots
-    from relnav.replay import read_log, replay
-    from relnav.runs import write_parquet
+    """Recorded poses (CSV) through both filters, without truth; streamed (bounded memory)."""
+    from relnav.preflight import preflight_replay
+    from relnav.replay import scan_log
+    from relnav.replay_run import replay_to
     from relnav.scenario import scenario_from_dict
 
     overrides = parse_set(args.set)
     sc = load_scenario(args.config, overrides) if args.config else scenario_from_dict({}, source="<defaults>", overrides=overrides)
-    log = read_log(args.log)
-    _refuse_existing_run(Path(args.out), args.force)
-    cols = replay(sc, log)
-    diff = {s: float(np.sqrt(np.nanmean((cols[f"mekf_{s}"] - cols[f"ukf_{s}"]) ** 2))) for s in STATE_NAMES}
-    summary = {
-        "title": f"replay of {Path(args.log).name}",
-        "command": _command_line(),
-        "tables": {"RMS of MEKF - UKF per state": [{"state": k, "rms_mekf_minus_ukf": v} for k, v in diff.items()]},
-        "frames": int(len(log.t_s)),
-        "valid": int(np.sum(log.valid)),
-    }
-    import json
-
-    with atomic_output_dir(Path(args.out)) as tmp:
-        write_parquet(cols, tmp / "run.parquet")
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=1), encoding="utf-8")
-        plots.run_figures(cols, tmp, has_truth=False)
-    print(f"replayed {summary['valid']}/{summary['frames']} frames through MEKF and UKF")
-    for k, v in diff.items():
+    if sc.filter.init == "truth":
+        raise LogError("replay has no truth to start from: use filter.init = 'measurement'")
+    log_path = Path(args.log)
+    if not log_path.exists():
+        raise LogError(f"{log_path}: no such log file")
+    with output_dir(Path(args.out), "replay", force=args.force, command=_command_line()) as st:
+        spool = st.path / ".log.relnav-tmp-spool"
+        try:
+            info = scan_log(log_path, spool)
+            _show(preflight_replay(sc, info, figures=not args.no_figures, time_limit_h=args.time_limit_h))
+            res = replay_to(sc, info, st.path, figures=not args.no_figures, command=_command_line())
+        finally:
+            spool.unlink(missing_ok=True)
+    print(f"replayed {info.valid}/{info.rows} frames through {' and '.join(k.upper() for k in sc.filter.kinds)}")
+    for k, v in res.rms_diff.items():
         print(f"  rms(MEKF - UKF) {k:>3} = {v:.4g}")
-    print(f"wrote {Path(args.out) / 'run.parquet'}, summary.json and figures in {args.out}")
+    print("what the filters did")
+    for h in res.health:
+        print(f"  {h.line()}")
+    for h in res.health:
+        for w in h.warnings():
+            log.warning(w)
+    if "figures" in res.summary:
+        log.info(f"figures show {res.summary['figures']}")
+    figs = "" if args.no_figures else " and figures"
+    print(f"wrote {Path(args.out) / 'run.parquet'}, summary.json{figs} in {args.out}")
     return 0
 
 
@@ -163,19 +219,34 @@ def cmd_report(args: argparse.Namespace) -> int:
     from relnav.report import build_report
 
     out = build_report(Path(args.dir))
+    register_file(Path(args.dir), out.name)
     print(f"wrote {out}")
     return 0
 
 
+ANIMATION_SUFFIXES = (".gif", ".mp4")
+
+
 def cmd_animate(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from relnav.animate import animate
     from relnav.runs import read_parquet
 
     d = Path(args.dir)
+    out = Path(args.out) if args.out else d / "animation.gif"
+    if out.suffix.lower() not in ANIMATION_SUFFIXES:
+        raise RunFailure(f"--out {out}: the animation must be a .gif or .mp4 file")
+    if out.is_dir():
+        raise OutputError(f"--out {out}: is a directory; give the file to write (e.g. {out / 'animation.gif'})")
+    check_writable_parent(out, "--out")
     p = d / "run.parquet"
     if not p.exists():
         raise RunFailure(f"{d}: no run.parquet (make one with `relnav run`)")
-    cols = read_parquet(p)
+    try:
+        cols = read_parquet(p)
+    except Exception as e:  # noqa: BLE001 - pyarrow raises many kinds for a damaged file
+        raise RunFailure(f"{p}: cannot read ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
     if "truth_rx" not in cols:
         raise RunFailure(f"{p}: has no truth columns (a replay?): the animation compares truth and estimates")
     fid_path = d / "fiducials_body_m.csv"
@@ -187,28 +258,81 @@ def cmd_animate(args: argparse.Namespace) -> int:
         if f"{f}_rx" in cols:
             r, q = st(f)
             ok = np.all(np.isfinite(q), axis=1)
+            if not np.any(ok):
+                continue
             # before the filter starts, show it at the first estimate
             first = int(np.flatnonzero(ok)[0])
             r[:first], q[:first] = r[first], q[first]
             est[f] = (r, q)
     r_true, q_true = st("truth")
-    out = Path(args.out) if args.out else d / "animation.gif"
     animate(cols["t_s"], r_true, q_true, est, out, fiducials_body_m=fid, fps=args.fps, max_frames=args.frames)
+    if out.parent.resolve() == d.resolve():
+        register_file(d, out.name)
     print(f"wrote {out}")
     return 0
 
 
-class RunFailure(RuntimeError):
-    """A command could not complete for a reason the user can act on."""
+# ---------------------------------------------------------------------------------------
+# Arguments
+# ---------------------------------------------------------------------------------------
+
+
+class _Parser(argparse.ArgumentParser):
+    """Argument errors as one line (``relnav: error: ...``), status 2, like every other error."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"relnav: error: {message} (see `{self.prog} --help`)\n")
+
+
+def _int_at_least(low: int) -> Any:
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"{v}: expected an integer >= {low}")
+        return v
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def _hours(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of hours") from None
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text}: expected hours >= 0 (0: no limit)")
+    return v
+
+
+def _common(p: argparse.ArgumentParser, *, top: bool = False) -> None:
+    """``-v`` and ``--log-level``, accepted before and after the subcommand."""
+    d: dict[str, Any] = {} if top else {"default": argparse.SUPPRESS}
+    p.add_argument("-v", "--verbose", action="count", help="more diagnostics on stderr (-v info, -vv debug)",
+                   **({"default": 0} if top else d))
+    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), type=str.lower,
+                   help="diagnostics from this level up (default warning)", **d)
+
+
+def _time_limit(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--time-limit-h", type=_hours, default=DEFAULT_TIME_LIMIT_H, metavar="HOURS",
+                    help=f"refuse a run estimated to take longer (default {DEFAULT_TIME_LIMIT_H:g}; 0: no limit)")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="relnav", description=__doc__.splitlines()[0] if __doc__ else None)
-    sub = p.add_subparsers(dest="command", required=True)
+    p = _Parser(prog="relnav", description=__doc__.splitlines()[0] if __doc__ else None)
+    p.add_argument("--version", action="version", version=f"relnav {relnav_version()}")
+    _common(p, top=True)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    seed = _int_at_least(0)
 
     sp = sub.add_parser("propagate", help="propagate a scenario's initial state (Rust RK4, torque-free)")
     sp.add_argument("config", help="scenario TOML file")
     sp.add_argument("--out", help="directory to write propagation.csv into")
+    sp.add_argument("--force", action="store_true", help="replace an earlier propagation in --out")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     sp.set_defaults(func=cmd_propagate)
 
@@ -221,7 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("run", help="one run: MuJoCo truth, camera, MEKF + UKF, propagator; writes DIR/run.parquet")
     sp.add_argument("config", help="scenario TOML file")
     sp.add_argument("--out", required=True, help="directory for run.parquet, summary.json and figures")
-    sp.add_argument("--seed", type=int, default=0, help="seed of the air drafts and camera noise (default 0)")
+    sp.add_argument("--seed", type=seed, default=0, help="seed of the air drafts and camera noise (default 0)")
     sp.add_argument("--bus", action="store_true", help="run the filters in the Zenoh estimator process (started on loopback)")
     sp.add_argument("--connect", action="append", metavar="ENDPOINT",
                     help="use the estimator reachable at this Zenoh endpoint (e.g. tcp/10.0.0.2:7447) instead of starting one")
@@ -235,6 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="if the estimator disappears mid-run: fail (default), wait for it, or restart it (when started here)")
     sp.add_argument("--no-figures", action="store_true", help="skip the figures")
     sp.add_argument("--force", action="store_true", help="replace the results of an earlier run in --out")
+    _time_limit(sp)
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key, e.g. camera.model=white")
     sp.set_defaults(func=cmd_run)
 
@@ -242,11 +367,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("config", help="scenario TOML file")
     sp.add_argument("--trials", type=int, required=True, help="number of trials (seeds SEED .. SEED+N-1)")
     sp.add_argument("--out", required=True, help="campaign directory (trials/ and the aggregate)")
-    sp.add_argument("--workers", type=int, default=2, help="worker processes of the local Dask cluster (default 2)")
+    sp.add_argument("--workers", type=_int_at_least(1), default=2, help="worker processes of the local Dask cluster (default 2)")
     sp.add_argument("--scheduler", help="address of an existing Dask scheduler (e.g. tcp://10.0.0.1:8786)")
-    sp.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    sp.add_argument("--seed", type=seed, default=0, help="first seed (default 0)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.add_argument("--no-figures", action="store_true", help="skip the figures")
+    _time_limit(sp)
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     sp.set_defaults(func=cmd_montecarlo)
 
@@ -255,6 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, help="directory for run.parquet, summary.json and figures")
     sp.add_argument("--config", help="scenario TOML with the filter, body and camera settings (default: built-in)")
     sp.add_argument("--force", action="store_true", help="replace the results of an earlier replay in --out")
+    sp.add_argument("--no-figures", action="store_true", help="skip the figures")
+    _time_limit(sp)
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     sp.set_defaults(func=cmd_replay)
 
@@ -265,23 +393,80 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("animate", help="a 3D animation (GIF or MP4) of a run: true vs estimated attitude")
     sp.add_argument("dir", help="directory written by relnav run")
     sp.add_argument("--out", help="file to write (.gif or .mp4; default DIR/animation.gif)")
-    sp.add_argument("--fps", type=int, default=15, help="frames per second (default 15)")
-    sp.add_argument("--frames", type=int, default=150, help="number of frames (default 150)")
+    sp.add_argument("--fps", type=_int_at_least(1), default=15, help="frames per second (default 15)")
+    sp.add_argument("--frames", type=_int_at_least(1), default=150, help="number of frames (default 150)")
     sp.set_defaults(func=cmd_animate)
+
+    for sp in sub.choices.values():
+        _common(sp)
     return p
+
+
+# ---------------------------------------------------------------------------------------
+# Entry point
+# ---------------------------------------------------------------------------------------
+
+
+class _Formatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return f"relnav: {record.levelname.lower()}: {record.getMessage()}"
+
+
+def setup_logging(verbose: int = 0, level: str | None = None) -> None:
+    """Diagnostics of the ``relnav`` loggers to stderr, one line each."""
+    lvl = getattr(logging, level.upper()) if level else (logging.DEBUG if verbose >= 2 else logging.INFO if verbose else
+                                                         logging.WARNING)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_Formatter())
+    log.handlers[:] = [handler]
+    log.setLevel(lvl)
+    log.propagate = False
+
+
+def _on_sigterm(signum: int, frame: FrameType | None) -> None:
+    raise Terminated()
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions that are the user's to fix (one line, status 2). The run and campaign
+    modules (MuJoCo, OpenCV, Dask) are imported only by the commands that use them, so
+    their error types are looked up only if they were."""
+    types: list[type[BaseException]] = [ConfigError, FileExistsError, LogError, OutputError, ReportError, RunFailure]
+    for module, name in (("relnav.runs", "RunError"), ("relnav.montecarlo", "CampaignError")):
+        m = sys.modules.get(module)
+        if m is not None:
+            types.append(getattr(m, name))
+    return tuple(types)
+
+
+#: OSError numbers that are the machine's state, not a bug: one line, status 1.
+_ENVIRONMENT_ERRNO = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO, errno.EMFILE}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    setup_logging(args.verbose or 0, args.log_level)
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return int(args.func(args))
-    except (ConfigError, FileExistsError, LogError, ReportError, RunFailure, RunError) as e:
-        print(f"relnav: error: {e}", file=sys.stderr)
-        return 2
+    except Exception as e:
+        if isinstance(e, _user_errors()):
+            print(f"relnav: error: {e}", file=sys.stderr)
+            return 2
+        if isinstance(e, OSError) and e.errno in _ENVIRONMENT_ERRNO:
+            where = f"{e.filename}: " if e.filename else ""
+            print(f"relnav: error: {where}{e.strerror or e}", file=sys.stderr)
+            return 1
+        raise
     except KeyboardInterrupt:
         print("relnav: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("relnav: terminated", file=sys.stderr)
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

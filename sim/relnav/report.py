@@ -66,6 +66,15 @@ def build_report(directory: Path) -> Path:
             summary = json.loads(summary_path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as e:
             raise ReportError(f"{summary_path}: not valid JSON ({e})") from None
+        except (OSError, UnicodeDecodeError) as e:
+            raise ReportError(f"{summary_path}: cannot read ({getattr(e, 'strerror', None) or e})") from None
+        if not isinstance(summary, dict):
+            raise ReportError(f"{summary_path}: expected a JSON object (what relnav writes), got a {type(summary).__name__}")
+        tables = summary.get("tables", {})
+        if not isinstance(tables, dict) or not all(
+            isinstance(rows, list) and all(isinstance(r, dict) for r in rows) for rows in tables.values()
+        ):
+            raise ReportError(f"{summary_path}: \"tables\" must map names to lists of rows (objects)")
     pngs = sorted(d.glob("*.png"))
     if not pngs and not summary:
         raise ReportError(f"{d}: no summary.json and no figures: run `relnav run` or `relnav montecarlo` first")
