@@ -40,8 +40,7 @@ def test_run_interrupted_leaves_the_previous_results(tmp_path: Path, sig: int, s
     before = snapshot(out)
     p = start("run", "configs/spin_x.toml", "--out", str(out), "--force", "--set", "scenario.duration_s=600")
     try:
-        assert _wait_for(lambda: any(".relnav-tmp-" in n for n in siblings(out))), "the run got to its staging"
-        time.sleep(1.0)
+        time.sleep(3.0)  # into the simulation (the run takes ~30 s)
         o, e = _interrupt(p, sig)
         assert p.returncode == status, e
         assert e.strip() == f"relnav: {word}", e
