@@ -99,12 +99,13 @@ def test_out_that_is_a_file_is_refused_before_computing(tmp_path: Path, cmd: lis
     assert snapshot(tmp_path) == before and sorted(x.name for x in tmp_path.iterdir()) == ["afile", "poses.csv"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "cmd",
-    first_fast([
-        (["run", "configs/spin_x.toml"],),
-        (["montecarlo", "configs/spin_x.toml", "--trials", "3", "--quiet"],),
-    ]),
+    [
+        ["run", "configs/spin_x.toml"],
+        ["montecarlo", "configs/spin_x.toml", "--trials", "3", "--quiet"],
+    ],
 )
 def test_unwritable_out_is_refused_before_computing(tmp_path: Path, cmd: list[str]):
     with unwritable(tmp_path / "ro") as ro:
@@ -137,14 +138,15 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "extra, needles",
-    first_fast([
+    [
         (["--frames", "0"], ("--frames", "0", ">= 1")),
         (["--fps", "0"], ("--fps", "0", ">= 1")),
         (["--out", "{tmp}/x.txt"], ("x.txt", ".gif or .mp4")),
         (["--out", "{tmp}/afile/x.gif"], ("afile", "is a file")),
-    ]),
+    ],
 )
 def test_animate_bad_arguments_before_rendering(run_dir: Path, tmp_path: Path, extra: list[str], needles: tuple[str, ...]):
     (tmp_path / "afile").write_text("x")
@@ -157,13 +159,14 @@ def test_animate_bad_arguments_before_rendering(run_dir: Path, tmp_path: Path, e
     assert sorted(x.name for x in tmp_path.iterdir()) == ["afile"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "content, needles",
-    first_fast([
+    [
         ("[1, 2, 3]", ("expected a JSON object", "list")),
         ('"a string"', ("expected a JSON object", "str")),
         ('{"tables": {"x": 3}}', ('"tables"',)),
-    ]),
+    ],
 )
 def test_report_of_a_summary_that_is_not_an_object(tmp_path: Path, content: str, needles: tuple[str, ...]):
     (tmp_path / "summary.json").write_text(content)

@@ -190,8 +190,11 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
     else:
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main_thread() else None
         try:
+            # workers log only CRITICAL: a trial's error reaches this process through its
+            # future (one line for a user's error), and the heartbeat errors of a cluster
+            # shutting down (Ctrl-C) are no one's to act on
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=40)
+                                   dashboard_address=None, silence_logs=logging.CRITICAL)
         finally:
             if previous is not None:
                 signal.signal(signal.SIGINT, previous)
