@@ -40,7 +40,10 @@ def test_run_interrupted_leaves_the_previous_results(tmp_path: Path, sig: int, s
     before = snapshot(out)
     p = start("run", "configs/spin_x.toml", "--out", str(out), "--force", "--set", "scenario.duration_s=600")
     try:
-        time.sleep(3.0)  # into the simulation (the run takes ~30 s)
+        # into the work: the lock beside the output is taken after start-up and the
+        # preflight (code without the lock: 8 s, start-up is over by then)
+        _wait_for(lambda: (out.parent / f".{out.name}.relnav-lock").exists(), timeout_s=8.0)
+        time.sleep(1.0)
         o, e = _interrupt(p, sig)
         assert p.returncode == status, e
         assert e.strip() == f"relnav: {word}", e
