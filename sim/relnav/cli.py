@@ -21,7 +21,6 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, NoReturn, Sequence
 
-from relnav.metrics import STATE_NAMES
 from relnav.preflight import DEFAULT_TIME_LIMIT_H, Preflight
 from relnav.replay import LogError
 from relnav.report import ReportError
@@ -70,6 +69,7 @@ def cmd_propagate(args: argparse.Namespace) -> int:
     import numpy as np
 
     import relnav
+    from relnav.metrics import STATE_NAMES
     from relnav.preflight import preflight_propagate
 
     sc = load_scenario(args.config, parse_set(args.set))
