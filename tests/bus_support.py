@@ -71,6 +71,32 @@ def white_pose_stream(n: int, dt_s: float = 0.01, seed: int = 1) -> tuple[bus.Po
     return bus.PoseStream(t_s=t, r_m=r, q=q, cov=cov), truth
 
 
+#: The tumble of :func:`white_pose_stream` and :func:`observer_stream`.
+X0_TUMBLE = np.array([1.0, 0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.1, -0.02, -0.0001])
+#: 1-σ of the observer-frame camera of :func:`observer_stream`: position (m), roll about the
+#: line of sight (observer x), two tilts (rad)
+SD_OBS = np.array([1e-4, 1e-4, 1e-4, 4e-5, 1e-3, 1e-3])
+
+
+def observer_stream(n: int = 400, seed: int = 3, degenerate: range = range(0)):
+    """A torque-free tumble measured with noise drawn in observer axes
+    (``q_true = exp(dθ_o) ⊗ q_meas``, ``r_true = r_meas + e_r``), the covariance handed out in
+    those axes; rows in ``degenerate`` report a roll variance of 1e-24 (the range going to
+    ~0, which breaks the filters' update). Returns ``t, r, q, cov, truth``."""
+    import relnav
+    from relnav import quat
+
+    truth = relnav.propagate(X0_TUMBLE, 0.01, n, SPHERES.mass_kg, SPHERES.inertia_kg_m2)[1:]
+    rng = np.random.default_rng(seed)
+    e = SD_OBS * rng.standard_normal((n, 6))
+    r = truth[:, 0:3] - e[:, 0:3]
+    q = quat.quat_mul(quat.quat_from_rotvec(-e[:, 3:6]), truth[:, 6:10])
+    cov = np.tile(np.diag(SD_OBS**2), (n, 1, 1))
+    for k in degenerate:
+        cov[k, 3, 3] = 1e-24
+    return 0.01 * np.arange(1, n + 1), r, q, cov, truth
+
+
 def default_setup(**kw) -> bus.FilterSetup:
     x0 = np.array([1.0, 0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.1, -0.02, -0.0001])
     p0 = np.diag([1e-4] * 3 + [1e-3] * 3 + [1e-3] * 3 + [1e-4] * 3)

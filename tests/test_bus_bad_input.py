@@ -28,11 +28,12 @@ def make_bad(good: list[bytes], stream, rng: np.random.Generator, k: int) -> tup
     if kind == 1:
         return "wrong_length", g + bytes(rng.integers(1, 64))
     if kind == 2:
-        return "unsupported_version", g[:2] + bytes([rng.integers(2, 256)]) + g[3:]
+        others = [v for v in range(256) if v != w.WIRE_VERSION]
+        return "unsupported_version", g[:2] + bytes([others[rng.integers(0, len(others))]]) + g[3:]
     if kind == 3:
         return "bad_magic", bytes([g[0] ^ 0xFF]) + g[1:]
     if kind == 4:  # NaN or inf into a random float of the body
-        off = OFF["t_s"] + 8 * rng.integers(0, (448 - OFF["t_s"]) // 8)
+        off = OFF["t_s"] + 8 * rng.integers(0, (OFF["flags"] - OFF["t_s"]) // 8)
         return "non_finite", put_f64(g, int(off), [np.nan, np.inf, -np.inf][rng.integers(0, 3)])
     if kind == 5:
         z = g

@@ -11,7 +11,8 @@ import pytest
 
 import relnav
 from relnav import bus
-from bus_support import connected_bus, running_estimator
+from bus_support import connected_bus, default_setup, observer_stream, running_estimator
+from relnav.track import CORE_FIELDS
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -54,6 +55,8 @@ def in_process(kind: str, s: bus.PoseStream, st: bus.FilterSetup) -> dict:
         torque_body_nm=s.torque_body_nm,
         gate_probability=st.gate_probability,
         max_dt_s=st.max_substep_s,
+        attitude_cov_frame=s.attitude_cov_frame,
+        mekf_mean_propagation=st.mekf_mean_propagation,
     )
     if st.init == "given":
         args.update(x0=st.x0, t0_s=st.t0_s)
@@ -119,6 +122,34 @@ def test_val_bus_estimates_equal_in_process_bit_for_bit(tmp_path, config, seed, 
         # the gate removes): the second half of the run tracks the MuJoCo truth.
         err = np.linalg.norm(tr.states[n // 2 :, 0:3] - truth[n // 2 :, 0:3], axis=1)
         assert np.median(err) < 0.01, f"{kind}: median position error {np.median(err):.4f} m against truth"
+
+
+@pytest.mark.parametrize("mean", ["rk4", "first_order"])
+@pytest.mark.parametrize("init", ["given", "first_measurement"])
+def test_observer_frame_first_order_and_restarts_equal_in_process_bit_for_bit(tmp_path, mean, init):
+    """The options of issue 14 through the bus: an observer-frame covariance (pose flag),
+    the MEKF's first-order mean (configure), and filters lost on degenerate poses and
+    restarted from the next (estimate flags): every field of every filter's track, the lost
+    rows' NaN and the restart rows included, equals ``relnav.run_filter`` bit for bit."""
+    t, r, q, cov, _ = observer_stream(400, degenerate=range(200, 260))
+    stream = bus.PoseStream(t_s=t, r_m=r, q=q, cov=cov, attitude_cov_frame="observer")
+    setup = default_setup(init=init, mekf_mean_propagation=mean, t0_s=0.0)
+    with running_estimator(tmp_path) as (est, ep):
+        with connected_bus(ep) as b:
+            run = b.run("issue14", stream, setup, pace="flow", window=16)
+        assert est.alive()
+    st = run.status
+    for kind in ("mekf", "ukf"):
+        ref = in_process(kind, stream, setup)
+        assert ref["reinit_count"] >= 1, f"{kind}: the degenerate poses must break the filter at least once"
+        tr = run.as_run_filter(kind)
+        for name in CORE_FIELDS:
+            a, b_ = tr[name], (stream.t_s if name == "t_s" else ref[name])
+            same = np.array_equal(a.view(np.uint64), b_.view(np.uint64)) if a.dtype == float else np.array_equal(a, b_)
+            assert same, f"{kind} ({mean}, {init}): {name} differs between the bus and in-process"
+        assert st[f"reinitialised_{kind}"] == ref["reinit_count"] == tr.reinit_count
+    assert st["filter_errors"] == sum(int(run.as_run_filter(k).lost.sum()) for k in ("mekf", "ukf"))
+    assert (st["received"], st["rejected"], st["lost"], st["missing"]) == (400, 0, 0, 0)
 
 
 def test_val_relnav_run_over_the_bus_equals_in_process(tmp_path):

@@ -27,7 +27,7 @@ def pose_bytes(**kw) -> bytes:
 
 def test_pose_round_trip_and_layout():
     b = pose_bytes()
-    assert len(b) == w.wire_message_len("camera_pose") == 448
+    assert len(b) == w.wire_message_len("camera_pose") == 456
     assert b[:4] == b"RN" + bytes([w.WIRE_VERSION, 1]), f"header {b[:4]!r}"
     m = w.wire_decode(b)
     assert m["kind"] == "camera_pose" and m["target"] == "t0" and m["seq"] == 3
@@ -80,9 +80,9 @@ def test_validating_encoder_and_decoder_name_the_problem(change, reason):
 def test_decoder_refuses_damaged_headers():
     b = pose_bytes()
     cases = {
-        "truncated": b[:447],
+        "truncated": b[:455],
         "wrong_length": b + b"\0",
-        "unsupported_version": b[:2] + b"\x02" + b[3:],
+        "unsupported_version": b[:2] + bytes([w.WIRE_VERSION + 1]) + b[3:],
         "bad_magic": b"XN" + b[2:],
         "unknown_kind": b[:3] + b"\x09" + b[4:],
     }

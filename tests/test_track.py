@@ -85,7 +85,7 @@ def test_placed_refuses_rows_that_do_not_fit():
 def test_unknown_keys_and_missing_bus_fields_are_clear_errors():
     t, out = run_filter_out(first_measurement=False)
     tr = FilterTrack.from_run_filter(t, out)
-    assert set(CORE_FIELDS) == {"t_s", "states", "covariances", "nis", "accepted", "updated"}
+    assert set(CORE_FIELDS) == {"t_s", "states", "covariances", "nis", "accepted", "updated", "reinit", "lost"}
     with pytest.raises(KeyError, match="'seq' is not one of"):
         tr["seq"]
     with pytest.raises(ValueError, match="no bus field 'seq'"):

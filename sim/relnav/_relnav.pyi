@@ -66,8 +66,10 @@ def wire_encode_camera_pose(
     force_body_n: npt.NDArray[np.float64] | None = None,
     torque_body_nm: npt.NDArray[np.float64] | None = None,
     validate: bool = True,
+    attitude_cov_frame: str = "body",
 ) -> bytes:
-    """Encode one camera pose (448 bytes); ``validate`` decodes it back and raises ``ValueError``."""
+    """Encode one camera pose (456 bytes); ``validate`` decodes it back and raises ``ValueError``;
+    ``attitude_cov_frame`` (``"body"`` or ``"observer"``) names the axes of ``cov_6x6``'s attitude block."""
 
 def wire_encode_camera_poses(
     target: str,
@@ -78,6 +80,7 @@ def wire_encode_camera_poses(
     force_body_n: npt.NDArray[np.float64] | None = None,
     torque_body_nm: npt.NDArray[np.float64] | None = None,
     seq0: int = 0,
+    attitude_cov_frame: str = "body",
 ) -> list[bytes]:
     """Encode (and validate) a whole run of poses, sequence numbers ``seq0, seq0 + 1, ...``."""
 
@@ -96,6 +99,7 @@ def wire_encode_configure(
     gate_probability: float | None = None,
     max_substep_s: float = 0.01,
     validate: bool = True,
+    mekf_mean_propagation: str = "rk4",
 ) -> bytes:
     """Encode a target's filter configuration (starts its run); ``filters`` defaults to
     ``["mekf", "ukf"]``."""
@@ -148,6 +152,7 @@ class Mekf:
         gate_probability: float | None = None,
         max_dt_s: float = ...,
         t0_s: float = 0.0,
+        mekf_mean_propagation: str = "rk4",
     ) -> Self:
         """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
         Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
@@ -167,10 +172,16 @@ class Mekf:
     ) -> int:
         """Predict to the absolute time ``t_s``; returns the substep count."""
     def update(
-        self, r_m: npt.NDArray[np.float64], q: npt.NDArray[np.float64], R: npt.NDArray[np.float64]
+        self,
+        r_m: npt.NDArray[np.float64],
+        q: npt.NDArray[np.float64],
+        R: npt.NDArray[np.float64],
+        attitude_cov_frame: str = "body",
     ) -> tuple[float, bool]:
         """Update at the current time with ``r_m`` (3,), ``q`` (4,) [w,x,y,z], ``R`` (6, 6) on
-        ``[r (m), dtheta (rad)]``; returns ``(nis, accepted)``."""
+        ``[r (m), dtheta (rad)]``, its attitude block in ``attitude_cov_frame`` axes
+        (``"body"``: ``q_true = q_meas ⊗ exp(dθ)``; ``"observer"``: ``q_true = exp(dθ) ⊗ q_meas``,
+        rotated by the filter with its predicted attitude); returns ``(nis, accepted)``."""
     def process(
         self,
         t_s: float,
@@ -179,8 +190,10 @@ class Mekf:
         R: npt.NDArray[np.float64],
         force_body_n: npt.NDArray[np.float64] | None = None,
         torque_body_nm: npt.NDArray[np.float64] | None = None,
+        attitude_cov_frame: str = "body",
     ) -> tuple[float, bool]:
-        """Predict to ``t_s`` with the inputs held, then update; returns ``(nis, accepted)``."""
+        """Predict to ``t_s`` with the inputs held, then update (``attitude_cov_frame`` as in
+        ``update``); returns ``(nis, accepted)``."""
     def nees(self, x_true: npt.NDArray[np.float64]) -> float:
         """NEES of the current estimate against ``x_true`` (13,)."""
     @property
@@ -211,6 +224,7 @@ class Ukf:
         gate_probability: float | None = None,
         max_dt_s: float = ...,
         t0_s: float = 0.0,
+        mekf_mean_propagation: str = "rk4",
     ) -> Self:
         """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
         Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
@@ -230,10 +244,16 @@ class Ukf:
     ) -> int:
         """Predict to the absolute time ``t_s``; returns the substep count."""
     def update(
-        self, r_m: npt.NDArray[np.float64], q: npt.NDArray[np.float64], R: npt.NDArray[np.float64]
+        self,
+        r_m: npt.NDArray[np.float64],
+        q: npt.NDArray[np.float64],
+        R: npt.NDArray[np.float64],
+        attitude_cov_frame: str = "body",
     ) -> tuple[float, bool]:
         """Update at the current time with ``r_m`` (3,), ``q`` (4,) [w,x,y,z], ``R`` (6, 6) on
-        ``[r (m), dtheta (rad)]``; returns ``(nis, accepted)``."""
+        ``[r (m), dtheta (rad)]``, its attitude block in ``attitude_cov_frame`` axes
+        (``"body"``: ``q_true = q_meas ⊗ exp(dθ)``; ``"observer"``: ``q_true = exp(dθ) ⊗ q_meas``,
+        rotated by the filter with its predicted attitude); returns ``(nis, accepted)``."""
     def process(
         self,
         t_s: float,
@@ -242,8 +262,10 @@ class Ukf:
         R: npt.NDArray[np.float64],
         force_body_n: npt.NDArray[np.float64] | None = None,
         torque_body_nm: npt.NDArray[np.float64] | None = None,
+        attitude_cov_frame: str = "body",
     ) -> tuple[float, bool]:
-        """Predict to ``t_s`` with the inputs held, then update; returns ``(nis, accepted)``."""
+        """Predict to ``t_s`` with the inputs held, then update (``attitude_cov_frame`` as in
+        ``update``); returns ``(nis, accepted)``."""
     def nees(self, x_true: npt.NDArray[np.float64]) -> float:
         """NEES of the current estimate against ``x_true`` (13,)."""
     @property
@@ -278,14 +300,23 @@ def run_filter(
     valid: npt.NDArray[np.bool_] | None = None,
     gate_probability: float | None = None,
     max_dt_s: float = ...,
-) -> dict[str, npt.NDArray[Any]]:
+    attitude_cov_frame: str = "body",
+    mekf_mean_propagation: str = "rk4",
+) -> dict[str, Any]:
     """Run ``kind`` ("mekf" | "ukf") over N measurements (GIL released).
 
-    ``t_s`` (N,), ``r_m`` (N, 3), ``q`` (N, 4), ``R`` (6, 6) or (N, 6, 6); inputs (N, 3), row k
-    held over the interval ending at ``t_s[k]``; ``valid`` (N,) False = missed frame. Without
-    ``x0`` the filter starts from row 0's measurement. Returns ``states`` (N, 13),
-    ``covariances`` (N, 12, 12), ``nis`` (N,) (NaN where no update ran), ``accepted`` (N,),
-    ``updated`` (N,). ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s."""
+    ``t_s`` (N,), ``r_m`` (N, 3), ``q`` (N, 4), ``R`` (6, 6) or (N, 6, 6), its attitude block
+    in ``attitude_cov_frame`` axes (``"body"`` or ``"observer"``); inputs (N, 3), row k held
+    over the interval ending at ``t_s[k]``; ``valid`` (N,) False = missed frame. Without
+    ``x0`` the filter starts from row 0's measurement. A step that fails the covariance
+    health check does not raise: the filter is lost (rows NaN) until the next valid row,
+    where it restarts from that measurement with ``P0`` (v = 0, rate ``omega0_b_rad_s``, else
+    ``x0``'s, else 0). Returns ``states`` (N, 13), ``covariances`` (N, 12, 12), ``nis`` (N,)
+    (NaN where no update ran), ``accepted`` (N,), ``updated`` (N,), ``reinit`` (N,) bool
+    (restarted at that row), ``lost`` (N,) bool (no valid estimate at that row) and
+    ``reinit_count`` (int). ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s.
+    ``mekf_mean_propagation``: ``"rk4"`` or ``"first_order"`` (one Euler step of the full
+    model per substep, the paper's eq. 30); the UKF ignores it (docs/filters.md)."""
 
 def nees(
     states: npt.NDArray[np.float64], covariances: npt.NDArray[np.float64], truth: npt.NDArray[np.float64]
@@ -323,7 +354,10 @@ def pcrb_information(
     start: int = 0,
     force_body_n: npt.NDArray[np.float64] | None = None,
     torque_body_nm: npt.NDArray[np.float64] | None = None,
+    attitude_cov_frame: str = "body",
 ) -> npt.NDArray[np.float64]:
     """PCRB information ``J_k`` (N, 12, 12) along one truth trajectory ``x_true`` (N, 13)
     (covariance form, ``relnav_core::pcrb``); rows before ``start`` are zero. The noise
-    intensities (3, 3) are the TRUE ones; ``meas_cov`` (N, 6, 6) is used where ``meas_valid``."""
+    intensities (3, 3) are the TRUE ones; ``meas_cov`` (N, 6, 6) is used where ``meas_valid``,
+    its attitude block in ``attitude_cov_frame`` axes (``"observer"``: rotated into body axes
+    with the TRUE attitude of each step)."""

@@ -7,8 +7,11 @@ meaning of a row is the same everywhere, that of ``relnav.run_filter``:
 * ``states``/``covariances`` hold NaN where the filter had no estimate yet (before its
   initialisation, a pose no estimate came back for);
 * ``updated`` says a measurement update was made at that row (applied or refused by the
-  gate); the initialising row and a row where the filter failed have none;
-* ``nis`` is NaN without an update, ``accepted`` is False without one.
+  gate); the initialising row, a restart and a row where the filter failed have none;
+* ``nis`` is NaN without an update, ``accepted`` is False without one;
+* ``reinit`` says the filter was restarted from that row's measurement (with P0, after a
+  step that failed its health check); ``lost`` says the filter had no valid estimate at
+  that row (the failed step and the rows after it until the restart; NaN estimates).
 
 A bus track also carries what the estimator said about each answer (``seq``,
 ``initialised``, ``failed``, ``compute_ns``, ``received_ns``, ``estimator_received``);
@@ -23,7 +26,7 @@ from typing import Mapping
 import numpy as np
 
 #: The fields every track has (the keys of ``relnav.run_filter``'s result, plus ``t_s``).
-CORE_FIELDS = ("t_s", "states", "covariances", "nis", "accepted", "updated")
+CORE_FIELDS = ("t_s", "states", "covariances", "nis", "accepted", "updated", "reinit", "lost")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,6 +39,8 @@ class FilterTrack:
     nis: np.ndarray  #: (n,) NIS of the update, NaN without one
     accepted: np.ndarray  #: (n,) bool: the update was applied (not refused by the gate)
     updated: np.ndarray  #: (n,) bool: an update was made (applied or refused)
+    reinit: np.ndarray  #: (n,) bool: the filter was restarted from this row's measurement
+    lost: np.ndarray  #: (n,) bool: no valid estimate at this row (the filter was lost)
     # -- bus runs only ------------------------------------------------------------------
     #: (n,) int, the pose's index in the stream
     seq: np.ndarray | None = None
@@ -63,6 +68,8 @@ class FilterTrack:
             nis=out["nis"],
             accepted=np.asarray(out["accepted"], dtype=bool) & updated,
             updated=updated,
+            reinit=np.asarray(out["reinit"], dtype=bool),
+            lost=np.asarray(out["lost"], dtype=bool),
         )
 
     def __len__(self) -> int:
@@ -83,6 +90,11 @@ class FilterTrack:
         if name in CORE_FIELDS or value is None:
             raise ValueError(f"this track has no bus field {name!r} (only a bus run's own tracks do)")
         return value
+
+    @property
+    def reinit_count(self) -> int:
+        """Restarts after a failed step."""
+        return int(np.count_nonzero(self.reinit))
 
     @property
     def sigma(self) -> np.ndarray:
@@ -106,7 +118,7 @@ class FilterTrack:
             raise ValueError(f"t_s must have shape ({n},), got {np.shape(t_s)}")
         if len(self) == n and np.array_equal(rows, np.arange(n)):  # nothing moves: no copies
             return FilterTrack(self.t_s if t_s is None else t_s, self.states, self.covariances, self.nis,
-                               self.accepted, self.updated)
+                               self.accepted, self.updated, self.reinit, self.lost)
         cols: dict[str, np.ndarray] = {}
         for name in CORE_FIELDS:
             v: np.ndarray = getattr(self, name)

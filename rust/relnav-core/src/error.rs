@@ -148,4 +148,15 @@ pub enum FilterError {
     /// Unknown filter name.
     #[error("unknown filter kind {0:?}: expected \"mekf\" or \"ukf\"")]
     UnknownKind(String),
+
+    /// A named option given a value it does not have.
+    #[error("unknown {what} {got:?}: expected {expected}")]
+    UnknownOption {
+        /// The option.
+        what: &'static str,
+        /// What was given.
+        got: String,
+        /// The values it takes.
+        expected: &'static str,
+    },
 }

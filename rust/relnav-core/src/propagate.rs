@@ -25,6 +25,20 @@ pub fn rk4_step(body: &RigidBody, x: &StateVector, u: &Inputs, dt_s: f64) -> Sta
     next
 }
 
+/// One explicit (forward) Euler step of length `dt_s` of the full nonlinear model, the
+/// quaternion renormalised: `x + f(x, u) dt`, i.e. `r += v dt`, `v += a dt`,
+/// `q ← normalise(q + ½ q ⊗ [0, ω] dt)`, `ω += ω̇ dt`. First order in `dt`; the MEKF's
+/// `MeanPropagation::FirstOrder` (the paper's eq. 30 read literally, docs/filters.md).
+#[inline]
+pub fn euler_step(body: &RigidBody, x: &StateVector, u: &Inputs, dt_s: f64) -> StateVector {
+    let mut next = x + body.derivative(x, u) * dt_s;
+    let n = (next[6] * next[6] + next[7] * next[7] + next[8] * next[8] + next[9] * next[9]).sqrt();
+    for i in 6..10 {
+        next[i] /= n;
+    }
+    next
+}
+
 /// One RK4 step on the typed state.
 #[inline]
 pub fn step(body: &RigidBody, state: &RigidState, u: &Inputs, dt_s: f64) -> RigidState {
@@ -158,6 +172,38 @@ mod tests {
         let e2 = (run(250) - reference).norm();
         let ratio = e1 / e2;
         assert!((12.0..20.0).contains(&ratio), "error ratio for dt/2 = {ratio:.2} (e1 {e1:.3e}, e2 {e2:.3e})");
+    }
+
+    /// The Euler step is first order: over a fixed 5 s the error against a fine RK4
+    /// reference halves when dt halves (RK4's would fall 16×), with inputs in both frames.
+    #[test]
+    fn euler_step_is_first_order() {
+        let body = spheres_full();
+        let x0 = paper_x0();
+        let u = Inputs {
+            force_body_n: Vector3::new(0.05, 0.0, -0.02),
+            torque_body_nm: Vector3::new(1e-3, -2e-3, 5e-4),
+            force_obs_n: Vector3::new(0.0, 0.01, 0.0),
+            torque_obs_nm: Vector3::new(0.0, 0.0, 1e-4),
+        };
+        let euler = |n: usize| {
+            let mut x = x0;
+            for _ in 0..n {
+                x = euler_step(&body, &x, &u, 5.0 / n as f64);
+            }
+            x
+        };
+        let mut reference = x0;
+        for _ in 0..20000 {
+            reference = rk4_step(&body, &reference, &u, 5.0 / 20000.0);
+        }
+        let errs: Vec<f64> = [500, 1000, 2000, 4000].iter().map(|&n| (euler(n) - reference).norm()).collect();
+        for w in errs.windows(2) {
+            let ratio = w[0] / w[1];
+            assert!((1.8..2.2).contains(&ratio), "Euler error ratio for dt/2 = {ratio:.3} ({errs:?})");
+        }
+        let q = euler(500);
+        assert!(((q[6] * q[6] + q[7] * q[7] + q[8] * q[8] + q[9] * q[9]).sqrt() - 1.0).abs() < 1e-15, "unit quaternion");
     }
 
     #[test]

@@ -19,8 +19,9 @@ use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, Quaternion, Vector3};
-use relnav_core::{AnyFilter, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6, Measurement};
-use relnav_core::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector};
+use relnav_core::{CovFrame, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6, Measurement};
+use relnav_core::{ErrorMatrix, Inputs, MeanPropagation, RigidBody, RigidState, StateVector, Track, TrackStart, TrackStep};
+use relnav_wire::MeanPropagation as WireMean;
 use relnav_wire::{
     decode, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Message, RunPhase, Status, StreamValidator,
     TargetId, WireError, REASON_COUNT, REASON_NOT_CONFIGURED,
@@ -95,24 +96,32 @@ struct Counters {
     lost: u64,
     filter_errors: u64,
     gated: [u64; 2],
+    reinitialised: [u64; 2],
     by_reason: [u64; REASON_COUNT],
 }
 
-/// One filter of a run.
+/// One filter of a run: relnav-core's [`Track`] (lost on a failed step, restarted from the
+/// next pose), the same wrapper `relnav.run_filter` drives.
 #[derive(Debug, Clone)]
 struct Slot {
     kind: FilterKind,
-    /// `None` until the first pose with [`InitMode::FromFirstMeasurement`].
-    filter: Option<AnyFilter>,
+    track: Track,
+}
+
+/// The flags of one estimate (`relnav_wire::Estimate`).
+#[derive(Debug, Clone, Copy, Default)]
+struct Flags {
+    accepted: bool,
+    initialised: bool,
+    failed: bool,
+    reinitialised: bool,
+    lost: bool,
 }
 
 /// A configured run of one target.
 #[derive(Debug, Clone)]
 struct Run {
     run_id: u64,
-    config: FilterConfig,
-    p0: ErrorMatrix,
-    omega0_b_rad_s: Vector3<f64>,
     slots: Vec<Slot>,
     validator: StreamValidator,
     /// An `EndOfRun` waiting for poses still in flight, with its deadline.
@@ -216,9 +225,14 @@ fn slot_index(k: FilterKind) -> usize {
 pub fn filter_config(c: &Configure) -> Result<FilterConfig, FilterError> {
     let body = RigidBody::new(c.mass_kg, Matrix3::from_row_slice(&c.inertia_kg_m2))?;
     let gate = if c.gate_probability > 0.0 { Some(c.gate_probability) } else { None };
-    FilterConfig::new(body, Matrix3::from_row_slice(&c.force_psd_n2_s), Matrix3::from_row_slice(&c.torque_psd_n2m2_s))?
+    let mean = match c.mean_propagation {
+        WireMean::Rk4 => MeanPropagation::Rk4,
+        WireMean::FirstOrder => MeanPropagation::FirstOrder,
+    };
+    Ok(FilterConfig::new(body, Matrix3::from_row_slice(&c.force_psd_n2_s), Matrix3::from_row_slice(&c.torque_psd_n2m2_s))?
         .with_gate(gate)?
-        .with_max_dt(c.max_substep_s)
+        .with_max_dt(c.max_substep_s)?
+        .with_mean_propagation(mean))
 }
 
 /// The measurement and inputs a pose carries, as relnav-core takes them.
@@ -229,6 +243,7 @@ pub fn measurement(p: &CameraPose) -> (Measurement, Inputs) {
         r_m: Vector3::from(p.r_m),
         q_obs_from_body: Quaternion::new(q[0], q[1], q[2], q[3]),
         cov: Matrix6::from_row_slice(&p.cov_6x6),
+        attitude_cov_frame: if p.cov_observer_frame { CovFrame::Observer } else { CovFrame::Body },
     };
     (m, Inputs::body(Vector3::from(p.force_body_n), Vector3::from(p.torque_body_nm)))
 }
@@ -237,25 +252,17 @@ fn build_run(c: &Configure) -> Result<Run, FilterError> {
     let config = filter_config(c)?;
     let p0 = ErrorMatrix::from_row_slice(&c.p0_12x12);
     let x0 = RigidState::from_vector(&StateVector::from_row_slice(&c.x0));
+    let start = match c.init {
+        InitMode::Given => TrackStart::Given { state: x0, t0_s: c.t0_s },
+        InitMode::FromFirstMeasurement => TrackStart::FirstMeasurement,
+    };
     let mut slots = Vec::new();
     for kind in FilterKind::ALL.into_iter().filter(|k| c.runs(*k)) {
-        // Built now in both modes so that a bad configuration is refused at once.
-        let f = AnyFilter::new_kind(core_kind(kind), &config, &x0, &p0, c.t0_s)?;
-        let filter = match c.init {
-            InitMode::Given => Some(f),
-            InitMode::FromFirstMeasurement => None,
-        };
-        slots.push(Slot { kind, filter });
+        // (re)starts from a pose take the rate x0[10..13] in both modes
+        let track = Track::new(core_kind(kind), &config, start, &p0, x0.omega_b_rad_s)?;
+        slots.push(Slot { kind, track });
     }
-    Ok(Run {
-        run_id: c.run_id,
-        config,
-        p0,
-        omega0_b_rad_s: x0.omega_b_rad_s,
-        slots,
-        validator: StreamValidator::new(),
-        ending: None,
-    })
+    Ok(Run { run_id: c.run_id, slots, validator: StreamValidator::new(), ending: None })
 }
 
 fn status_of(target: TargetId, run_id: u64, phase: RunPhase, c: &Counters, missing: u64) -> Status {
@@ -267,6 +274,8 @@ fn status_of(target: TargetId, run_id: u64, phase: RunPhase, c: &Counters, missi
     s.gated_mekf = c.gated[0];
     s.gated_ukf = c.gated[1];
     s.filter_errors = c.filter_errors;
+    s.reinitialised_mekf = c.reinitialised[0];
+    s.reinitialised_ukf = c.reinitialised[1];
     s.rejected_by_reason = c.by_reason;
     s
 }
@@ -453,31 +462,41 @@ impl Engine {
         for slot in run.slots.iter_mut() {
             let i = slot_index(slot.kind);
             let t0 = Instant::now();
-            let result: Result<(bool, bool, f64), FilterError> = match slot.filter.as_mut() {
-                Some(f) => f.process(&m, &u).map(|r| (r.accepted, false, r.nis)),
-                None => AnyFilter::from_measurement(core_kind(slot.kind), &run.config, &m, &run.p0, Some(run.omega0_b_rad_s))
-                    .map(|f| {
-                        slot.filter = Some(f);
-                        (true, true, 0.0)
-                    }),
-            };
+            let result = slot.track.process(&m, &u);
             let compute_ns = t0.elapsed().as_nanos() as u64;
-            let (accepted, initialised, nis, failed) = match result {
-                Ok((a, init, nis)) => (a, init, nis, false),
-                Err(e) => {
+            all_failed &= result.is_err();
+            let mut flags = Flags::default();
+            let mut nis = 0.0;
+            match result {
+                Ok(TrackStep::Updated(r)) => {
+                    (flags.accepted, nis) = (r.accepted, r.nis);
+                    if !r.accepted {
+                        st.counters.gated[i] += 1;
+                    }
+                }
+                Ok(TrackStep::Initialised) => (flags.accepted, flags.initialised) = (true, true),
+                Ok(TrackStep::Reinitialised) => {
+                    flags.reinitialised = true;
+                    st.counters.reinitialised[i] += 1;
+                }
+                Ok(TrackStep::Lost(e)) => {
+                    (flags.failed, flags.lost) = (true, true);
                     st.counters.filter_errors += 1;
                     if warn_allowed(&mut self.log, &mut self.totals) {
-                        warn!(%target, filter = slot.kind.name(), seq = pose.seq, "filter failed, estimate unchanged: {e}");
+                        warn!(%target, filter = slot.kind.name(), seq = pose.seq, "filter lost, restarts from the next pose: {e}");
                     }
-                    (false, false, 0.0, true)
                 }
-            };
-            all_failed &= failed;
-            if !accepted && !failed {
-                st.counters.gated[i] += 1;
+                Err(e) => {
+                    (flags.failed, flags.lost) = (true, slot.track.is_lost());
+                    st.counters.filter_errors += 1;
+                    if warn_allowed(&mut self.log, &mut self.totals) {
+                        warn!(%target, filter = slot.kind.name(), seq = pose.seq, "pose refused by the filter, estimate unchanged: {e}");
+                    }
+                }
             }
-            // A filter that failed on its very first pose has no estimate yet: nothing to send.
-            let Some(f) = slot.filter.as_ref() else { continue };
+            // A filter that has never started has no estimate yet: nothing to send. A lost
+            // one sends its last valid estimate, flagged lost (no estimate: NaN to a reader).
+            let Some(f) = slot.track.last_filter() else { continue };
             let x = f.state().to_vector();
             let p = f.covariance();
             let mut cov_12x12 = [0.0; 144];
@@ -491,11 +510,13 @@ impl Engine {
             let e = Estimate {
                 target,
                 filter: slot.kind,
-                accepted,
-                initialised,
-                failed,
+                accepted: flags.accepted,
+                initialised: flags.initialised,
+                failed: flags.failed,
+                reinitialised: flags.reinitialised,
+                filter_lost: flags.lost,
                 seq: pose.seq,
-                t_s: f.time_s(),
+                t_s: if flags.lost { pose.t_s } else { f.time_s() },
                 state,
                 cov_12x12,
                 nis,
@@ -612,6 +633,8 @@ mod tests {
     use super::*;
     use relnav_core::attitude::{quat_from_rotvec, quat_mul};
     use relnav_core::propagate::rk4_step;
+    use relnav_core::AnyFilter;
+    use relnav_core::{Track, TrackStart, TrackStep};
     use relnav_wire::REASON_NAMES;
 
     use crate::spheres::{SPHERES_INERTIA_KG_M2, SPHERES_MASS_KG};
@@ -637,6 +660,7 @@ mod tests {
             run_id: 7,
             filters: 3,
             init,
+            mean_propagation: WireMean::Rk4,
             mass_kg: SPHERES_MASS_KG,
             inertia_kg_m2: SPHERES_INERTIA_KG_M2,
             force_psd_n2_s: d3(1e-8),
@@ -677,6 +701,7 @@ mod tests {
                 cov_6x6: cov,
                 force_body_n: [0.0; 3],
                 torque_body_nm: [0.0; 3],
+                cov_observer_frame: false,
             });
         }
         out
@@ -762,6 +787,65 @@ mod tests {
         }
     }
 
+    /// Through failures: poses in observer axes, five of them with a roll variance of 1e-24
+    /// that breaks the filters' update. The engine's estimates are those of a relnav-core
+    /// `Track` driven directly (bit for bit), the failed pose is answered lost, the next one
+    /// restarts the filter, and the status counts both.
+    #[test]
+    fn a_failed_step_is_lost_then_restarted_as_a_direct_track_is() {
+        let mut ps = poses(40);
+        for p in ps.iter_mut() {
+            p.cov_observer_frame = true;
+            for i in 0..6 {
+                p.cov_6x6[i * 7] = if i < 3 { 1e-8 } else { 1e-6 };
+            }
+        }
+        for p in &mut ps[20..25] {
+            p.cov_6x6[21] = 1e-24; // δθ_x variance: the roll about the line of sight
+        }
+        for init in [InitMode::Given, InitMode::FromFirstMeasurement] {
+            let c = configure(init);
+            let (outs, _) = run_engine(&c, &ps, &[]);
+            let mut counts = [0u64; 2];
+            for kind in FilterKind::ALL {
+                let got = decode_estimates(&outs, kind);
+                assert_eq!(got.len(), ps.len());
+                let cfg = filter_config(&c).unwrap();
+                let p0 = ErrorMatrix::from_row_slice(&c.p0_12x12);
+                let x0 = RigidState::from_vector(&StateVector::from_row_slice(&c.x0));
+                let start = match init {
+                    InitMode::Given => TrackStart::Given { state: x0, t0_s: c.t0_s },
+                    InitMode::FromFirstMeasurement => TrackStart::FirstMeasurement,
+                };
+                let mut t = Track::new(core_kind(kind), &cfg, start, &p0, x0.omega_b_rad_s).unwrap();
+                for (p, e) in ps.iter().zip(&got) {
+                    let (m, u) = measurement(p);
+                    assert_eq!(m.attitude_cov_frame, CovFrame::Observer);
+                    let step = t.process(&m, &u).unwrap();
+                    assert_eq!(e.filter_lost, matches!(step, TrackStep::Lost(_)), "{kind:?} seq {}", p.seq);
+                    assert_eq!(e.reinitialised, step == TrackStep::Reinitialised, "{kind:?} seq {}", p.seq);
+                    let f = t.last_filter().unwrap();
+                    assert_eq!(
+                        e.state.map(f64::to_bits).to_vec(),
+                        f.state().to_vector().iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+                    );
+                }
+                let lost: Vec<usize> = (0..got.len()).filter(|&k| got[k].filter_lost).collect();
+                assert!(!lost.is_empty() && lost.iter().all(|k| (20..25).contains(k)), "{kind:?}: lost at {lost:?}");
+                for &k in &lost {
+                    assert!(got[k].failed && got[k + 1].reinitialised, "{kind:?}: pose {k} lost, the next restarts");
+                }
+                assert_eq!((t.failures(), t.reinitialisations()), (lost.len() as u64, lost.len() as u64));
+                counts[slot_index(kind)] = lost.len() as u64;
+            }
+            let s = last_status(&outs);
+            assert_eq!(
+                (s.filter_errors, s.reinitialised_mekf, s.reinitialised_ukf),
+                (counts[0] + counts[1], counts[0], counts[1])
+            );
+        }
+    }
+
     /// Malformed payloads between good poses are refused and counted per reason; the good
     /// poses' estimates are unchanged.
     #[test]
@@ -780,7 +864,7 @@ mod tests {
         let mut zero_q = ps[13];
         zero_q.q_obs_from_body = [0.0; 4];
         let mut v2 = good.clone();
-        v2[2] = 2;
+        v2[2] = relnav_wire::VERSION + 1;
         let mut other_target = ps[14];
         other_target.target = TargetId::new("t1").unwrap();
         let bad: Vec<(usize, Vec<u8>)> = vec![

@@ -39,7 +39,7 @@ use nalgebra::{Matrix3, Vector3};
 use relnav_core::attitude::{quat_from_rotvec, quat_mul};
 use relnav_core::propagate::rk4_step;
 use relnav_core::{Inputs, RigidBody, RigidState, StateVector};
-use relnav_wire::{CameraPose, Configure, EndOfRun, InitMode, Kind, Message, RunPhase, Status, TargetId};
+use relnav_wire::{CameraPose, Configure, EndOfRun, InitMode, Kind, MeanPropagation, Message, RunPhase, Status, TargetId};
 use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
@@ -371,6 +371,7 @@ fn configure(name: TargetId, run_id: u64, x0: &StateVector) -> Configure {
         run_id,
         filters: 3,
         init: InitMode::Given,
+        mean_propagation: MeanPropagation::Rk4,
         mass_kg: MASS_KG,
         inertia_kg_m2: INERTIA_KG_M2,
         force_psd_n2_s: d3(1e-8),
@@ -632,6 +633,7 @@ fn run(args: &Args) -> Result<String, String> {
                 cov_6x6: cov,
                 force_body_n: [0.0; 3],
                 torque_body_nm: [0.0; 3],
+                cov_observer_frame: false,
             };
             if t.pose_pub.put(pose.encode()).wait().is_err() {
                 rep.put_errors += 1;

@@ -12,8 +12,9 @@ use relnav_core::filter::config::DEFAULT_MAX_DT_S;
 use relnav_core::filter::inputs::interval_mean_inputs;
 use relnav_core::filter::measurement::init_state;
 use relnav_core::stats;
-use relnav_core::{AnyFilter, Filter, FilterConfig, FilterError, FilterKind, Matrix6, Measurement};
+use relnav_core::{AnyFilter, CovFrame, Filter, FilterConfig, FilterError, FilterKind, Matrix6, MeanPropagation, Measurement};
 use relnav_core::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector, ERROR_DIM, STATE_DIM};
+use relnav_core::{Track, TrackStart, TrackStep};
 
 use crate::convert::{matrix3, square, vector};
 use crate::error::{BindingError, BindingResult};
@@ -31,6 +32,16 @@ fn psd3(name: &str, obj: &Bound<'_, PyAny>) -> BindingResult<Matrix3<f64>> {
         [3, 3] => Ok(Matrix3::from_fn(|i, j| a[[i, j]])),
         other => Err(BindingError::Argument(format!("{name} must be a number, a (3,) or a (3, 3) array, got shape {other:?}"))),
     }
+}
+
+/// `"body"` or `"observer"`: the axes of a measurement covariance's attitude block.
+pub(crate) fn cov_frame(name: &str) -> BindingResult<CovFrame> {
+    Ok(name.parse::<CovFrame>()?)
+}
+
+/// `"rk4"` or `"first_order"`: the MEKF's mean propagation (the UKF ignores it).
+pub(crate) fn mean_propagation(name: &str) -> BindingResult<MeanPropagation> {
+    Ok(name.parse::<MeanPropagation>()?)
 }
 
 /// An optional (3,) input vector (`None`: zero).
@@ -63,11 +74,13 @@ fn config(
     torque_psd_n2m2_s: &Bound<'_, PyAny>,
     gate_probability: Option<f64>,
     max_dt_s: f64,
+    mekf_mean_propagation: &str,
 ) -> BindingResult<FilterConfig> {
     let body = RigidBody::new(mass_kg, matrix3("inertia_kg_m2", inertia_kg_m2)?)?;
     Ok(FilterConfig::new(body, psd3("force_psd_n2_s", force_psd_n2_s)?, psd3("torque_psd_n2m2_s", torque_psd_n2m2_s)?)?
         .with_gate(gate_probability)?
-        .with_max_dt(max_dt_s)?)
+        .with_max_dt(max_dt_s)?
+        .with_mean_propagation(mean_propagation(mekf_mean_propagation)?))
 }
 
 fn state_array<'py>(py: Python<'py>, s: &RigidState) -> Bound<'py, PyArray1<f64>> {
@@ -92,7 +105,7 @@ macro_rules! filter_class {
             /// `x0` (13,) `[r, v, q(w,x,y,z), omega]`; `P0` (12, 12) on `[dr, dv, dtheta, domega]`;
             /// the PSDs (the paper's Wc1, Wc2) as a number, (3,) or (3, 3).
             #[new]
-            #[pyo3(signature = (x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, t0_s=0.0))]
+            #[pyo3(signature = (x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, t0_s=0.0, mekf_mean_propagation="rk4"))]
             #[allow(non_snake_case, clippy::too_many_arguments)]
             fn new(
                 x0: PyReadonlyArray1<'_, f64>,
@@ -104,8 +117,9 @@ macro_rules! filter_class {
                 gate_probability: Option<f64>,
                 max_dt_s: f64,
                 t0_s: f64,
+                mekf_mean_propagation: &str,
             ) -> BindingResult<Self> {
-                let cfg = config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s)?;
+                let cfg = config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation)?;
                 let x: StateVector = vector::<STATE_DIM>("x0", &x0)?;
                 let p0 = square::<12>("P0", &P0)?;
                 Ok(Self { inner: AnyFilter::new_kind($kind, &cfg, &RigidState::from_vector(&x), &p0, t0_s)? })
@@ -141,18 +155,19 @@ macro_rules! filter_class {
             }
 
             /// Update with a pose measurement at the filter's current time: `r_m` (3,),
-            /// `q` (4,) `[w, x, y, z]`, `R` (6, 6) on `[r (m), dtheta (rad)]`.
-            /// Returns `(nis, accepted)`.
+            /// `q` (4,) `[w, x, y, z]`, `R` (6, 6) on `[r (m), dtheta (rad)]`, its attitude
+            /// block in the axes `attitude_cov_frame` names. Returns `(nis, accepted)`.
+            #[pyo3(signature = (r_m, q, R, attitude_cov_frame="body"))]
             #[allow(non_snake_case)]
-            fn update(&mut self, r_m: PyReadonlyArray1<'_, f64>, q: PyReadonlyArray1<'_, f64>, R: PyReadonlyArray2<'_, f64>) -> BindingResult<(f64, bool)> {
-                let m = Measurement { t_s: self.inner.time_s(), r_m: vector::<3>("r_m", &r_m)?, q_obs_from_body: quat("q", &q)?, cov: square::<6>("R", &R)? };
+            fn update(&mut self, r_m: PyReadonlyArray1<'_, f64>, q: PyReadonlyArray1<'_, f64>, R: PyReadonlyArray2<'_, f64>, attitude_cov_frame: &str) -> BindingResult<(f64, bool)> {
+                let m = Measurement { t_s: self.inner.time_s(), r_m: vector::<3>("r_m", &r_m)?, q_obs_from_body: quat("q", &q)?, cov: square::<6>("R", &R)?, attitude_cov_frame: cov_frame(attitude_cov_frame)? };
                 let rep = self.inner.update(&m)?;
                 Ok((rep.nis, rep.accepted))
             }
 
             /// The driver: predict to `t_s` with the inputs held, then update
             /// (`relnav_core::filter::Filter::process`). Returns `(nis, accepted)`.
-            #[pyo3(signature = (t_s, r_m, q, R, force_body_n=None, torque_body_nm=None))]
+            #[pyo3(signature = (t_s, r_m, q, R, force_body_n=None, torque_body_nm=None, attitude_cov_frame="body"))]
             #[allow(non_snake_case, clippy::too_many_arguments)]
             fn process(
                 &mut self,
@@ -162,9 +177,10 @@ macro_rules! filter_class {
                 R: PyReadonlyArray2<'_, f64>,
                 force_body_n: Option<PyReadonlyArray1<'_, f64>>,
                 torque_body_nm: Option<PyReadonlyArray1<'_, f64>>,
+                attitude_cov_frame: &str,
             ) -> BindingResult<(f64, bool)> {
                 let u = body_inputs(force_body_n.as_ref(), torque_body_nm.as_ref())?;
-                let m = Measurement { t_s, r_m: vector::<3>("r_m", &r_m)?, q_obs_from_body: quat("q", &q)?, cov: square::<6>("R", &R)? };
+                let m = Measurement { t_s, r_m: vector::<3>("r_m", &r_m)?, q_obs_from_body: quat("q", &q)?, cov: square::<6>("R", &R)?, attitude_cov_frame: cov_frame(attitude_cov_frame)? };
                 let rep = self.inner.process(&m, &u)?;
                 Ok((rep.nis, rep.accepted))
             }
@@ -212,9 +228,12 @@ filter_class!(Ukf, FilterKind::Ukf, "The multiplicative UKF (USQUE) of relnav-co
 /// (`init_from_measurement`, `omega0_b_rad_s` or zero); with `x0` it starts at `t0_s`
 /// (default `t_s[0]`) and processes every row. A row with `valid[k] = False` is a missed
 /// frame: the filter does not see it (as the estimator process would not) and the row
-/// reports a prediction made on a copy.
+/// reports a prediction made on a copy. The filter is a `relnav_core::Track`: a step that
+/// fails its health check marks it lost (rows NaN, `lost`) until the next valid row, where
+/// it restarts from that measurement with `P0` (`reinit`); restarts take the rate
+/// `omega0_b_rad_s`, else `x0`'s, else zero.
 #[pyfunction]
-#[pyo3(signature = (kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S))]
+#[pyo3(signature = (kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, attitude_cov_frame="body", mekf_mean_propagation="rk4"))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 pub fn run_filter<'py>(
     py: Python<'py>,
@@ -236,9 +255,13 @@ pub fn run_filter<'py>(
     valid: Option<PyReadonlyArray1<'py, bool>>,
     gate_probability: Option<f64>,
     max_dt_s: f64,
+    attitude_cov_frame: &str,
+    mekf_mean_propagation: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
     let kind: FilterKind = kind.parse().map_err(BindingError::from)?;
-    let cfg = config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s)?;
+    let frame = cov_frame(attitude_cov_frame)?;
+    let cfg =
+        config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation)?;
     let times = t_s.as_array();
     let n = times.len();
     if n == 0 {
@@ -286,6 +309,8 @@ pub fn run_filter<'py>(
         )
         .into());
     }
+    // the rate of a (re)start from a measurement
+    let omega0 = omega0.or(start.map(|s| s.omega_b_rad_s)).unwrap_or_else(Vector3::zeros);
     // Measurements of the valid rows (invalid rows may hold anything, e.g. NaN).
     let meas: Vec<Option<Measurement>> = (0..n)
         .map(|k| {
@@ -294,6 +319,7 @@ pub fn run_filter<'py>(
                 r_m: Vector3::new(ra[[k, 0]], ra[[k, 1]], ra[[k, 2]]),
                 q_obs_from_body: Quaternion::new(qa[[k, 0]], qa[[k, 1]], qa[[k, 2]], qa[[k, 3]]),
                 cov: cov_at(k),
+                attitude_cov_frame: frame,
             })
         })
         .collect();
@@ -308,50 +334,63 @@ pub fn run_filter<'py>(
         nis: Vec<f64>,
         accepted: Vec<bool>,
         updated: Vec<bool>,
+        reinit: Vec<bool>,
+        lost: Vec<bool>,
     }
     impl Out {
-        fn push<F: Filter>(&mut self, f: &F) {
-            self.states.extend_from_slice(f.state().to_vector().as_slice());
-            self.covs.extend_from_slice(f.covariance().transpose().as_slice());
+        /// The row's estimate, or NaN (no estimate: the row is lost).
+        fn push(&mut self, k: usize, f: Option<&AnyFilter>) {
+            match f {
+                Some(f) => {
+                    self.states.extend_from_slice(f.state().to_vector().as_slice());
+                    self.covs.extend_from_slice(f.covariance().transpose().as_slice());
+                }
+                None => {
+                    self.states.extend_from_slice(&[f64::NAN; STATE_DIM]);
+                    self.covs.extend_from_slice(&[f64::NAN; ERROR_DIM * ERROR_DIM]);
+                    self.lost[k] = true;
+                }
+            }
         }
     }
-    let out = py.detach(move || -> BindingResult<Out> {
+    let (out, reinit_count) = py.detach(move || -> BindingResult<(Out, u64)> {
         let mut o = Out {
             states: Vec::with_capacity(n * STATE_DIM),
             covs: Vec::with_capacity(n * ERROR_DIM * ERROR_DIM),
             nis: vec![f64::NAN; n],
             accepted: vec![false; n],
             updated: vec![false; n],
+            reinit: vec![false; n],
+            lost: vec![false; n],
         };
         let row_err = |k: usize, e: FilterError| BindingError::Argument(format!("run_filter row {k} (t_s = {}): {e}", times[k]));
-        let (mut f, first) = match start {
-            Some(s) => (AnyFilter::new_kind(kind, &cfg, &s, &p0, t0_s.unwrap_or(times[0]))?, 0),
-            None => {
-                let m0 = meas[0].as_ref().expect("valid[0] checked");
-                (AnyFilter::from_measurement(kind, &cfg, m0, &p0, omega0).map_err(|e| row_err(0, e))?, 1)
-            }
+        let how = match start {
+            Some(state) => TrackStart::Given { state, t0_s: t0_s.unwrap_or(times[0]) },
+            None => TrackStart::FirstMeasurement,
         };
-        if first == 1 {
-            o.push(&f);
-        }
-        for k in first..n {
+        let mut track = Track::new(kind, &cfg, how, &p0, omega0)?;
+        for k in 0..n {
             let u = Inputs::body(fb[k], tb[k]);
             match &meas[k] {
                 Some(m) => {
-                    let rep = f.process(m, &u).map_err(|e| row_err(k, e))?;
-                    o.nis[k] = rep.nis;
-                    o.accepted[k] = rep.accepted;
-                    o.updated[k] = true;
-                    o.push(&f);
+                    match track.process(m, &u).map_err(|e| row_err(k, e))? {
+                        TrackStep::Updated(rep) => {
+                            o.nis[k] = rep.nis;
+                            o.accepted[k] = rep.accepted;
+                            o.updated[k] = true;
+                        }
+                        TrackStep::Reinitialised => o.reinit[k] = true,
+                        TrackStep::Initialised | TrackStep::Lost(_) => {}
+                    }
+                    o.push(k, track.estimate());
                 }
                 None => {
-                    let mut g = f.clone();
-                    g.predict_to(times[k], &u).map_err(|e| row_err(k, e))?;
-                    o.push(&g);
+                    let g = track.predicted(times[k], &u).map_err(|e| row_err(k, e))?;
+                    o.push(k, g.as_ref());
                 }
             }
         }
-        Ok(o)
+        Ok((o, track.reinitialisations()))
     })?;
     let shape_err = |e: numpy::ndarray::ShapeError| BindingError::Argument(format!("run_filter output: {e}"));
     let d = PyDict::new(py);
@@ -360,6 +399,9 @@ pub fn run_filter<'py>(
     d.set_item("nis", Array1::from_vec(out.nis).into_pyarray(py))?;
     d.set_item("accepted", Array1::from_vec(out.accepted).into_pyarray(py))?;
     d.set_item("updated", Array1::from_vec(out.updated).into_pyarray(py))?;
+    d.set_item("reinit", Array1::from_vec(out.reinit).into_pyarray(py))?;
+    d.set_item("lost", Array1::from_vec(out.lost).into_pyarray(py))?;
+    d.set_item("reinit_count", reinit_count)?;
     Ok(d)
 }
 

@@ -1,14 +1,16 @@
 //! Bindings of `relnav_core::pcrb`.
 
-use nalgebra::Vector3;
+use nalgebra::{Quaternion, Vector3};
 use numpy::ndarray::Array3;
 use numpy::{IntoPyArray, PyArray3, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
+use relnav_core::filter::measurement::observer_to_body;
 use relnav_core::pcrb::{information_along, BoundModel};
-use relnav_core::{ErrorMatrix, Inputs, Matrix6, RigidBody, StateVector, STATE_DIM};
+use relnav_core::{CovFrame, ErrorMatrix, Inputs, Matrix6, RigidBody, StateVector, STATE_DIM};
 
 use crate::convert::{matrix3, rows3, square};
 use crate::error::{BindingError, BindingResult};
+use crate::filters::cov_frame;
 
 /// PCRB information `J_k` (N, 12, 12) along one truth trajectory (covariance form).
 ///
@@ -16,8 +18,10 @@ use crate::error::{BindingError, BindingResult};
 /// at each step on `[r, dtheta]`, used where `meas_valid` (N,) is true; `p0` (12, 12) the prior
 /// at step `start`; `force_psd_n2_s`/`torque_psd_n2m2_s` (3, 3) the TRUE noise intensities;
 /// `force_body_n`/`torque_body_nm` (N-1, 3) the known inputs. Rows before `start` are zero.
+/// `attitude_cov_frame="observer"`: `meas_cov`'s attitude block is in observer axes and is
+/// rotated into body axes with the TRUE attitude of each step.
 #[pyfunction]
-#[pyo3(signature = (x_true, dt_s, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, p0, meas_cov, meas_valid, start=0, force_body_n=None, torque_body_nm=None))]
+#[pyo3(signature = (x_true, dt_s, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, p0, meas_cov, meas_valid, start=0, force_body_n=None, torque_body_nm=None, attitude_cov_frame="body"))]
 #[allow(clippy::too_many_arguments)]
 pub fn pcrb_information<'py>(
     py: Python<'py>,
@@ -33,7 +37,9 @@ pub fn pcrb_information<'py>(
     start: usize,
     force_body_n: Option<PyReadonlyArray2<'py, f64>>,
     torque_body_nm: Option<PyReadonlyArray2<'py, f64>>,
+    attitude_cov_frame: &str,
 ) -> BindingResult<Bound<'py, PyArray3<f64>>> {
+    let frame = cov_frame(attitude_cov_frame)?;
     let x = x_true.as_array();
     let n = x.shape()[0];
     if x.shape() != [n, STATE_DIM] || n == 0 {
@@ -52,7 +58,16 @@ pub fn pcrb_information<'py>(
     if valid.len() != n {
         return Err(BindingError::Argument(format!("meas_valid must have shape ({n},), got ({},)", valid.len())));
     }
-    let rs: Vec<Option<Matrix6>> = (0..n).map(|k| valid[k].then(|| Matrix6::from_fn(|i, j| rc[[k, i, j]]))).collect();
+    // R in body axes at each step: rotated with the true attitude for an observer-frame R
+    let body_cov = |k: usize, r: Matrix6| match frame {
+        CovFrame::Body => r,
+        CovFrame::Observer => {
+            let x = &truth[k];
+            observer_to_body(&r, &Quaternion::new(x[6], x[7], x[8], x[9]))
+        }
+    };
+    let rs: Vec<Option<Matrix6>> =
+        (0..n).map(|k| valid[k].then(|| body_cov(k, Matrix6::from_fn(|i, j| rc[[k, i, j]])))).collect();
     let steps = n - 1;
     let fb: Vec<Vector3<f64>> = rows3("force_body_n", force_body_n.as_ref(), steps)?;
     let tb: Vec<Vector3<f64>> = rows3("torque_body_nm", torque_body_nm.as_ref(), steps)?;

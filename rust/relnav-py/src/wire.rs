@@ -10,11 +10,14 @@ use numpy::{IntoPyArray, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
 use relnav_wire::{
-    decode, field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Kind, Message, RunPhase, Status,
-    TargetId, REASON_NAMES,
+    decode, field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Kind, MeanPropagation, Message,
+    RunPhase, Status, TargetId, REASON_NAMES,
 };
 
+use relnav_core::{CovFrame, MeanPropagation as CoreMean};
+
 use crate::error::{BindingError, BindingResult};
+use crate::filters::{cov_frame, mean_propagation};
 
 fn flat<const N: usize>(name: &str, a: &[f64]) -> BindingResult<[f64; N]> {
     a.try_into().map_err(|_| BindingError::Argument(format!("{name} must have {N} elements, got {}", a.len())))
@@ -64,9 +67,10 @@ fn filter_kind(name: &str) -> BindingResult<FilterKind> {
     FilterKind::from_name(name).ok_or_else(|| BindingError::Argument(format!("filter must be \"mekf\" or \"ukf\", got {name:?}")))
 }
 
-/// Encode one camera pose measurement (448 bytes).
+/// Encode one camera pose measurement (456 bytes); `attitude_cov_frame` (`"body"` or
+/// `"observer"`) names the axes of `cov_6x6`'s attitude block.
 #[pyfunction]
-#[pyo3(signature = (target, seq, t_s, r_m, q_obs_from_body, cov_6x6, force_body_n=None, torque_body_nm=None, validate=true))]
+#[pyo3(signature = (target, seq, t_s, r_m, q_obs_from_body, cov_6x6, force_body_n=None, torque_body_nm=None, validate=true, attitude_cov_frame="body"))]
 #[allow(clippy::too_many_arguments)]
 pub fn wire_encode_camera_pose<'py>(
     py: Python<'py>,
@@ -79,7 +83,9 @@ pub fn wire_encode_camera_pose<'py>(
     force_body_n: Option<PyReadonlyArray1<'py, f64>>,
     torque_body_nm: Option<PyReadonlyArray1<'py, f64>>,
     validate: bool,
+    attitude_cov_frame: &str,
 ) -> BindingResult<Bound<'py, PyBytes>> {
+    let observer = cov_frame(attitude_cov_frame)? == CovFrame::Observer;
     let p = CameraPose {
         target: self::target(target)?,
         seq,
@@ -89,15 +95,16 @@ pub fn wire_encode_camera_pose<'py>(
         cov_6x6: square::<36>("cov_6x6", 6, &cov_6x6)?,
         force_body_n: optional3("force_body_n", force_body_n.as_ref())?,
         torque_body_nm: optional3("torque_body_nm", torque_body_nm.as_ref())?,
+        cov_observer_frame: observer,
     };
     Ok(PyBytes::new(py, &checked(p.encode(), validate)?))
 }
 
 /// Encode a whole run of camera poses at once (sequence numbers `seq0, seq0 + 1, ...`):
 /// `t_s (n,)`, `r_m (n, 3)`, `q (n, 4)`, `cov (n, 6, 6)`, inputs `(n, 3)` or None.
-/// Returns a list of `bytes`. Always validates.
+/// Returns a list of `bytes`. Always validates. `attitude_cov_frame` as for one pose.
 #[pyfunction]
-#[pyo3(signature = (target, t_s, r_m, q_obs_from_body, cov_6x6, force_body_n=None, torque_body_nm=None, seq0=0))]
+#[pyo3(signature = (target, t_s, r_m, q_obs_from_body, cov_6x6, force_body_n=None, torque_body_nm=None, seq0=0, attitude_cov_frame="body"))]
 #[allow(clippy::too_many_arguments)]
 pub fn wire_encode_camera_poses<'py>(
     py: Python<'py>,
@@ -109,8 +116,10 @@ pub fn wire_encode_camera_poses<'py>(
     force_body_n: Option<PyReadonlyArray2<'py, f64>>,
     torque_body_nm: Option<PyReadonlyArray2<'py, f64>>,
     seq0: u64,
+    attitude_cov_frame: &str,
 ) -> PyResult<Bound<'py, PyList>> {
     let tgt = self::target(target)?;
+    let observer = cov_frame(attitude_cov_frame)? == CovFrame::Observer;
     let t = t_s.as_array();
     let n = t.len();
     let shape = |name: &str, got: &[usize], want: &[usize]| -> BindingResult<()> {
@@ -150,6 +159,7 @@ pub fn wire_encode_camera_poses<'py>(
             cov_6x6: cov,
             force_body_n: f.as_ref().map_or([0.0; 3], |f| [f[[k, 0]], f[[k, 1]], f[[k, 2]]]),
             torque_body_nm: tq.as_ref().map_or([0.0; 3], |a| [a[[k, 0]], a[[k, 1]], a[[k, 2]]]),
+            cov_observer_frame: observer,
         });
     }
     let encoded = py.detach(move || -> BindingResult<Vec<Vec<u8>>> {
@@ -171,7 +181,7 @@ pub fn wire_encode_camera_poses<'py>(
 /// from `x0` at `t0_s`) or `"first_measurement"`; `filters` a subset of `("mekf", "ukf")`;
 /// `gate_probability` None or 0 turns gating off.
 #[pyfunction]
-#[pyo3(signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true))]
+#[pyo3(signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4"))]
 #[allow(clippy::too_many_arguments)]
 pub fn wire_encode_configure<'py>(
     py: Python<'py>,
@@ -189,7 +199,12 @@ pub fn wire_encode_configure<'py>(
     gate_probability: Option<f64>,
     max_substep_s: f64,
     validate: bool,
+    mekf_mean_propagation: &str,
 ) -> BindingResult<Bound<'py, PyBytes>> {
+    let mean_propagation = match mean_propagation(mekf_mean_propagation)? {
+        CoreMean::Rk4 => MeanPropagation::Rk4,
+        CoreMean::FirstOrder => MeanPropagation::FirstOrder,
+    };
     let init = match init {
         "given" => InitMode::Given,
         "first_measurement" => InitMode::FromFirstMeasurement,
@@ -204,6 +219,7 @@ pub fn wire_encode_configure<'py>(
         run_id,
         filters: mask,
         init,
+        mean_propagation,
         mass_kg,
         inertia_kg_m2: square::<9>("inertia_kg_m2", 3, &inertia_kg_m2)?,
         force_psd_n2_s: square::<9>("force_psd_n2_s", 3, &force_psd_n2_s)?,
@@ -253,6 +269,8 @@ pub fn wire_encode_estimate<'py>(
         accepted,
         initialised: false,
         failed: false,
+        reinitialised: false,
+        filter_lost: false,
         seq,
         t_s,
         state: arr1::<13>("state", &state)?,
@@ -296,12 +314,16 @@ pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyD
             set("cov_6x6", m2(&p.cov_6x6, 6))?;
             set("force_body_n", v1(&p.force_body_n))?;
             set("torque_body_nm", v1(&p.torque_body_nm))?;
+            let frame = if p.cov_observer_frame { CovFrame::Observer } else { CovFrame::Body };
+            set("attitude_cov_frame", frame.name().into_pyobject(py)?.into_any())?;
         }
         Message::Estimate(e) => {
             set("filter", e.filter.name().into_pyobject(py)?.into_any())?;
             set("accepted", pyo3::types::PyBool::new(py, e.accepted).to_owned().into_any())?;
             set("initialised", pyo3::types::PyBool::new(py, e.initialised).to_owned().into_any())?;
             set("failed", pyo3::types::PyBool::new(py, e.failed).to_owned().into_any())?;
+            set("reinitialised", pyo3::types::PyBool::new(py, e.reinitialised).to_owned().into_any())?;
+            set("filter_lost", pyo3::types::PyBool::new(py, e.filter_lost).to_owned().into_any())?;
             set("seq", e.seq.into_pyobject(py)?.into_any())?;
             set("t_s", e.t_s.into_pyobject(py)?.into_any())?;
             set("state", v1(&e.state))?;
@@ -326,6 +348,11 @@ pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyD
                 InitMode::FromFirstMeasurement => "first_measurement",
             };
             set("init", init.into_pyobject(py)?.into_any())?;
+            let mean = match c.mean_propagation {
+                MeanPropagation::Rk4 => CoreMean::Rk4,
+                MeanPropagation::FirstOrder => CoreMean::FirstOrder,
+            };
+            set("mekf_mean_propagation", mean.name().into_pyobject(py)?.into_any())?;
             set("mass_kg", c.mass_kg.into_pyobject(py)?.into_any())?;
             set("inertia_kg_m2", m2(&c.inertia_kg_m2, 3))?;
             set("force_psd_n2_s", m2(&c.force_psd_n2_s, 3))?;
@@ -362,6 +389,8 @@ fn status_into<'py>(py: Python<'py>, d: &Bound<'py, PyDict>, s: &Status) -> PyRe
         ("gated_mekf", s.gated_mekf),
         ("gated_ukf", s.gated_ukf),
         ("filter_errors", s.filter_errors),
+        ("reinitialised_mekf", s.reinitialised_mekf),
+        ("reinitialised_ukf", s.reinitialised_ukf),
     ] {
         d.set_item(k, v)?;
     }
@@ -377,7 +406,7 @@ fn status_into<'py>(py: Python<'py>, d: &Bound<'py, PyDict>, s: &Status) -> PyRe
 
 /// Decode and validate many estimates at once (GIL released): returns a dict of arrays
 /// `seq (n,)`, `t_s`, `state (n, 13)`, `covariance (n, 12, 12)`, `nis`, `accepted`,
-/// `initialised`, `failed`, `compute_ns`, plus `target` and `filter` lists. Raises
+/// `initialised`, `failed`, `reinitialised`, `filter_lost`, `compute_ns`, plus `target` and `filter` lists. Raises
 /// `ValueError` naming the first malformed one (by index).
 #[pyfunction]
 pub fn wire_decode_estimates<'py>(py: Python<'py>, payloads: Vec<Vec<u8>>) -> PyResult<Bound<'py, PyDict>> {
@@ -398,6 +427,8 @@ pub fn wire_decode_estimates<'py>(py: Python<'py>, payloads: Vec<Vec<u8>>) -> Py
     d.set_item("accepted", Array1::from_iter(decoded.iter().map(|e| e.accepted)).into_pyarray(py))?;
     d.set_item("initialised", Array1::from_iter(decoded.iter().map(|e| e.initialised)).into_pyarray(py))?;
     d.set_item("failed", Array1::from_iter(decoded.iter().map(|e| e.failed)).into_pyarray(py))?;
+    d.set_item("reinitialised", Array1::from_iter(decoded.iter().map(|e| e.reinitialised)).into_pyarray(py))?;
+    d.set_item("filter_lost", Array1::from_iter(decoded.iter().map(|e| e.filter_lost)).into_pyarray(py))?;
     let states = Array2::from_shape_fn((n, 13), |(k, i)| decoded[k].state[i]);
     d.set_item("state", states.into_pyarray(py))?;
     let covs = numpy::ndarray::Array3::from_shape_fn((n, 12, 12), |(k, i, j)| decoded[k].cov_12x12[i * 12 + j]);

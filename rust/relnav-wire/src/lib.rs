@@ -22,7 +22,9 @@ mod target;
 mod validator;
 
 pub use error::{WireError, REASON_COUNT, REASON_NAMES, REASON_NOT_CONFIGURED};
-pub use messages::{field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Message, RunPhase, Status};
+pub use messages::{
+    field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, MeanPropagation, Message, RunPhase, Status,
+};
 pub use target::{TargetId, TARGET_FIELD_LEN, TARGET_MAX_LEN};
 pub use validator::{StreamStep, StreamValidator};
 
@@ -31,7 +33,7 @@ use codec::Reader;
 /// The first two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"RN";
 /// The wire version this crate encodes and the only one it decodes.
-pub const VERSION: u8 = 1;
+pub const VERSION: u8 = 2;
 /// Header length: magic (2), version (1), kind (1), body length (u32 LE).
 pub const HEADER_LEN: usize = 8;
 

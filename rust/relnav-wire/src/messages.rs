@@ -66,13 +66,17 @@ pub struct CameraPose {
     pub r_m: [f64; 3],
     /// Measured attitude `q_obs_from_body`, scalar first `[w, x, y, z]`, unit.
     pub q_obs_from_body: [f64; 4],
-    /// Measurement covariance on `[position (m, observer axes), δθ (rad, body axes)]`,
-    /// row-major 6×6, symmetric positive definite.
+    /// Measurement covariance on `[position (m, observer axes), δθ (rad)]`, row-major 6×6,
+    /// symmetric positive definite; `δθ` in body axes, or observer axes with
+    /// `cov_observer_frame`.
     pub cov_6x6: [f64; 36],
     /// Thruster force held, body axes (N), over the interval that ends at this image.
     pub force_body_n: [f64; 3],
     /// Thruster torque held, body axes (N·m), over the same interval.
     pub torque_body_nm: [f64; 3],
+    /// The attitude block of `cov_6x6` is in observer axes (`q_true = exp(δθ) ⊗ q_meas`);
+    /// false: body axes (`q_true = q_meas ⊗ exp(δθ)`). Flags bit 0.
+    pub cov_observer_frame: bool,
 }
 
 /// One filter's estimate after processing one measurement: estimator → simulator on
@@ -87,9 +91,15 @@ pub struct Estimate {
     pub accepted: bool,
     /// This estimate was initialised from this measurement (no update, NIS 0).
     pub initialised: bool,
-    /// The filter failed on this measurement (a covariance gone bad, counted in
-    /// `Status::filter_errors`); the estimate is the filter's unchanged previous one.
+    /// The filter could not use this measurement (counted in `Status::filter_errors`); the
+    /// estimate is the filter's unchanged previous one. With `filter_lost`: its step failed the
+    /// health check; without: the filter refused the pose as input (e.g. a gap too long).
     pub failed: bool,
+    /// The filter had been lost and was restarted from this measurement (`P0`, no update).
+    pub reinitialised: bool,
+    /// The filter has no valid estimate now (its step on this measurement failed); it
+    /// restarts from the next pose. `state`/`cov_12x12` are its last valid ones.
+    pub filter_lost: bool,
     /// Sequence number of the measurement it answers.
     pub seq: u64,
     /// Estimate time (s), the measurement's image time.
@@ -123,6 +133,15 @@ pub enum InitMode {
     FromFirstMeasurement,
 }
 
+/// How the MEKF propagates its mean (relnav-core's `MeanPropagation`; the UKF ignores it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MeanPropagation {
+    /// RK4 of the full nonlinear model (0 on the wire; the default).
+    Rk4,
+    /// One explicit Euler step of the full nonlinear model per substep (1).
+    FirstOrder,
+}
+
 /// Filter configuration for one target; (re)starts its run: simulator → estimator on
 /// `relnav/<target>/control`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -135,6 +154,8 @@ pub struct Configure {
     pub filters: u8,
     /// Initialisation.
     pub init: InitMode,
+    /// The MEKF's mean propagation.
+    pub mean_propagation: MeanPropagation,
     /// Target mass (kg).
     pub mass_kg: f64,
     /// Inertia tensor about the centre of mass, body axes, row-major (kg·m²).
@@ -204,8 +225,13 @@ pub struct Status {
     pub gated_mekf: u64,
     /// Measurements refused by the UKF's gate.
     pub gated_ukf: u64,
-    /// Filter failures (a covariance gone bad): the filter restarts from the next pose.
+    /// Poses a filter could not use (a step that failed its health check, after which the
+    /// filter restarts from the next pose, or a pose it refused as input).
     pub filter_errors: u64,
+    /// Restarts of the MEKF after a failed step.
+    pub reinitialised_mekf: u64,
+    /// Restarts of the UKF after a failed step.
+    pub reinitialised_ukf: u64,
     /// Refusals per reason, indexed by `WireError::code` (see `REASON_NAMES`).
     pub rejected_by_reason: [u64; crate::REASON_COUNT],
 }
@@ -290,6 +316,8 @@ const CAMERA_POSE_FIELDS: &[(&str, usize, usize)] = &[
     ("cov_6x6", 112, 288),
     ("force_body_n", 400, 24),
     ("torque_body_nm", 424, 24),
+    ("flags", 448, 1),
+    ("reserved", 449, 7),
 ];
 const ESTIMATE_FIELDS: &[(&str, usize, usize)] = &[
     ("target", 8, 32),
@@ -312,7 +340,8 @@ const CONFIGURE_FIELDS: &[(&str, usize, usize)] = &[
     ("run_id", 40, 8),
     ("filters", 48, 1),
     ("init", 49, 1),
-    ("reserved", 50, 6),
+    ("mean_propagation", 50, 1),
+    ("reserved", 51, 5),
     ("mass_kg", 56, 8),
     ("inertia_kg_m2", 64, 72),
     ("force_psd_n2_s", 136, 72),
@@ -337,14 +366,16 @@ const STATUS_FIELDS: &[(&str, usize, usize)] = &[
     ("gated_mekf", 88, 8),
     ("gated_ukf", 96, 8),
     ("filter_errors", 104, 8),
-    ("rejected_by_reason", 112, 128),
+    ("reinitialised_mekf", 112, 8),
+    ("reinitialised_ukf", 120, 8),
+    ("rejected_by_reason", 128, 128),
 ];
 
-pub(crate) const CAMERA_POSE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 3 * 8 + 4 * 8 + 36 * 8 + 3 * 8 + 3 * 8;
+pub(crate) const CAMERA_POSE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 3 * 8 + 4 * 8 + 36 * 8 + 3 * 8 + 3 * 8 + 8;
 pub(crate) const ESTIMATE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 13 * 8 + 144 * 8 + 8 + 5 * 8;
 pub(crate) const CONFIGURE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 3 * 9 * 8 + 8 + 8 + 8 + 13 * 8 + 144 * 8;
 pub(crate) const END_OF_RUN_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8;
-pub(crate) const STATUS_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 7 * 8 + crate::REASON_COUNT * 8;
+pub(crate) const STATUS_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 9 * 8 + crate::REASON_COUNT * 8;
 
 /// A 13-state's quaternion `x[6..10]` must be unit (its other elements are checked finite on read).
 fn check_state(field: &'static str, x: &[f64; 13]) -> Result<(), WireError> {
@@ -370,7 +401,7 @@ fn check_psd3(field: &'static str, m: &[f64; 9]) -> Result<(), WireError> {
 }
 
 impl CameraPose {
-    /// Encode with header (448 bytes). Encoding does not validate: [`CameraPose::decode`] does.
+    /// Encode with header (456 bytes). Encoding does not validate: [`CameraPose::decode`] does.
     pub fn encode(&self) -> Vec<u8> {
         let mut w = writer(Kind::CameraPose);
         w.target(&self.target);
@@ -381,6 +412,8 @@ impl CameraPose {
         w.f64s(&self.cov_6x6);
         w.f64s(&self.force_body_n);
         w.f64s(&self.torque_body_nm);
+        w.u8(u8::from(self.cov_observer_frame));
+        w.zeros(7);
         w.buf
     }
 
@@ -401,9 +434,14 @@ impl CameraPose {
         let cov_6x6 = r.f64s::<36>("cov_6x6")?;
         let force_body_n = r.f64s::<3>("force_body_n")?;
         let torque_body_nm = r.f64s::<3>("torque_body_nm")?;
+        let flags = r.u8()?;
+        if flags > 1 {
+            return Err(WireError::BadEnum { field: "flags", value: u64::from(flags) });
+        }
+        r.reserved(7)?;
         check_unit_quaternion("q_obs_from_body", &q_obs_from_body)?;
         check_covariance::<6>("cov_6x6", &cov_6x6)?;
-        Ok(Self { target, seq, t_s, r_m, q_obs_from_body, cov_6x6, force_body_n, torque_body_nm })
+        Ok(Self { target, seq, t_s, r_m, q_obs_from_body, cov_6x6, force_body_n, torque_body_nm, cov_observer_frame: flags == 1 })
     }
 }
 
@@ -413,7 +451,11 @@ impl Estimate {
         let mut w = writer(Kind::Estimate);
         w.target(&self.target);
         w.u8(self.filter.code());
-        w.u8(u8::from(self.accepted) | (u8::from(self.initialised) << 1) | (u8::from(self.failed) << 2));
+        w.u8(u8::from(self.accepted)
+            | (u8::from(self.initialised) << 1)
+            | (u8::from(self.failed) << 2)
+            | (u8::from(self.reinitialised) << 3)
+            | (u8::from(self.filter_lost) << 4));
         w.zeros(6);
         w.u64(self.seq);
         w.f64(self.t_s);
@@ -438,7 +480,7 @@ impl Estimate {
         let target = r.target()?;
         let filter = FilterKind::from_code(r.u8()?)?;
         let flags = r.u8()?;
-        if flags & !0b111 != 0 {
+        if flags & !0b1_1111 != 0 {
             return Err(WireError::BadEnum { field: "flags", value: u64::from(flags) });
         }
         r.reserved(6)?;
@@ -459,6 +501,8 @@ impl Estimate {
             accepted: flags & 1 != 0,
             initialised: flags & 2 != 0,
             failed: flags & 4 != 0,
+            reinitialised: flags & 8 != 0,
+            filter_lost: flags & 16 != 0,
             seq,
             t_s,
             state,
@@ -484,7 +528,11 @@ impl Configure {
             InitMode::Given => 0,
             InitMode::FromFirstMeasurement => 1,
         });
-        w.zeros(6);
+        w.u8(match self.mean_propagation {
+            MeanPropagation::Rk4 => 0,
+            MeanPropagation::FirstOrder => 1,
+        });
+        w.zeros(5);
         w.f64(self.mass_kg);
         w.f64s(&self.inertia_kg_m2);
         w.f64s(&self.force_psd_n2_s);
@@ -522,7 +570,12 @@ impl Configure {
             1 => InitMode::FromFirstMeasurement,
             v => return Err(WireError::BadEnum { field: "init", value: u64::from(v) }),
         };
-        r.reserved(6)?;
+        let mean_propagation = match r.u8()? {
+            0 => MeanPropagation::Rk4,
+            1 => MeanPropagation::FirstOrder,
+            v => return Err(WireError::BadEnum { field: "mean_propagation", value: u64::from(v) }),
+        };
+        r.reserved(5)?;
         let mass_kg = r.f64("mass_kg")?;
         let inertia_kg_m2 = r.f64s::<9>("inertia_kg_m2")?;
         let force_psd_n2_s = r.f64s::<9>("force_psd_n2_s")?;
@@ -551,6 +604,7 @@ impl Configure {
             run_id,
             filters,
             init,
+            mean_propagation,
             mass_kg,
             inertia_kg_m2,
             force_psd_n2_s,
@@ -603,11 +657,13 @@ impl Status {
             gated_mekf: 0,
             gated_ukf: 0,
             filter_errors: 0,
+            reinitialised_mekf: 0,
+            reinitialised_ukf: 0,
             rejected_by_reason: [0; crate::REASON_COUNT],
         }
     }
 
-    /// Encode with header (240 bytes).
+    /// Encode with header (256 bytes).
     pub fn encode(&self) -> Vec<u8> {
         let mut w = writer(Kind::Status);
         w.target(&self.target);
@@ -618,7 +674,17 @@ impl Status {
             RunPhase::ConfigRefused => 3,
         });
         w.zeros(7);
-        for c in [self.received, self.rejected, self.lost, self.missing, self.gated_mekf, self.gated_ukf, self.filter_errors] {
+        for c in [
+            self.received,
+            self.rejected,
+            self.lost,
+            self.missing,
+            self.gated_mekf,
+            self.gated_ukf,
+            self.filter_errors,
+            self.reinitialised_mekf,
+            self.reinitialised_ukf,
+        ] {
             w.u64(c);
         }
         for c in self.rejected_by_reason {
@@ -645,6 +711,8 @@ impl Status {
         s.gated_mekf = r.u64()?;
         s.gated_ukf = r.u64()?;
         s.filter_errors = r.u64()?;
+        s.reinitialised_mekf = r.u64()?;
+        s.reinitialised_ukf = r.u64()?;
         for c in s.rejected_by_reason.iter_mut() {
             *c = r.u64()?;
         }

@@ -74,6 +74,7 @@ proptest! {
         sigma in 1e-6f64..1.0,
         f in proptest::array::uniform3(-1.0f64..1.0),
         tau in proptest::array::uniform3(-1.0f64..1.0),
+        observer in any::<bool>(),
     ) {
         prop_assume!(q.iter().map(|c| c * c).sum::<f64>() > 1e-6);
         let mut cov = [0.0; 36];
@@ -81,6 +82,7 @@ proptest! {
         let p = CameraPose {
             target: target("prop"),
             seq, t_s, r_m: r, q_obs_from_body: unit(q), cov_6x6: cov, force_body_n: f, torque_body_nm: tau,
+            cov_observer_frame: observer,
         };
         prop_assert_eq!(CameraPose::decode(&p.encode()), Ok(p));
     }

@@ -39,11 +39,11 @@ fn layout_table_is_contiguous_and_matches_the_encoder() {
         }
         assert_eq!(at, kind.message_len(), "{kind:?}: table covers {at} bytes of {}", kind.message_len());
     }
-    assert_eq!(Kind::CameraPose.message_len(), 448);
+    assert_eq!(Kind::CameraPose.message_len(), 456);
     assert_eq!(Kind::Estimate.message_len(), 1368);
     assert_eq!(Kind::Configure.message_len(), 1560);
     assert_eq!(Kind::EndOfRun.message_len(), 64);
-    assert_eq!(Kind::Status.message_len(), 240);
+    assert_eq!(Kind::Status.message_len(), 256);
 }
 
 /// Writing NaN or ±inf into any float field is refused, and the error names that field.
@@ -112,19 +112,21 @@ fn wrong_lengths_and_headers_are_typed() {
     // One byte too many.
     let mut long = good.clone();
     long.push(0);
-    assert_eq!(decode(&long), Err(WireError::WrongLength { kind: "camera_pose", expected: 448, got: 449 }));
+    assert_eq!(decode(&long), Err(WireError::WrongLength { kind: "camera_pose", expected: 456, got: 457 }));
     // The header declares another body length.
     let mut declared = good.clone();
-    declared[4..8].copy_from_slice(&441u32.to_le_bytes());
-    assert_eq!(decode(&declared), Err(WireError::WrongLength { kind: "camera_pose", expected: 440, got: 441 }));
+    declared[4..8].copy_from_slice(&449u32.to_le_bytes());
+    assert_eq!(decode(&declared), Err(WireError::WrongLength { kind: "camera_pose", expected: 448, got: 449 }));
     // A body of the right size for another kind: the header says pose, the bytes say status.
     let mut as_status = status().encode();
     as_status[3] = Kind::CameraPose.code();
     assert!(matches!(decode(&as_status), Err(WireError::WrongLength { .. })));
     // Version, magic, kind.
-    let mut v2 = good.clone();
-    v2[2] = 2;
-    assert_eq!(decode(&v2), Err(WireError::UnsupportedVersion { found: 2, supported: 1 }));
+    for old_or_new in [1, 3] {
+        let mut v = good.clone();
+        v[2] = old_or_new;
+        assert_eq!(decode(&v), Err(WireError::UnsupportedVersion { found: old_or_new, supported: 2 }));
+    }
     let mut magic = good.clone();
     magic[0] = b'X';
     assert!(matches!(decode(&magic), Err(WireError::BadMagic { found: [b'X', b'N'] })));
@@ -215,6 +217,9 @@ fn configuration_ranges_and_enums() {
     b[offset_of(Kind::Configure, "init")] = 7;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "init", value: 7 })));
     let mut b = base.encode();
+    b[offset_of(Kind::Configure, "mean_propagation")] = 2;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "mean_propagation", value: 2 })));
+    let mut b = base.encode();
     b[offset_of(Kind::Configure, "reserved") + 2] = 1;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "reserved", value: 1 })));
     let mut b = estimate().encode();
@@ -223,6 +228,25 @@ fn configuration_ranges_and_enums() {
     let mut b = end_of_run().encode();
     b[offset_of(Kind::EndOfRun, "flags")] = 2;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "flags", value: 2 })));
+    // version 2's flags: the pose's frame bit, the estimate's five bits; nothing else
+    let mut b = pose().encode();
+    b[offset_of(Kind::CameraPose, "flags")] = 2;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "flags", value: 2 })));
+    let mut b = pose().encode();
+    b[offset_of(Kind::CameraPose, "reserved") + 3] = 1;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "reserved", value: 1 })));
+    let mut b = estimate().encode();
+    b[offset_of(Kind::Estimate, "flags")] = 0b10_0000;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "flags", value: 32 })));
+    for (bit, what) in [(3, "reinitialised"), (4, "filter_lost")] {
+        let mut b = estimate().encode();
+        b[offset_of(Kind::Estimate, "flags")] = 1 << bit;
+        let e = Estimate::decode(&b).unwrap();
+        assert_eq!((e.reinitialised, e.filter_lost), (bit == 3, bit == 4), "{what}");
+    }
+    let mut b = pose().encode();
+    b[offset_of(Kind::CameraPose, "flags")] = 0;
+    assert!(!CameraPose::decode(&b).unwrap().cov_observer_frame);
 }
 
 #[test]

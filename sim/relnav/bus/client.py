@@ -442,7 +442,8 @@ class Bus:
         final = tr.segments[-1]["status"]
         status = dict(final)
         if len(tr.segments) > 1:
-            for key in ("received", "rejected", "lost", "missing", "gated_mekf", "gated_ukf", "filter_errors"):
+            for key in ("received", "rejected", "lost", "missing", "gated_mekf", "gated_ukf", "filter_errors",
+                        "reinitialised_mekf", "reinitialised_ukf"):
                 status[key] = int(sum(s["status"][key] for s in tr.segments if s["status"] is not None))
             by: dict[str, int] = {}
             for s in tr.segments:

@@ -91,8 +91,9 @@ class Collector:
 
     def track(self, f: str) -> FilterTrack:
         """Filter ``f``'s estimates so far, one row per answered pose in stream order. The
-        estimator's flags become the rows' meaning of :mod:`relnav.track`: the initialising
-        and failed rows have no update (NIS NaN, not accepted)."""
+        estimator's flags become the rows' meaning of :mod:`relnav.track`: the initialising,
+        restarting and failed rows have no update (NIS NaN, not accepted), and a lost row has
+        no estimate (NaN, as in-process)."""
         items = sorted(self.estimates[f].items())
         try:
             d = _wire.wire_decode_estimates([data for _, (data, _, _) in items])
@@ -105,14 +106,21 @@ class Collector:
         counts = np.array([int.from_bytes(data[off : off + 8], "little") for _, (data, _, _) in items], dtype=np.int64)
         initialised = np.asarray(d["initialised"], dtype=bool)
         failed = np.asarray(d["failed"], dtype=bool)
-        updated = ~initialised & ~failed
+        reinit = np.asarray(d["reinitialised"], dtype=bool)
+        lost = np.asarray(d["filter_lost"], dtype=bool)
+        updated = ~initialised & ~failed & ~reinit
+        # a lost filter sends its last valid estimate, flagged: no estimate here, as in-process
+        states = np.where(lost[:, None], np.nan, d["state"])
+        covs = np.where(lost[:, None, None], np.nan, d["covariance"])
         return FilterTrack(
             t_s=d["t_s"],
-            states=d["state"],
-            covariances=d["covariance"],
+            states=states,
+            covariances=covs,
             nis=np.where(updated, d["nis"], np.nan),
             accepted=np.asarray(d["accepted"], dtype=bool) & updated,
             updated=updated,
+            reinit=reinit,
+            lost=lost,
             seq=np.array([g for g, _ in items], dtype=np.int64),
             initialised=initialised,
             failed=failed,

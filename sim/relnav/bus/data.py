@@ -36,6 +36,8 @@ class FilterSetup:
     gate_probability: float | None = None
     max_substep_s: float = 0.01
     filters: tuple[str, ...] = FILTERS
+    #: ``"rk4"`` or ``"first_order"`` (``relnav.run_filter(mekf_mean_propagation=...)``)
+    mekf_mean_propagation: str = "rk4"
 
     def __post_init__(self) -> None:
         # a PSD of the wrong shape is an error here, not in the middle of a run
@@ -57,6 +59,7 @@ class FilterSetup:
             filters=list(self.filters),
             gate_probability=self.gate_probability,
             max_substep_s=float(self.max_substep_s),
+            mekf_mean_propagation=self.mekf_mean_propagation,
         )
 
 
@@ -71,6 +74,10 @@ class PoseStream:
     force_body_n: np.ndarray | None = None  #: (n, 3) thrust held over the interval ending at each image
     torque_body_nm: np.ndarray | None = None  #: (n, 3)
     t_pub_s: np.ndarray | None = None  #: (n,) simulated publish times (s), for real-time pacing
+    #: the axes of ``cov``'s attitude block: ``"body"`` (``q_true = q_meas ⊗ exp(dθ)``) or
+    #: ``"observer"`` (``q_true = exp(dθ) ⊗ q_meas``; the filters rotate it with their
+    #: predicted attitude), as ``relnav.run_filter(attitude_cov_frame=...)``
+    attitude_cov_frame: str = "body"
 
     def __len__(self) -> int:
         return int(np.asarray(self.t_s).shape[0])
@@ -85,11 +92,12 @@ class PoseStream:
             return None if a is None else cut(a)
 
         return PoseStream(cut(self.t_s), cut(self.r_m), cut(self.q), cut(self.cov), cut_optional(self.force_body_n),
-                          cut_optional(self.torque_body_nm), cut_optional(self.t_pub_s))
+                          cut_optional(self.torque_body_nm), cut_optional(self.t_pub_s), self.attitude_cov_frame)
 
     @classmethod
     def from_measurements(
-        cls, meas: Any, force_body_n: np.ndarray | None = None, torque_body_nm: np.ndarray | None = None
+        cls, meas: Any, force_body_n: np.ndarray | None = None, torque_body_nm: np.ndarray | None = None,
+        attitude_cov_frame: str = "body",
     ) -> "PoseStream":
         """The valid rows of a :class:`relnav.Measurements` (inputs given per image, or None)."""
         v = np.asarray(meas.valid, dtype=bool)
@@ -108,6 +116,7 @@ class PoseStream:
             force_body_n=pick_optional(force_body_n),
             torque_body_nm=pick_optional(torque_body_nm),
             t_pub_s=pick_optional(getattr(meas, "t_pub_s", None)),
+            attitude_cov_frame=attitude_cov_frame,
         )
 
     def encode(self, target: str) -> list[bytes]:
@@ -121,7 +130,7 @@ class PoseStream:
 
         return _wire.wire_encode_camera_poses(
             target, f64(self.t_s), f64(self.r_m), f64(self.q), f64(self.cov), f64_optional(self.force_body_n),
-            f64_optional(self.torque_body_nm),
+            f64_optional(self.torque_body_nm), attitude_cov_frame=self.attitude_cov_frame,
         )
 
 

@@ -1,5 +1,6 @@
 //! The filter configuration: the model the filter assumes (mass properties, process
-//! noise intensities), the optional chi-square gate and the longest prediction substep.
+//! noise intensities), the optional chi-square gate, the longest prediction substep and
+//! how the MEKF propagates its mean.
 
 use nalgebra::Matrix3;
 
@@ -11,6 +12,44 @@ use crate::stats::chi2_quantile;
 
 /// Default longest prediction substep (s).
 pub const DEFAULT_MAX_DT_S: f64 = 0.01;
+
+/// How the MEKF propagates its mean over one substep (its `Φ` and `Qd` are the same either
+/// way; see `filter::mekf`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum MeanPropagation {
+    /// Classic RK4 of the full nonlinear model (the default; fourth order).
+    #[default]
+    Rk4,
+    /// One explicit Euler step of the full nonlinear model (first order), the paper's
+    /// eq. 30 (`x_k = A_d x_{k−1} + w_k`) read as a one-step linear propagation: a
+    /// replication choice, docs/filters.md.
+    FirstOrder,
+}
+
+impl MeanPropagation {
+    /// `"rk4"` or `"first_order"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Rk4 => "rk4",
+            Self::FirstOrder => "first_order",
+        }
+    }
+}
+
+impl std::str::FromStr for MeanPropagation {
+    type Err = FilterError;
+    fn from_str(s: &str) -> Result<Self, FilterError> {
+        match s {
+            "rk4" => Ok(Self::Rk4),
+            "first_order" => Ok(Self::FirstOrder),
+            other => Err(FilterError::UnknownOption {
+                what: "mekf_mean_propagation",
+                got: other.to_string(),
+                expected: "\"rk4\" or \"first_order\"",
+            }),
+        }
+    }
+}
 
 /// Everything a filter needs besides its initial state: the model and the noise it assumes.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -25,12 +64,22 @@ pub struct FilterConfig {
     pub gate_probability: Option<f64>,
     /// Longest prediction substep (s), default [`DEFAULT_MAX_DT_S`].
     pub max_dt_s: f64,
+    /// The MEKF's mean propagation (default RK4). The UKF ignores it: each of its sigma
+    /// points goes through RK4, which is what makes it an unscented filter (`filter::ukf`).
+    pub mean_propagation: MeanPropagation,
 }
 
 impl FilterConfig {
     /// A validated configuration with no gating and `max_dt_s` = [`DEFAULT_MAX_DT_S`].
     pub fn new(body: RigidBody, force_psd_n2_s: Matrix3<f64>, torque_psd_n2m2_s: Matrix3<f64>) -> Result<Self, FilterError> {
-        let c = Self { body, force_psd_n2_s, torque_psd_n2m2_s, gate_probability: None, max_dt_s: DEFAULT_MAX_DT_S };
+        let c = Self {
+            body,
+            force_psd_n2_s,
+            torque_psd_n2m2_s,
+            gate_probability: None,
+            max_dt_s: DEFAULT_MAX_DT_S,
+            mean_propagation: MeanPropagation::Rk4,
+        };
         c.validate()?;
         Ok(c)
     }
@@ -47,6 +96,11 @@ impl FilterConfig {
         let c = Self { max_dt_s, ..self };
         c.validate()?;
         Ok(c)
+    }
+
+    /// The same configuration with another MEKF mean propagation.
+    pub fn with_mean_propagation(self, mean_propagation: MeanPropagation) -> Self {
+        Self { mean_propagation, ..self }
     }
 
     /// PSDs symmetric positive semi-definite, gate probability in (0, 1), `max_dt_s > 0`.

@@ -16,7 +16,7 @@
 //! Predict over `dt` (eqs. 29–30), from the estimate at the start of the step:
 //!
 //! ```text
-//! x̂⁻ = RK4(x̂, u, dt)                      full nonlinear dynamics, eqs. 6–9
+//! x̂⁻ = RK4(x̂, u, dt)                      full nonlinear dynamics, eqs. 6–9 (or Euler, below)
 //! F   = ∂δx'/∂δx at (x̂, u)                 analytic, full inertia tensor (dynamics::error_jacobian)
 //! Φ   ≈ exp(F dt),  Qd = ∫ Φ G Qc Gᵀ Φᵀ     truncated series on the block structure of F
 //! P⁻  = Φ P Φᵀ + Qd                        exactly symmetric: Φ P Φᵀ's lower triangle is mirrored
@@ -40,18 +40,34 @@
 //! gain. The reset leaves `P` as it is
 //! (its Jacobian is `I − ½[a×]`, a second-order correction that is the usual practice to drop).
 //!
+//! # Mean propagation: RK4 or first order
+//!
+//! By default the mean goes through RK4 (fourth order, ~1e-10 against MuJoCo's truth over
+//! the paper's 20 s). The paper's eq. 30, `x_k = A_d x_{k−1} + w_k`, suggests its MEKF
+//! propagated the mean to first order; [`MeanPropagation::FirstOrder`](crate::filter::config::MeanPropagation::FirstOrder) replicates that as
+//! one explicit Euler step of the full nonlinear model per substep,
+//!
+//! ```text
+//! r += v dt,  v += a dt,  q ← normalise(q + ½ q ⊗ [0, ω] dt),  ω += ω̇ dt
+//! ```
+//!
+//! (`propagate::euler_step`), with `Φ`, `Qd` and `P⁻` exactly as above. Its local error is
+//! `O(dt²)` per step (global `O(dt)`): at 1 rad/s and 10 ms about `½ |ω|² dt² ≈ 5e-5` rad of
+//! attitude per step, which the filter does not model. It is a replication choice, not an
+//! improvement (docs/filters.md).
+//!
 //! The shared parts are `filter::discretize` (`Φ`, `Qd`, `Φ P Φᵀ`) and `filter::update`;
 //! where a step's time goes is measured by `examples/step_parts.rs` (docs/filters.md).
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
 use crate::error::FilterError;
 use crate::filter::common::Common;
-use crate::filter::config::FilterConfig;
+use crate::filter::config::{FilterConfig, MeanPropagation};
 use crate::filter::discretize::transition_and_noise;
 use crate::filter::health::check_covariance;
 use crate::filter::measurement::Measurement;
 use crate::filter::{Filter, FilterKind, UpdateReport};
-use crate::propagate::rk4_step;
+use crate::propagate::{euler_step, rk4_step};
 
 /// The multiplicative EKF. Build with [`Mekf::new`] (or, chosen at run time,
 /// [`crate::filter::any::AnyFilter`]).
@@ -79,8 +95,11 @@ impl Filter for Mekf {
         let body = &c.config.body;
         // Φ and Qd at the start of the step (eqs. 29–30)
         let (phi, qd) = transition_and_noise(body, &c.state, u, &c.noise, dt);
-        // the mean through the full nonlinear dynamics (eqs. 6–9)
-        let x = rk4_step(body, &c.state.to_vector(), u, dt);
+        // the mean through the full nonlinear dynamics (eqs. 6–9): RK4, or one Euler step
+        let x = match c.config.mean_propagation {
+            MeanPropagation::Rk4 => rk4_step(body, &c.state.to_vector(), u, dt),
+            MeanPropagation::FirstOrder => euler_step(body, &c.state.to_vector(), u, dt),
+        };
         // P⁻ = Φ P Φᵀ + Qd (both exactly symmetric by construction, so the sum is too)
         let p = phi.propagate_covariance(&c.p) + qd;
         // (P's finiteness is part of the health check that ends every predict_to/process)
@@ -110,5 +129,43 @@ impl Filter for Mekf {
 
     fn config(&self) -> &FilterConfig {
         &self.c.config
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Matrix3;
+
+    use super::*;
+    use crate::testkit::{bench_p0, paper_x0, spheres, thrust};
+
+    /// `FirstOrder`: the MEKF's predicted mean over 2 s differs from the RK4 one by an error
+    /// that halves with the substep (first order), its covariance is the same (Φ and Qd do
+    /// not depend on the choice), and the default is RK4 bit for bit.
+    #[test]
+    fn first_order_mean_propagation_is_first_order_and_leaves_p_alone() {
+        let base = FilterConfig::new(spheres(), Matrix3::identity() * 1e-8, Matrix3::identity() * 1e-10).unwrap();
+        assert_eq!(base.mean_propagation, MeanPropagation::Rk4);
+        let predict = |mp: MeanPropagation, dt: f64| {
+            let cfg = base.with_mean_propagation(mp).with_max_dt(dt).unwrap();
+            let mut f = Mekf::new(&cfg, &paper_x0(), &bench_p0(), 0.0).unwrap();
+            f.predict_to(2.0, &thrust()).unwrap();
+            f
+        };
+        let (rk4, rk4_fine) = (predict(MeanPropagation::Rk4, 0.01), predict(MeanPropagation::Rk4, 0.0025));
+        assert!((rk4.state().to_vector() - rk4_fine.state().to_vector()).norm() < 1e-9, "RK4 is converged at 10 ms");
+        let errs: Vec<f64> = [0.02, 0.01, 0.005]
+            .iter()
+            .map(|&dt| (predict(MeanPropagation::FirstOrder, dt).state().to_vector() - rk4_fine.state().to_vector()).norm())
+            .collect();
+        for w in errs.windows(2) {
+            let ratio = w[0] / w[1];
+            assert!((1.8..2.2).contains(&ratio), "first-order error ratio for dt/2 = {ratio:.3} ({errs:?})");
+        }
+        let fo = predict(MeanPropagation::FirstOrder, 0.01);
+        // P differs only through the state Φ is evaluated at, not through the mean's rule
+        let dp = (fo.covariance() - rk4.covariance()).abs().max() / rk4.covariance().abs().max();
+        assert!(dp < 1e-3, "P should be nearly the same, differs by {dp:.2e}");
+        assert_eq!(predict(MeanPropagation::Rk4, 0.01).state(), rk4.state());
     }
 }

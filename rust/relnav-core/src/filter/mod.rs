@@ -61,6 +61,8 @@ pub mod inputs;
 pub mod measurement;
 /// The multiplicative extended Kalman filter (MRP-type attitude error).
 pub mod mekf;
+/// A filter run that never aborts: lost on a failed step, restarted from the next measurement.
+pub mod track;
 /// The multiplicative unscented Kalman filter (USQUE).
 pub mod ukf;
 /// The linear measurement update both filters share: innovation, gain, Joseph form, reset.
@@ -213,27 +215,37 @@ pub trait Filter: Clone {
     }
 }
 
-/// Step 2 of the module doc (not transactional, no health check: [`Filter::predict_to`]
-/// and [`Filter::process`] wrap it).
-fn advance<F: Filter>(f: &mut F, t_s: f64, u: &Inputs) -> Result<usize, FilterError> {
+/// The input checks of step 2 of the module doc, and its substep count: `t_s` finite and
+/// not before `t0_s`, `u` finite, at most [`MAX_SUBSTEPS`] substeps of `max_dt_s`
+/// (0 when `t_s = t0_s`). Every error here is one of the input, not of the filter.
+pub fn substeps(t0_s: f64, t_s: f64, u: &Inputs, max_dt_s: f64) -> Result<usize, FilterError> {
     if !t_s.is_finite() {
         return Err(FilterError::BadTime(t_s));
     }
     u.check_finite()?;
-    let t0 = f.time_s();
-    let span = t_s - t0;
+    let span = t_s - t0_s;
     if span < 0.0 {
-        return Err(FilterError::TimeWentBackwards { filter_s: t0, requested_s: t_s });
+        return Err(FilterError::TimeWentBackwards { filter_s: t0_s, requested_s: t_s });
     }
     if span == 0.0 {
         return Ok(0);
     }
-    let max_dt = f.config().max_dt_s;
-    let n_f = (span / max_dt - 1e-9).ceil().max(1.0);
+    let n_f = (span / max_dt_s - 1e-9).ceil().max(1.0);
     if n_f > MAX_SUBSTEPS as f64 {
-        return Err(FilterError::GapTooLong { span_s: span, substeps: n_f, max_dt_s: max_dt, limit: MAX_SUBSTEPS });
+        return Err(FilterError::GapTooLong { span_s: span, substeps: n_f, max_dt_s, limit: MAX_SUBSTEPS });
     }
-    let n = n_f as usize;
+    Ok(n_f as usize)
+}
+
+/// Step 2 of the module doc (not transactional, no health check: [`Filter::predict_to`]
+/// and [`Filter::process`] wrap it).
+fn advance<F: Filter>(f: &mut F, t_s: f64, u: &Inputs) -> Result<usize, FilterError> {
+    let t0 = f.time_s();
+    let max_dt = f.config().max_dt_s;
+    let n = substeps(t0, t_s, u, max_dt)?;
+    if n == 0 {
+        return Ok(0);
+    }
     for k in 1..n {
         f.step_to(t0 + k as f64 * max_dt, u)?;
     }

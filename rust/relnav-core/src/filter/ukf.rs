@@ -24,6 +24,12 @@
 //! to first order), so re-expressing the deviations about `q̂⁻` would change `P⁻` only at
 //! that order, for 25 more quaternion products per step.
 //!
+//! The configuration's `mean_propagation` is the MEKF's and is ignored here: the sigma
+//! points go through the full nonlinear model by RK4 because that is what an unscented
+//! transform is for; an Euler step would make this a different, less accurate UKF rather
+//! than the paper's, and one configuration serves both filters (a scenario's `[filter]`
+//! table, the bus's `Configure`), so refusing it would refuse the MEKF's setting too.
+//!
 //! `Qd` is the same discretised process noise as the MEKF's (`filter::discretize::process_noise`),
 //! added after the transform: the noise is additive white acceleration, so it need not be
 //! sampled.

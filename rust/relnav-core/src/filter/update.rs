@@ -23,7 +23,7 @@ use nalgebra::{SMatrix, Vector3};
 use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, sign_continuous};
 use crate::dynamics::{eidx, ErrorMatrix, ErrorVector, RigidState};
 use crate::error::{FilterError, ModelError};
-use crate::filter::gate::Gate;
+use crate::filter::gate::{lockout_inflation, Gate};
 use crate::filter::health::health_factor;
 use crate::filter::measurement::{Matrix6, Measurement, Vector6, MEAS_DIM, POSE_ROWS};
 use crate::filter::{UpdateReport, GRP_A, GRP_F};
@@ -216,16 +216,18 @@ pub(crate) fn correct_shared(
     gate: &mut Gate,
 ) -> Result<(UpdateReport, ErrorMatrix), FilterError> {
     let nu = innovation(state, m);
+    // R in the filter's error-state axes: rotated with the predicted attitude if the
+    // camera gave it in observer axes (measurement module doc), as it is otherwise.
+    let r = m.body_covariance(&state.q_obs_from_body);
     let threshold = gate.threshold();
     let up = if gate.locked_out() {
-        // Lock-out recovery (GATE_LOCKOUT_REJECTIONS): the prediction is the suspect, so its
-        // covariance is inflated until this innovation is consistent (NIS = m), then the
-        // measurement is applied ungated.
-        let nis = innovation_statistics(p, &nu, &m.cov)?.nis;
-        let inflate = (nis / MEAS_DIM as f64).max(1.0);
-        linear_update(&(*p * inflate), &nu, &m.cov, None)?
+        // Lock-out recovery (gate module doc): the prediction is the suspect, so its
+        // covariance is inflated, by at most LOCKOUT_MAX_INFLATION, towards the point where
+        // this innovation is consistent (NIS = m), then the measurement is applied ungated.
+        let nis = innovation_statistics(p, &nu, &r)?.nis;
+        linear_update(&(*p * lockout_inflation(nis)), &nu, &r, None)?
     } else {
-        linear_update(p, &nu, &m.cov, threshold)?
+        linear_update(p, &nu, &r, threshold)?
     };
     let new_state = if up.accepted { reset(state, &up.dx) } else { *state };
     check_finite("state after update", &new_state.to_vector())?;

@@ -44,6 +44,7 @@ pub fn pose() -> CameraPose {
         cov_6x6: cov,
         force_body_n: [0.112, 0.0, -0.112],
         torque_body_nm: [0.0, 0.0108, 0.0],
+        cov_observer_frame: true,
     }
 }
 
@@ -62,6 +63,8 @@ pub fn estimate() -> Estimate {
         accepted: true,
         initialised: false,
         failed: false,
+        reinitialised: true,
+        filter_lost: false,
         seq: 123_456_789_012,
         t_s: 12.34,
         state,
@@ -88,6 +91,7 @@ pub fn configure() -> Configure {
         run_id: 42,
         filters: 3,
         init: InitMode::FromFirstMeasurement,
+        mean_propagation: MeanPropagation::FirstOrder,
         mass_kg: SPHERES_MASS_KG,
         inertia_kg_m2: SPHERES_INERTIA_KG_M2,
         force_psd_n2_s: [1e-8, 0.0, 0.0, 0.0, 1e-8, 0.0, 0.0, 0.0, 1e-8],
