@@ -270,7 +270,7 @@ def test_bad_arguments_raise_value_error() -> None:
         relnav.Mekf(x0, P0[:6, :6], MASS, INERTIA, FORCE_PSD, TORQUE_PSD)
     with pytest.raises(ValueError, match="torque_psd_n2m2_s must be a number"):
         relnav.Mekf(x0, P0, MASS, INERTIA, FORCE_PSD, "big")
-    with pytest.raises(ValueError, match=r"shape \[2\]"):
+    with pytest.raises(ValueError, match=r"got shape \(2,\)"):
         relnav.Mekf(x0, P0, MASS, INERTIA, FORCE_PSD, np.ones(2))
     with pytest.raises(ValueError, match="time step must be positive"):
         f.predict(0.0)
@@ -287,7 +287,7 @@ def test_bad_arguments_raise_value_error() -> None:
     np.testing.assert_array_equal(f.covariance, cov)
     with pytest.raises(ValueError, match="chi2_quantile needs"):
         relnav.chi2_quantile(1.0, 6)
-    with pytest.raises(ValueError, match="nees needs"):
+    with pytest.raises(ValueError, match=r"covariances must have shape \(2, 12, 12\), got \(3, 12, 12\)"):
         relnav.nees(truth[:2], np.stack([P0] * 3), truth[:2])
     with pytest.raises(ValueError, match="time stamp must be finite"):
         relnav.interval_inputs(t, np.zeros((20, 3)), np.array([np.nan]))

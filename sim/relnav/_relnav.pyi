@@ -2,8 +2,17 @@
 
 Checked against the built module by ``.venv/bin/python -m mypy.stubtest relnav._relnav``
 (names, parameters, defaults, positional-only markers, classes): ``tests/test_stubs.py``.
-A default the module does not show in its signature (a Rust constant) is ``...`` here and
-named in the docstring.
+``help(relnav.<name>)`` shows each binding's own docstring (arguments with units and
+shapes, returns, raises).
+
+One coercion rule for array arguments (``npt.ArrayLike`` here): each is taken as
+``numpy.asarray(a, dtype=numpy.float64)`` takes it (``dtype=bool`` for masks such as
+``valid``): lists, tuples, ints, float32 and non-contiguous arrays are accepted, as numpy
+functions accept them. Its shape is then checked: a wrong shape is a ``ValueError`` naming
+the argument and the shape wanted; something numpy cannot make float64 of is a
+``TypeError``. Noise intensities (PSDs) are a number, a (3,) diagonal or a (3, 3) matrix.
+An output that would not fit in the memory available is a ``MemoryError``, raised before
+anything is allocated.
 """
 
 from typing import Any, Self, final
@@ -39,17 +48,18 @@ __all__ = [
 __version__: str
 
 def propagate(
-    x0: npt.NDArray[np.float64],
+    x0: npt.ArrayLike,
     dt_s: float,
     steps: int,
     mass_kg: float,
-    inertia_kg_m2: npt.NDArray[np.float64],
-    force_body_n: npt.NDArray[np.float64] | None = None,
-    torque_body_nm: npt.NDArray[np.float64] | None = None,
-    force_obs_n: npt.NDArray[np.float64] | None = None,
-    torque_obs_nm: npt.NDArray[np.float64] | None = None,
+    inertia_kg_m2: npt.ArrayLike,
+    force_body_n: npt.ArrayLike | None = None,
+    torque_body_nm: npt.ArrayLike | None = None,
+    force_obs_n: npt.ArrayLike | None = None,
+    torque_obs_nm: npt.ArrayLike | None = None,
 ) -> npt.NDArray[np.float64]:
-    """RK4-propagate ``x0`` over ``steps`` steps; returns a ``(steps + 1, 13)`` array."""
+    """RK4-propagate ``x0`` over ``steps`` steps; returns a ``(steps + 1, 13)`` array.
+    ``MemoryError`` (before allocating) if the trajectory would not fit in memory."""
 
 # --- bus messages (relnav-wire; layout in docs/wire.md) ---------------------------------
 
@@ -60,11 +70,11 @@ def wire_encode_camera_pose(
     target: str,
     seq: int,
     t_s: float,
-    r_m: npt.NDArray[np.float64],
-    q_obs_from_body: npt.NDArray[np.float64],
-    cov_6x6: npt.NDArray[np.float64],
-    force_body_n: npt.NDArray[np.float64] | None = None,
-    torque_body_nm: npt.NDArray[np.float64] | None = None,
+    r_m: npt.ArrayLike,
+    q_obs_from_body: npt.ArrayLike,
+    cov_6x6: npt.ArrayLike,
+    force_body_n: npt.ArrayLike | None = None,
+    torque_body_nm: npt.ArrayLike | None = None,
     validate: bool = True,
     attitude_cov_frame: str = "body",
 ) -> bytes:
@@ -73,12 +83,12 @@ def wire_encode_camera_pose(
 
 def wire_encode_camera_poses(
     target: str,
-    t_s: npt.NDArray[np.float64],
-    r_m: npt.NDArray[np.float64],
-    q_obs_from_body: npt.NDArray[np.float64],
-    cov_6x6: npt.NDArray[np.float64],
-    force_body_n: npt.NDArray[np.float64] | None = None,
-    torque_body_nm: npt.NDArray[np.float64] | None = None,
+    t_s: npt.ArrayLike,
+    r_m: npt.ArrayLike,
+    q_obs_from_body: npt.ArrayLike,
+    cov_6x6: npt.ArrayLike,
+    force_body_n: npt.ArrayLike | None = None,
+    torque_body_nm: npt.ArrayLike | None = None,
     seq0: int = 0,
     attitude_cov_frame: str = "body",
 ) -> list[bytes]:
@@ -88,11 +98,11 @@ def wire_encode_configure(
     target: str,
     run_id: int,
     mass_kg: float,
-    inertia_kg_m2: npt.NDArray[np.float64],
-    force_psd_n2_s: npt.NDArray[np.float64],
-    torque_psd_n2m2_s: npt.NDArray[np.float64],
-    x0: npt.NDArray[np.float64],
-    p0: npt.NDArray[np.float64],
+    inertia_kg_m2: npt.ArrayLike,
+    force_psd_n2_s: npt.ArrayLike,
+    torque_psd_n2m2_s: npt.ArrayLike,
+    x0: npt.ArrayLike,
+    p0: npt.ArrayLike,
     t0_s: float = 0.0,
     init: str = "given",
     filters: list[str] = ...,
@@ -112,8 +122,8 @@ def wire_encode_estimate(
     filter: str,
     seq: int,
     t_s: float,
-    state: npt.NDArray[np.float64],
-    covariance: npt.NDArray[np.float64],
+    state: npt.ArrayLike,
+    covariance: npt.ArrayLike,
     nis: float = 0.0,
     accepted: bool = True,
     validate: bool = True,
@@ -143,14 +153,14 @@ class Mekf:
 
     def __new__(
         cls,
-        x0: npt.NDArray[np.float64],
-        P0: npt.NDArray[np.float64],
+        x0: npt.ArrayLike,
+        P0: npt.ArrayLike,
         mass_kg: float,
-        inertia_kg_m2: npt.NDArray[np.float64],
-        force_psd_n2_s: float | npt.NDArray[np.float64],
-        torque_psd_n2m2_s: float | npt.NDArray[np.float64],
+        inertia_kg_m2: npt.ArrayLike,
+        force_psd_n2_s: npt.ArrayLike,
+        torque_psd_n2m2_s: npt.ArrayLike,
         gate_probability: float | None = None,
-        max_dt_s: float = ...,
+        max_dt_s: float = 0.01,
         t0_s: float = 0.0,
         mekf_mean_propagation: str = "rk4",
     ) -> Self:
@@ -160,22 +170,22 @@ class Mekf:
     def predict(
         self,
         dt_s: float,
-        force_body_n: npt.NDArray[np.float64] | None = None,
-        torque_body_nm: npt.NDArray[np.float64] | None = None,
+        force_body_n: npt.ArrayLike | None = None,
+        torque_body_nm: npt.ArrayLike | None = None,
     ) -> int:
         """Predict by ``dt_s`` in substeps of at most ``max_dt_s``; returns the substep count."""
     def predict_to(
         self,
         t_s: float,
-        force_body_n: npt.NDArray[np.float64] | None = None,
-        torque_body_nm: npt.NDArray[np.float64] | None = None,
+        force_body_n: npt.ArrayLike | None = None,
+        torque_body_nm: npt.ArrayLike | None = None,
     ) -> int:
         """Predict to the absolute time ``t_s``; returns the substep count."""
     def update(
         self,
-        r_m: npt.NDArray[np.float64],
-        q: npt.NDArray[np.float64],
-        R: npt.NDArray[np.float64],
+        r_m: npt.ArrayLike,
+        q: npt.ArrayLike,
+        R: npt.ArrayLike,
         attitude_cov_frame: str = "body",
     ) -> tuple[float, bool]:
         """Update at the current time with ``r_m`` (3,), ``q`` (4,) [w,x,y,z], ``R`` (6, 6) on
@@ -185,16 +195,16 @@ class Mekf:
     def process(
         self,
         t_s: float,
-        r_m: npt.NDArray[np.float64],
-        q: npt.NDArray[np.float64],
-        R: npt.NDArray[np.float64],
-        force_body_n: npt.NDArray[np.float64] | None = None,
-        torque_body_nm: npt.NDArray[np.float64] | None = None,
+        r_m: npt.ArrayLike,
+        q: npt.ArrayLike,
+        R: npt.ArrayLike,
+        force_body_n: npt.ArrayLike | None = None,
+        torque_body_nm: npt.ArrayLike | None = None,
         attitude_cov_frame: str = "body",
     ) -> tuple[float, bool]:
         """Predict to ``t_s`` with the inputs held, then update (``attitude_cov_frame`` as in
         ``update``); returns ``(nis, accepted)``."""
-    def nees(self, x_true: npt.NDArray[np.float64]) -> float:
+    def nees(self, x_true: npt.ArrayLike) -> float:
         """NEES of the current estimate against ``x_true`` (13,)."""
     @property
     def state(self) -> npt.NDArray[np.float64]:
@@ -215,14 +225,14 @@ class Ukf:
 
     def __new__(
         cls,
-        x0: npt.NDArray[np.float64],
-        P0: npt.NDArray[np.float64],
+        x0: npt.ArrayLike,
+        P0: npt.ArrayLike,
         mass_kg: float,
-        inertia_kg_m2: npt.NDArray[np.float64],
-        force_psd_n2_s: float | npt.NDArray[np.float64],
-        torque_psd_n2m2_s: float | npt.NDArray[np.float64],
+        inertia_kg_m2: npt.ArrayLike,
+        force_psd_n2_s: npt.ArrayLike,
+        torque_psd_n2m2_s: npt.ArrayLike,
         gate_probability: float | None = None,
-        max_dt_s: float = ...,
+        max_dt_s: float = 0.01,
         t0_s: float = 0.0,
         mekf_mean_propagation: str = "rk4",
     ) -> Self:
@@ -232,22 +242,22 @@ class Ukf:
     def predict(
         self,
         dt_s: float,
-        force_body_n: npt.NDArray[np.float64] | None = None,
-        torque_body_nm: npt.NDArray[np.float64] | None = None,
+        force_body_n: npt.ArrayLike | None = None,
+        torque_body_nm: npt.ArrayLike | None = None,
     ) -> int:
         """Predict by ``dt_s`` in substeps of at most ``max_dt_s``; returns the substep count."""
     def predict_to(
         self,
         t_s: float,
-        force_body_n: npt.NDArray[np.float64] | None = None,
-        torque_body_nm: npt.NDArray[np.float64] | None = None,
+        force_body_n: npt.ArrayLike | None = None,
+        torque_body_nm: npt.ArrayLike | None = None,
     ) -> int:
         """Predict to the absolute time ``t_s``; returns the substep count."""
     def update(
         self,
-        r_m: npt.NDArray[np.float64],
-        q: npt.NDArray[np.float64],
-        R: npt.NDArray[np.float64],
+        r_m: npt.ArrayLike,
+        q: npt.ArrayLike,
+        R: npt.ArrayLike,
         attitude_cov_frame: str = "body",
     ) -> tuple[float, bool]:
         """Update at the current time with ``r_m`` (3,), ``q`` (4,) [w,x,y,z], ``R`` (6, 6) on
@@ -257,16 +267,16 @@ class Ukf:
     def process(
         self,
         t_s: float,
-        r_m: npt.NDArray[np.float64],
-        q: npt.NDArray[np.float64],
-        R: npt.NDArray[np.float64],
-        force_body_n: npt.NDArray[np.float64] | None = None,
-        torque_body_nm: npt.NDArray[np.float64] | None = None,
+        r_m: npt.ArrayLike,
+        q: npt.ArrayLike,
+        R: npt.ArrayLike,
+        force_body_n: npt.ArrayLike | None = None,
+        torque_body_nm: npt.ArrayLike | None = None,
         attitude_cov_frame: str = "body",
     ) -> tuple[float, bool]:
         """Predict to ``t_s`` with the inputs held, then update (``attitude_cov_frame`` as in
         ``update``); returns ``(nis, accepted)``."""
-    def nees(self, x_true: npt.NDArray[np.float64]) -> float:
+    def nees(self, x_true: npt.ArrayLike) -> float:
         """NEES of the current estimate against ``x_true`` (13,)."""
     @property
     def state(self) -> npt.NDArray[np.float64]:
@@ -283,23 +293,23 @@ class Ukf:
 
 def run_filter(
     kind: str,
-    t_s: npt.NDArray[np.float64],
-    r_m: npt.NDArray[np.float64],
-    q: npt.NDArray[np.float64],
-    R: npt.NDArray[np.float64],
+    t_s: npt.ArrayLike,
+    r_m: npt.ArrayLike,
+    q: npt.ArrayLike,
+    R: npt.ArrayLike,
     mass_kg: float,
-    inertia_kg_m2: npt.NDArray[np.float64],
-    force_psd_n2_s: float | npt.NDArray[np.float64],
-    torque_psd_n2m2_s: float | npt.NDArray[np.float64],
-    P0: npt.NDArray[np.float64],
-    x0: npt.NDArray[np.float64] | None = None,
+    inertia_kg_m2: npt.ArrayLike,
+    force_psd_n2_s: npt.ArrayLike,
+    torque_psd_n2m2_s: npt.ArrayLike,
+    P0: npt.ArrayLike,
+    x0: npt.ArrayLike | None = None,
     t0_s: float | None = None,
-    omega0_b_rad_s: npt.NDArray[np.float64] | None = None,
-    force_body_n: npt.NDArray[np.float64] | None = None,
-    torque_body_nm: npt.NDArray[np.float64] | None = None,
-    valid: npt.NDArray[np.bool_] | None = None,
+    omega0_b_rad_s: npt.ArrayLike | None = None,
+    force_body_n: npt.ArrayLike | None = None,
+    torque_body_nm: npt.ArrayLike | None = None,
+    valid: npt.ArrayLike | None = None,
     gate_probability: float | None = None,
-    max_dt_s: float = ...,
+    max_dt_s: float = 0.01,
     attitude_cov_frame: str = "body",
     mekf_mean_propagation: str = "rk4",
 ) -> dict[str, Any]:
@@ -319,7 +329,7 @@ def run_filter(
     model per substep, the paper's eq. 30); the UKF ignores it (docs/filters.md)."""
 
 def nees(
-    states: npt.NDArray[np.float64], covariances: npt.NDArray[np.float64], truth: npt.NDArray[np.float64]
+    states: npt.ArrayLike, covariances: npt.ArrayLike, truth: npt.ArrayLike
 ) -> npt.NDArray[np.float64]:
     """NEES per row: ``states`` (N, 13), ``covariances`` (N, 12, 12), ``truth`` (N, 13)."""
 
@@ -327,37 +337,37 @@ def chi2_quantile(p: float, dof: float) -> float:
     """Chi-square inverse CDF (the filters' gate: ``chi2_quantile(p, 6)``)."""
 
 def init_from_measurement(
-    r_m: npt.NDArray[np.float64], q: npt.NDArray[np.float64], omega_b_rad_s: npt.NDArray[np.float64] | None = None
+    r_m: npt.ArrayLike, q: npt.ArrayLike, omega_b_rad_s: npt.ArrayLike | None = None
 ) -> npt.NDArray[np.float64]:
     """The filters' initial state from a measured pose: ``[r, 0, q, omega or 0]`` (13,)."""
 
 def interval_inputs(
-    t_steps: npt.NDArray[np.float64],
-    u_steps: npt.NDArray[np.float64],
-    t_images: npt.NDArray[np.float64],
-    valid: npt.NDArray[np.bool_] | None = None,
+    t_steps: npt.ArrayLike,
+    u_steps: npt.ArrayLike,
+    t_images: npt.ArrayLike,
+    valid: npt.ArrayLike | None = None,
 ) -> npt.NDArray[np.float64]:
     """Per-image inputs (M, 3) for ``run_filter`` and the bus: ``u_steps`` (N-1, 3) is held over
     ``[t_steps[k], t_steps[k+1])``; each image gets the mean over the interval since the
     previous valid image (impulse-preserving, so missed frames keep every pulse)."""
 
 def pcrb_information(
-    x_true: npt.NDArray[np.float64],
+    x_true: npt.ArrayLike,
     dt_s: float,
     mass_kg: float,
-    inertia_kg_m2: npt.NDArray[np.float64],
-    force_psd_n2_s: npt.NDArray[np.float64],
-    torque_psd_n2m2_s: npt.NDArray[np.float64],
-    p0: npt.NDArray[np.float64],
-    meas_cov: npt.NDArray[np.float64],
-    meas_valid: npt.NDArray[np.bool_],
+    inertia_kg_m2: npt.ArrayLike,
+    force_psd_n2_s: npt.ArrayLike,
+    torque_psd_n2m2_s: npt.ArrayLike,
+    p0: npt.ArrayLike,
+    meas_cov: npt.ArrayLike,
+    meas_valid: npt.ArrayLike,
     start: int = 0,
-    force_body_n: npt.NDArray[np.float64] | None = None,
-    torque_body_nm: npt.NDArray[np.float64] | None = None,
+    force_body_n: npt.ArrayLike | None = None,
+    torque_body_nm: npt.ArrayLike | None = None,
     attitude_cov_frame: str = "body",
 ) -> npt.NDArray[np.float64]:
     """PCRB information ``J_k`` (N, 12, 12) along one truth trajectory ``x_true`` (N, 13)
     (covariance form, ``relnav_core::pcrb``); rows before ``start`` are zero. The noise
-    intensities (3, 3) are the TRUE ones; ``meas_cov`` (N, 6, 6) is used where ``meas_valid``,
+    intensities (a number, (3,) or (3, 3), as ``psd3``) are the TRUE ones; ``meas_cov`` (N, 6, 6) is used where ``meas_valid``,
     its attitude block in ``attitude_cov_frame`` axes (``"observer"``: rotated into body axes
     with the TRUE attitude of each step)."""

@@ -1,11 +1,12 @@
 //! The one place where Rust errors become Python exceptions.
 
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyMemoryError, PyValueError};
 use pyo3::PyErr;
 use relnav_core::{FilterError, ModelError};
 use relnav_wire::WireError;
 
-/// Every error a binding can return. Converted to `ValueError` at the boundary.
+/// Every error a binding can return. Converted at the boundary: `MemoryError` for
+/// [`BindingError::Memory`], `ValueError` for the rest.
 #[derive(Debug)]
 pub enum BindingError {
     /// Invalid physical input, as judged by the core.
@@ -16,6 +17,8 @@ pub enum BindingError {
     Wire(WireError),
     /// A filter (or bound) refused its input or its covariance failed the health check.
     Filter(FilterError),
+    /// An output this machine has no memory for (checked before allocating).
+    Memory(String),
 }
 
 impl From<FilterError> for BindingError {
@@ -43,6 +46,7 @@ impl From<BindingError> for PyErr {
             BindingError::Argument(s) => PyValueError::new_err(s),
             BindingError::Wire(w) => PyValueError::new_err(format!("{w} [{}]", w.reason())),
             BindingError::Filter(f) => PyValueError::new_err(f.to_string()),
+            BindingError::Memory(s) => PyMemoryError::new_err(s),
         }
     }
 }

@@ -1,63 +1,74 @@
 //! Bindings of `relnav_core::pcrb`.
 
-use nalgebra::{Quaternion, Vector3};
+use nalgebra::Quaternion;
 use numpy::ndarray::Array3;
-use numpy::{IntoPyArray, PyArray3, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use numpy::{IntoPyArray, PyArray3};
 use pyo3::prelude::*;
 use relnav_core::filter::measurement::observer_to_body;
 use relnav_core::pcrb::{information_along, BoundModel};
 use relnav_core::{CovFrame, ErrorMatrix, Inputs, Matrix6, RigidBody, StateVector, STATE_DIM};
 
-use crate::convert::{matrix3, rows3, square};
+use crate::convert::{mask, matrix3, psd3, rows3, square, view2, view3, BoolLike, F64Like};
 use crate::error::{BindingError, BindingResult};
 use crate::filters::cov_frame;
+use crate::memory;
 
-/// PCRB information `J_k` (N, 12, 12) along one truth trajectory (covariance form).
+/// PCRB information `J_k` along one truth trajectory (covariance form, `relnav_core::pcrb`).
 ///
-/// `x_true` (N, 13) truth every `dt_s`; `meas_cov` (N, 6, 6) the pose-measurement covariance
-/// at each step on `[r, dtheta]`, used where `meas_valid` (N,) is true; `p0` (12, 12) the prior
-/// at step `start`; `force_psd_n2_s`/`torque_psd_n2m2_s` (3, 3) the TRUE noise intensities;
-/// `force_body_n`/`torque_body_nm` (N-1, 3) the known inputs. Rows before `start` are zero.
-/// `attitude_cov_frame="observer"`: `meas_cov`'s attitude block is in observer axes and is
-/// rotated into body axes with the TRUE attitude of each step.
+/// Arguments (arrays under the module's coercion rule):
+///     x_true: (N, 13) the true state every `dt_s`, N >= 1.
+///     dt_s: the truth's step (s).
+///     mass_kg, inertia_kg_m2: the true mass (kg) and (3, 3) inertia (kg m^2).
+///     force_psd_n2_s, torque_psd_n2m2_s: the TRUE noise intensities: a number, a (3,)
+///         diagonal or a (3, 3) matrix (N^2 s, observer axes; N^2 m^2 s, body axes).
+///     p0: (12, 12) the prior covariance at step `start` on `[dr, dv, dtheta, domega]`.
+///     meas_cov: (N, 6, 6) the measurement covariance at each step on `[r (m),
+///         dtheta (rad)]`, used where `meas_valid`.
+///     meas_valid: (N,) bool.
+///     start: the step the bound starts from (the filters' first measurement).
+///     force_body_n, torque_body_nm: (N-1, 3) the known thruster inputs, body axes.
+///     attitude_cov_frame: "body" or "observer": the axes of `meas_cov`'s attitude block;
+///         "observer" is rotated into body axes with the TRUE attitude of each step.
+///
+/// Returns:
+///     (N, 12, 12) float64 array; rows before `start` are zero.
+///
+/// Raises:
+///     ValueError: a bad shape or value, a covariance that is not positive definite.
+///     MemoryError: the result would not fit in the memory available.
 #[pyfunction]
 #[pyo3(signature = (x_true, dt_s, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, p0, meas_cov, meas_valid, start=0, force_body_n=None, torque_body_nm=None, attitude_cov_frame="body"))]
 #[allow(clippy::too_many_arguments)]
 pub fn pcrb_information<'py>(
     py: Python<'py>,
-    x_true: PyReadonlyArray2<'py, f64>,
+    x_true: F64Like<'py>,
     dt_s: f64,
     mass_kg: f64,
-    inertia_kg_m2: PyReadonlyArray2<'py, f64>,
-    force_psd_n2_s: PyReadonlyArray2<'py, f64>,
-    torque_psd_n2m2_s: PyReadonlyArray2<'py, f64>,
-    p0: PyReadonlyArray2<'py, f64>,
-    meas_cov: PyReadonlyArray3<'py, f64>,
-    meas_valid: PyReadonlyArray1<'py, bool>,
+    inertia_kg_m2: F64Like<'py>,
+    force_psd_n2_s: &Bound<'py, PyAny>,
+    torque_psd_n2m2_s: &Bound<'py, PyAny>,
+    p0: F64Like<'py>,
+    meas_cov: F64Like<'py>,
+    meas_valid: BoolLike<'py>,
     start: usize,
-    force_body_n: Option<PyReadonlyArray2<'py, f64>>,
-    torque_body_nm: Option<PyReadonlyArray2<'py, f64>>,
+    force_body_n: Option<F64Like<'py>>,
+    torque_body_nm: Option<F64Like<'py>>,
     attitude_cov_frame: &str,
 ) -> BindingResult<Bound<'py, PyArray3<f64>>> {
     let frame = cov_frame(attitude_cov_frame)?;
-    let x = x_true.as_array();
+    let x = view2("x_true", &x_true, None, STATE_DIM)?;
     let n = x.shape()[0];
-    if x.shape() != [n, STATE_DIM] || n == 0 {
-        return Err(BindingError::Argument(format!("x_true must have shape (N, 13) with N >= 1, got {:?}", x.shape())));
+    if n == 0 {
+        return Err(BindingError::Argument("x_true must have at least one row".into()));
     }
+    // J for every step, built once as matrices and once as the returned array
+    memory::check_size("pcrb_information's result", n as u128, 144 * 8, 2)?;
     let truth: Vec<StateVector> = x.outer_iter().map(|r| StateVector::from_iterator(r.iter().copied())).collect();
     let body = RigidBody::new(mass_kg, matrix3("inertia_kg_m2", &inertia_kg_m2)?)?;
-    let model =
-        BoundModel::new(body, matrix3("force_psd_n2_s", &force_psd_n2_s)?, matrix3("torque_psd_n2m2_s", &torque_psd_n2m2_s)?)?;
+    let model = BoundModel::new(body, psd3("force_psd_n2_s", force_psd_n2_s)?, psd3("torque_psd_n2m2_s", torque_psd_n2m2_s)?)?;
     let p0m: ErrorMatrix = square::<12>("p0", &p0)?;
-    let rc = meas_cov.as_array();
-    if rc.shape() != [n, 6, 6] {
-        return Err(BindingError::Argument(format!("meas_cov must have shape ({n}, 6, 6), got {:?}", rc.shape())));
-    }
-    let valid = meas_valid.as_array();
-    if valid.len() != n {
-        return Err(BindingError::Argument(format!("meas_valid must have shape ({n},), got ({},)", valid.len())));
-    }
+    let rc = view3("meas_cov", &meas_cov, Some(n), 6, 6)?;
+    let valid = mask("meas_valid", Some(&meas_valid), n)?;
     // R in body axes at each step: rotated with the true attitude for an observer-frame R
     let body_cov = |k: usize, r: Matrix6| match frame {
         CovFrame::Body => r,
@@ -69,8 +80,8 @@ pub fn pcrb_information<'py>(
     let rs: Vec<Option<Matrix6>> =
         (0..n).map(|k| valid[k].then(|| body_cov(k, Matrix6::from_fn(|i, j| rc[[k, i, j]])))).collect();
     let steps = n - 1;
-    let fb: Vec<Vector3<f64>> = rows3("force_body_n", force_body_n.as_ref(), steps)?;
-    let tb: Vec<Vector3<f64>> = rows3("torque_body_nm", torque_body_nm.as_ref(), steps)?;
+    let fb = rows3("force_body_n", force_body_n.as_ref(), steps)?;
+    let tb = rows3("torque_body_nm", torque_body_nm.as_ref(), steps)?;
     let info = py.detach(move || -> BindingResult<Vec<ErrorMatrix>> {
         Ok(information_along(&model, &truth, dt_s, start, &p0m, |k| Inputs::body(fb[k], tb[k]), |k| rs[k])?)
     })?;

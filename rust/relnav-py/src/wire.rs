@@ -6,7 +6,7 @@
 //! tests that need malformed messages pass `validate=False`.
 
 use numpy::ndarray::{Array1, Array2};
-use numpy::{IntoPyArray, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use numpy::IntoPyArray;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
 use relnav_wire::{
@@ -16,38 +16,14 @@ use relnav_wire::{
 
 use relnav_core::{CovFrame, MeanPropagation as CoreMean};
 
+use crate::convert::{array, row_major, view1, view2, view3, F64Like};
 use crate::error::{BindingError, BindingResult};
 use crate::filters::{cov_frame, mean_propagation};
+use crate::memory;
 
-fn flat<const N: usize>(name: &str, a: &[f64]) -> BindingResult<[f64; N]> {
-    a.try_into().map_err(|_| BindingError::Argument(format!("{name} must have {N} elements, got {}", a.len())))
-}
-
-fn arr1<const N: usize>(name: &str, a: &PyReadonlyArray1<'_, f64>) -> BindingResult<[f64; N]> {
-    let v = a.as_array();
-    if v.len() != N {
-        return Err(BindingError::Argument(format!("{name} must have shape ({N},), got ({},)", v.len())));
-    }
-    let mut out = [0.0; N];
-    for (o, x) in out.iter_mut().zip(v.iter()) {
-        *o = *x;
-    }
-    Ok(out)
-}
-
-/// A square (n, n) matrix as a row-major array of N = n² elements.
-fn square<const N: usize>(name: &str, n: usize, a: &PyReadonlyArray2<'_, f64>) -> BindingResult<[f64; N]> {
-    let m = a.as_array();
-    if m.shape() != [n, n] {
-        return Err(BindingError::Argument(format!("{name} must have shape ({n}, {n}), got {:?}", m.shape())));
-    }
-    let v: Vec<f64> = m.iter().copied().collect(); // logical (row-major) order
-    flat::<N>(name, &v)
-}
-
-fn optional3(name: &str, a: Option<&PyReadonlyArray1<'_, f64>>) -> BindingResult<[f64; 3]> {
+fn optional3(name: &str, a: Option<&F64Like<'_>>) -> BindingResult<[f64; 3]> {
     match a {
-        Some(a) => arr1::<3>(name, a),
+        Some(a) => array::<3>(name, a),
         None => Ok([0.0; 3]),
     }
 }
@@ -67,8 +43,26 @@ fn filter_kind(name: &str) -> BindingResult<FilterKind> {
     FilterKind::from_name(name).ok_or_else(|| BindingError::Argument(format!("filter must be \"mekf\" or \"ukf\", got {name:?}")))
 }
 
-/// Encode one camera pose measurement (456 bytes); `attitude_cov_frame` (`"body"` or
-/// `"observer"`) names the axes of `cov_6x6`'s attitude block.
+/// Encode one camera pose measurement (456 bytes, docs/wire.md).
+///
+/// Arguments (arrays under the module's coercion rule):
+///     target: target id, 1-31 characters of `[A-Za-z0-9_-]`.
+///     seq: sequence number (0 for the first pose after a configure).
+///     t_s: image time (s).
+///     r_m: (3,) measured position, observer axes (m).
+///     q_obs_from_body: (4,) measured attitude `[w, x, y, z]`, unit to 1e-6.
+///     cov_6x6: (6, 6) covariance on `[r (m), dtheta (rad)]`, symmetric positive definite.
+///     force_body_n, torque_body_nm: (3,) thrust held over the interval ending at this
+///         image, body axes (N, N m); None: zero.
+///     validate: decode the result back and raise if it is malformed.
+///     attitude_cov_frame: "body" or "observer": the axes of `cov_6x6`'s attitude block.
+///
+/// Returns:
+///     bytes.
+///
+/// Raises:
+///     ValueError: a bad shape or target; with `validate`, a message the decoder refuses
+///         (the reason in brackets, e.g. `[non_finite]`).
 #[pyfunction]
 #[pyo3(signature = (target, seq, t_s, r_m, q_obs_from_body, cov_6x6, force_body_n=None, torque_body_nm=None, validate=true, attitude_cov_frame="body"))]
 #[allow(clippy::too_many_arguments)]
@@ -77,11 +71,11 @@ pub fn wire_encode_camera_pose<'py>(
     target: &str,
     seq: u64,
     t_s: f64,
-    r_m: PyReadonlyArray1<'py, f64>,
-    q_obs_from_body: PyReadonlyArray1<'py, f64>,
-    cov_6x6: PyReadonlyArray2<'py, f64>,
-    force_body_n: Option<PyReadonlyArray1<'py, f64>>,
-    torque_body_nm: Option<PyReadonlyArray1<'py, f64>>,
+    r_m: F64Like<'py>,
+    q_obs_from_body: F64Like<'py>,
+    cov_6x6: F64Like<'py>,
+    force_body_n: Option<F64Like<'py>>,
+    torque_body_nm: Option<F64Like<'py>>,
     validate: bool,
     attitude_cov_frame: &str,
 ) -> BindingResult<Bound<'py, PyBytes>> {
@@ -90,9 +84,9 @@ pub fn wire_encode_camera_pose<'py>(
         target: self::target(target)?,
         seq,
         t_s,
-        r_m: arr1::<3>("r_m", &r_m)?,
-        q_obs_from_body: arr1::<4>("q_obs_from_body", &q_obs_from_body)?,
-        cov_6x6: square::<36>("cov_6x6", 6, &cov_6x6)?,
+        r_m: array::<3>("r_m", &r_m)?,
+        q_obs_from_body: array::<4>("q_obs_from_body", &q_obs_from_body)?,
+        cov_6x6: row_major::<36>("cov_6x6", 6, &cov_6x6)?,
         force_body_n: optional3("force_body_n", force_body_n.as_ref())?,
         torque_body_nm: optional3("torque_body_nm", torque_body_nm.as_ref())?,
         cov_observer_frame: observer,
@@ -100,49 +94,45 @@ pub fn wire_encode_camera_pose<'py>(
     Ok(PyBytes::new(py, &checked(p.encode(), validate)?))
 }
 
-/// Encode a whole run of camera poses at once (sequence numbers `seq0, seq0 + 1, ...`):
-/// `t_s (n,)`, `r_m (n, 3)`, `q (n, 4)`, `cov (n, 6, 6)`, inputs `(n, 3)` or None.
-/// Returns a list of `bytes`. Always validates. `attitude_cov_frame` as for one pose.
+/// Encode a whole run of camera poses at once, sequence numbers `seq0, seq0 + 1, ...`.
+///
+/// Arguments as `wire_encode_camera_pose`, one row per pose: `t_s` (n,), `r_m` (n, 3),
+/// `q_obs_from_body` (n, 4), `cov_6x6` (n, 6, 6), inputs (n, 3) or None; every pose is
+/// validated (GIL released).
+///
+/// Returns:
+///     list of n bytes objects.
+///
+/// Raises:
+///     ValueError: a bad shape or target, or a pose the decoder refuses (naming its index).
+///     MemoryError: the encodings would not fit in the memory available.
 #[pyfunction]
 #[pyo3(signature = (target, t_s, r_m, q_obs_from_body, cov_6x6, force_body_n=None, torque_body_nm=None, seq0=0, attitude_cov_frame="body"))]
 #[allow(clippy::too_many_arguments)]
 pub fn wire_encode_camera_poses<'py>(
     py: Python<'py>,
     target: &str,
-    t_s: PyReadonlyArray1<'py, f64>,
-    r_m: PyReadonlyArray2<'py, f64>,
-    q_obs_from_body: PyReadonlyArray2<'py, f64>,
-    cov_6x6: PyReadonlyArray3<'py, f64>,
-    force_body_n: Option<PyReadonlyArray2<'py, f64>>,
-    torque_body_nm: Option<PyReadonlyArray2<'py, f64>>,
+    t_s: F64Like<'py>,
+    r_m: F64Like<'py>,
+    q_obs_from_body: F64Like<'py>,
+    cov_6x6: F64Like<'py>,
+    force_body_n: Option<F64Like<'py>>,
+    torque_body_nm: Option<F64Like<'py>>,
     seq0: u64,
     attitude_cov_frame: &str,
 ) -> PyResult<Bound<'py, PyList>> {
     let tgt = self::target(target)?;
     let observer = cov_frame(attitude_cov_frame)? == CovFrame::Observer;
-    let t = t_s.as_array();
+    let t = view1("t_s", &t_s, None)?;
     let n = t.len();
-    let shape = |name: &str, got: &[usize], want: &[usize]| -> BindingResult<()> {
-        if got != want {
-            return Err(BindingError::Argument(format!("{name} must have shape {want:?}, got {got:?}")));
-        }
-        Ok(())
-    };
-    let r = r_m.as_array();
-    shape("r_m", r.shape(), &[n, 3])?;
-    let q = q_obs_from_body.as_array();
-    shape("q_obs_from_body", q.shape(), &[n, 4])?;
-    let c = cov_6x6.as_array();
-    shape("cov_6x6", c.shape(), &[n, 6, 6])?;
-    let f = force_body_n.as_ref().map(|a| a.as_array());
-    if let Some(f) = &f {
-        shape("force_body_n", f.shape(), &[n, 3])?;
-    }
-    let tq = torque_body_nm.as_ref().map(|a| a.as_array());
-    if let Some(tq) = &tq {
-        shape("torque_body_nm", tq.shape(), &[n, 3])?;
-    }
-    let mut poses = Vec::with_capacity(n);
+    let r = view2("r_m", &r_m, Some(n), 3)?;
+    let q = view2("q_obs_from_body", &q_obs_from_body, Some(n), 4)?;
+    let c = view3("cov_6x6", &cov_6x6, Some(n), 6, 6)?;
+    let f = force_body_n.as_ref().map(|a| view2("force_body_n", a, Some(n), 3)).transpose()?;
+    let tq = torque_body_nm.as_ref().map(|a| view2("torque_body_nm", a, Some(n), 3)).transpose()?;
+    // the poses, then their encodings (456 bytes each) and Python's bytes objects
+    memory::check_size("wire_encode_camera_poses' result", n as u128, 456 * 3, 1)?;
+    let mut poses = memory::with_capacity("wire_encode_camera_poses' poses", n)?;
     for k in 0..n {
         let mut cov = [0.0; 36];
         for i in 0..6 {
@@ -177,22 +167,43 @@ pub fn wire_encode_camera_poses<'py>(
     PyList::new(py, items)
 }
 
-/// Encode a filter configuration for one target (starts a run). `init` is `"given"` (start
-/// from `x0` at `t0_s`) or `"first_measurement"`; `filters` a subset of `("mekf", "ukf")`;
-/// `gate_probability` None or 0 turns gating off.
+/// Encode a filter configuration for one target (1560 bytes; it starts the target's run).
+///
+/// Arguments (arrays under the module's coercion rule):
+///     target: target id. run_id: the caller's run id, echoed by every status.
+///     mass_kg: mass (kg). inertia_kg_m2: (3, 3) inertia, body axes (kg m^2).
+///     force_psd_n2_s, torque_psd_n2m2_s: (3, 3) noise PSDs (N^2 s; N^2 m^2 s).
+///     x0: (13,) initial state (with init="first_measurement" only its rate x0[10:13] is used).
+///     p0: (12, 12) initial covariance, also every restart's.
+///     t0_s: time of x0 (s), for init="given".
+///     init: "given" (start from x0 at t0_s) or "first_measurement".
+///     filters: a subset of ["mekf", "ukf"].
+///     gate_probability: chi-square gate probability in (0, 1); None or 0: no gate.
+///     max_substep_s: longest prediction substep (s).
+///     validate: decode the result back and raise if it is malformed.
+///     mekf_mean_propagation: "rk4" or "first_order" (the UKF ignores it).
+///
+/// Returns:
+///     bytes.
+///
+/// Raises:
+///     ValueError: a bad shape, name or value; with `validate`, a message the decoder refuses.
 #[pyfunction]
-#[pyo3(signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4"))]
+#[pyo3(
+    signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4"),
+    text_signature = "(target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init='given', filters=['mekf', 'ukf'], gate_probability=None, max_substep_s=0.01, validate=True, mekf_mean_propagation='rk4')"
+)]
 #[allow(clippy::too_many_arguments)]
 pub fn wire_encode_configure<'py>(
     py: Python<'py>,
     target: &str,
     run_id: u64,
     mass_kg: f64,
-    inertia_kg_m2: PyReadonlyArray2<'py, f64>,
-    force_psd_n2_s: PyReadonlyArray2<'py, f64>,
-    torque_psd_n2m2_s: PyReadonlyArray2<'py, f64>,
-    x0: PyReadonlyArray1<'py, f64>,
-    p0: PyReadonlyArray2<'py, f64>,
+    inertia_kg_m2: F64Like<'py>,
+    force_psd_n2_s: F64Like<'py>,
+    torque_psd_n2m2_s: F64Like<'py>,
+    x0: F64Like<'py>,
+    p0: F64Like<'py>,
     t0_s: f64,
     init: &str,
     filters: Vec<String>,
@@ -221,19 +232,21 @@ pub fn wire_encode_configure<'py>(
         init,
         mean_propagation,
         mass_kg,
-        inertia_kg_m2: square::<9>("inertia_kg_m2", 3, &inertia_kg_m2)?,
-        force_psd_n2_s: square::<9>("force_psd_n2_s", 3, &force_psd_n2_s)?,
-        torque_psd_n2m2_s: square::<9>("torque_psd_n2m2_s", 3, &torque_psd_n2m2_s)?,
+        inertia_kg_m2: row_major::<9>("inertia_kg_m2", 3, &inertia_kg_m2)?,
+        force_psd_n2_s: row_major::<9>("force_psd_n2_s", 3, &force_psd_n2_s)?,
+        torque_psd_n2m2_s: row_major::<9>("torque_psd_n2m2_s", 3, &torque_psd_n2m2_s)?,
         gate_probability: gate_probability.unwrap_or(0.0),
         max_substep_s,
         t0_s,
-        x0: arr1::<13>("x0", &x0)?,
-        p0_12x12: square::<144>("p0", 12, &p0)?,
+        x0: array::<13>("x0", &x0)?,
+        p0_12x12: row_major::<144>("p0", 12, &p0)?,
     };
     Ok(PyBytes::new(py, &checked(c.encode(), validate)?))
 }
 
-/// Encode an end-of-run: `sent` messages were put on the pose key in this run.
+/// Encode an end of run (64 bytes): `sent` payloads were put on the target's pose key in
+/// run `run_id`; with `shutdown` the estimator exits once the run's final status is out.
+/// Returns bytes; raises ValueError for a bad target.
 #[pyfunction]
 #[pyo3(signature = (target, run_id, sent, shutdown=false))]
 pub fn wire_encode_end_of_run<'py>(
@@ -247,7 +260,11 @@ pub fn wire_encode_end_of_run<'py>(
     Ok(PyBytes::new(py, &e.encode()))
 }
 
-/// Encode an estimate (the estimator's output; here for tests and benchmarks).
+/// Encode an estimate (1368 bytes; the estimator's output, here for tests and benchmarks).
+///
+/// Arguments: `target`, `filter` ("mekf" or "ukf"), `seq`, `t_s` (s), `state` (13,),
+/// `covariance` (12, 12), `nis`, `accepted`, `validate` (decode back and raise if
+/// malformed). Returns bytes; raises ValueError for a bad shape, name or message.
 #[pyfunction]
 #[pyo3(signature = (target, filter, seq, t_s, state, covariance, nis=0.0, accepted=true, validate=true))]
 #[allow(clippy::too_many_arguments)]
@@ -257,8 +274,8 @@ pub fn wire_encode_estimate<'py>(
     filter: &str,
     seq: u64,
     t_s: f64,
-    state: PyReadonlyArray1<'py, f64>,
-    covariance: PyReadonlyArray2<'py, f64>,
+    state: F64Like<'py>,
+    covariance: F64Like<'py>,
     nis: f64,
     accepted: bool,
     validate: bool,
@@ -273,8 +290,8 @@ pub fn wire_encode_estimate<'py>(
         filter_lost: false,
         seq,
         t_s,
-        state: arr1::<13>("state", &state)?,
-        cov_12x12: square::<144>("covariance", 12, &covariance)?,
+        state: array::<13>("state", &state)?,
+        cov_12x12: row_major::<144>("covariance", 12, &covariance)?,
         nis,
         received: 0,
         rejected: 0,
@@ -293,9 +310,18 @@ fn phase_name(p: RunPhase) -> &'static str {
     }
 }
 
-/// Decode and validate one message; returns a dict whose `"kind"` is `"camera_pose"`,
-/// `"estimate"`, `"configure"`, `"end_of_run"` or `"status"`. Raises `ValueError` naming what
-/// is wrong with a malformed message.
+/// Decode and validate one message (docs/wire.md).
+///
+/// Returns:
+///     dict: `"kind"` ("camera_pose", "estimate", "configure", "end_of_run", "status"),
+///     `"target"`, and the message's fields by name (arrays for vectors and matrices; a
+///     pose's `"attitude_cov_frame"`, an estimate's flags `"accepted"`, `"initialised"`,
+///     `"failed"`, `"reinitialised"`, `"filter_lost"`, a configure's
+///     `"mekf_mean_propagation"`, a status's counters and `"rejected_by_reason"`).
+///
+/// Raises:
+///     ValueError: a malformed message, naming what is wrong and ending in its reason code
+///         in brackets (e.g. `[truncated]`).
 #[pyfunction]
 pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
     let msg = decode(data).map_err(BindingError::from)?;
@@ -404,10 +430,15 @@ fn status_into<'py>(py: Python<'py>, d: &Bound<'py, PyDict>, s: &Status) -> PyRe
     Ok(())
 }
 
-/// Decode and validate many estimates at once (GIL released): returns a dict of arrays
-/// `seq (n,)`, `t_s`, `state (n, 13)`, `covariance (n, 12, 12)`, `nis`, `accepted`,
-/// `initialised`, `failed`, `reinitialised`, `filter_lost`, `compute_ns`, plus `target` and `filter` lists. Raises
-/// `ValueError` naming the first malformed one (by index).
+/// Decode and validate many estimates at once (GIL released).
+///
+/// Returns:
+///     dict of arrays: `"seq"` (n,), `"t_s"`, `"state"` (n, 13), `"covariance"`
+///     (n, 12, 12), `"nis"`, `"accepted"`, `"initialised"`, `"failed"`, `"reinitialised"`,
+///     `"filter_lost"`, `"compute_ns"`, plus `"target"` and `"filter"` lists.
+///
+/// Raises:
+///     ValueError: naming the first malformed payload (by index) and its reason.
 #[pyfunction]
 pub fn wire_decode_estimates<'py>(py: Python<'py>, payloads: Vec<Vec<u8>>) -> PyResult<Bound<'py, PyDict>> {
     let decoded = py.detach(move || -> BindingResult<Vec<Estimate>> {
@@ -440,7 +471,13 @@ pub fn wire_decode_estimates<'py>(py: Python<'py>, payloads: Vec<Vec<u8>>) -> Py
 
 /// The header-checked kind of a message and, for an estimate, its filter and sequence
 /// number, without validating the body (that is `wire_decode`'s job). Cheap enough for a
-/// Zenoh callback; returns `(kind, filter or None, seq or None)`.
+/// Zenoh callback.
+///
+/// Returns:
+///     (kind, filter or None, seq or None).
+///
+/// Raises:
+///     ValueError: a header the decoder refuses (magic, version, kind, length).
 #[pyfunction]
 pub fn wire_peek(data: &[u8]) -> BindingResult<(&'static str, Option<&'static str>, Option<u64>)> {
     let kind = relnav_wire::peek_kind(data)?;
@@ -466,14 +503,16 @@ fn kind_from_name(name: &str) -> BindingResult<Kind> {
         .ok_or_else(|| BindingError::Argument(format!("unknown message kind {name:?}")))
 }
 
-/// Length in bytes of a message kind (`"camera_pose"`, `"estimate"`, ...).
+/// Length in bytes of a message of `kind` (`"camera_pose"`, `"estimate"`, `"configure"`,
+/// `"end_of_run"`, `"status"`), header included. Raises ValueError for an unknown kind.
 #[pyfunction]
 pub fn wire_message_len(kind: &str) -> BindingResult<usize> {
     Ok(kind_from_name(kind)?.message_len())
 }
 
-/// `[(field, offset, length), ...]` of a kind's byte layout, offsets from the message start
-/// (the header is bytes 0..8; see docs/wire.md).
+/// `[(field, offset, length), ...]` of a kind's byte layout, offsets in bytes from the
+/// message start (the header is bytes 0..8; docs/wire.md). Raises ValueError for an
+/// unknown kind.
 #[pyfunction]
 pub fn wire_field_offsets(kind: &str) -> BindingResult<Vec<(&'static str, usize, usize)>> {
     Ok(field_offsets(kind_from_name(kind)?).to_vec())
