@@ -1,10 +1,12 @@
 //! Criterion benchmarks of the filters: one 100 Hz step (predict 10 ms + update) of the
-//! MEKF and the UKF, and the UKF's irreducible work, 25 bare RK4 steps, side by side.
+//! MEKF and the UKF, and the UKF's irreducible work, 25 bare RK4 steps, side by side; and
+//! the options of issue 14: the update with an observer-frame R (rotated with the predicted
+//! attitude) and the MEKF's first-order mean propagation.
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use relnav_core::propagate::rk4_step;
-use relnav_core::{Filter, FilterError, Inputs, Mekf, StateVector, Ukf};
+use relnav_core::{CovFrame, Filter, FilterConfig, FilterError, Inputs, MeanPropagation, Measurement, Mekf, StateVector, Ukf};
 
 /// The shared test kit (the benchmark fixture).
 #[path = "../tests/common/mod.rs"]
@@ -18,8 +20,15 @@ type NewFilter<F> =
 /// One 100 Hz step: `process` (predict 10 ms with `u`, update, health check) of the filter
 /// `new` builds from the fixture.
 fn bench_step<F: Filter>(c: &mut Criterion, name: &str, u: Inputs, new: NewFilter<F>) {
-    let ms = bench_measurements(&u);
-    let start = new(&bench_config(), &paper_x0(), &bench_p0(), 0.0).unwrap();
+    bench_step_with(c, name, u, new, &bench_config(), CovFrame::Body);
+}
+
+/// [`bench_step`] with another configuration and the measurements' covariance in `frame`
+/// (the same numbers; in observer axes the update rotates them).
+fn bench_step_with<F: Filter>(c: &mut Criterion, name: &str, u: Inputs, new: NewFilter<F>, cfg: &FilterConfig, frame: CovFrame) {
+    let ms: Vec<Measurement> =
+        bench_measurements(&u).into_iter().map(|m| Measurement { attitude_cov_frame: frame, ..m }).collect();
+    let start = new(cfg, &paper_x0(), &bench_p0(), 0.0).unwrap();
     let mut f = start.clone();
     let mut k = 0usize;
     c.bench_function(name, |b| {
@@ -40,6 +49,10 @@ fn bench(c: &mut Criterion) {
     bench_step(c, "ukf_step_100hz_coast", coast(), Ukf::new);
     bench_step(c, "mekf_step_100hz_thrust", thrust(), Mekf::new);
     bench_step(c, "ukf_step_100hz_thrust", thrust(), Ukf::new);
+    let first_order = bench_config().with_mean_propagation(MeanPropagation::FirstOrder);
+    bench_step_with(c, "mekf_step_100hz_coast_observer_r", coast(), Mekf::new, &bench_config(), CovFrame::Observer);
+    bench_step_with(c, "ukf_step_100hz_coast_observer_r", coast(), Ukf::new, &bench_config(), CovFrame::Observer);
+    bench_step_with(c, "mekf_step_100hz_coast_first_order", coast(), Mekf::new, &first_order, CovFrame::Body);
     let b = spheres();
     let x: StateVector = paper_x0().to_vector();
     let u = thrust();
