@@ -42,22 +42,22 @@ def still(camera: dict, q=FACE_ON, range_m: float = 1.0, n: int = N_FRAMES):
     return sc, Truth(np.arange(n) * 0.01, x)
 
 
-def errors(m, truth):
-    """Measurement errors ``[r_true - r_meas, dtheta]`` with ``q_true = q_meas ⊗ exp(dtheta)``
-    (the convention of ``Measurements.cov``), valid rows only, via scipy."""
+def errors(m, truth, frame=None):
+    """Measurement errors ``[r_true - r_meas, dtheta]`` in the convention of
+    ``Measurements.cov`` (``m.cov_frame``, or ``frame``): ``"body"``: ``q_true = q_meas ⊗
+    exp(dtheta)``; ``"observer"``: ``q_true = exp(dtheta) ⊗ q_meas``; valid rows only, via scipy."""
     v = m.valid
     rm = Rotation.from_quat(m.q[v][:, [1, 2, 3, 0]])
     rt = Rotation.from_quat(truth.x[v][:, [7, 8, 9, 6]])
-    return np.concatenate([truth.x[v, 0:3] - m.r_m[v], (rm.inv() * rt).as_rotvec()], axis=1)
+    th = (rm.inv() * rt) if (frame or m.cov_frame) == "body" else (rt * rm.inv())
+    return np.concatenate([truth.x[v, 0:3] - m.r_m[v], th.as_rotvec()], axis=1)
 
 
 def attitude_error_camera_axes(sc, m, truth):
     """The attitude error as a rotation in camera axes (x right, y down: out of the image
     plane; z along the optical axis: in the plane)."""
-    e = errors(m, truth)[:, 3:]
-    r_ob = Rotation.from_quat(m.q[m.valid][:, [1, 2, 3, 0]]).as_matrix()
-    r_co = sc.camera.rot_obs_from_cam.T
-    return np.einsum("ij,njk,nk->ni", r_co, r_ob, e)
+    e = errors(m, truth, frame="observer")[:, 3:]
+    return e @ sc.camera.rot_obs_from_cam
 
 
 def nees(m, truth):

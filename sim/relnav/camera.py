@@ -4,8 +4,13 @@ A pinhole camera fixed on the inertially still observer takes images of the targ
 ``rate_hz``. Each image gives a pose measurement: position ``r_m`` of the target's centre
 of mass in observer axes, attitude ``q`` (``q_obs_from_body``, scalar first), the mean
 squared reprojection error ``eta2`` and a covariance on ``[position (m), attitude error
-dtheta (rad)]`` with ``q_true = q_meas ⊗ exp(dtheta)`` (body-frame rotation vector, as in
-``docs/conventions.md``). Three noise models (``[camera] model``):
+(rad)]``. The attitude error is, by default (``covariance_frame = "observer"``), an
+observer-axes rotation vector ``dtheta_o`` with ``q_true = exp(dtheta_o) ⊗ q_meas``: the
+frame a real camera knows, so the covariance does not depend on the noise draw, and the
+filters rotate it into their body-axes error with their own predicted attitude. The old
+``covariance_frame = "measured_body"`` (``q_true = q_meas ⊗ exp(dtheta_b)``, rotated into
+body axes with the *noisy measured* attitude) is kept as a labelled artefact for the
+decomposition in the README. Three noise models (``[camera] model``):
 
 ``fiducial`` (default)
     The hardware chain: project the visible markers (:mod:`relnav.fiducials`), add
@@ -21,8 +26,10 @@ dtheta (rad)]`` with ``q_true = q_meas ⊗ exp(dtheta)`` (body-frame rotation ve
     The paper's simplified case (section 8.3): additive Gaussian noise on the position
     and on the attitude (a rotation vector).
 
-Type I errors (``type1_rate``): the paper's emulation multiplies the noise variance by
-``type1_variance_factor`` (5) about 5 % of the time; with ``fiducial`` and
+Type I errors (``type1_rate``): the paper's emulation multiplies the variance of the pose
+noise by ``type1_variance_factor`` (5) about 5 % of the time (``euler``, ``white``: the
+position error and the attitude rotation vector exactly; ``fiducial``: the pixel noise,
+so the pose noise to first order); with ``fiducial`` and
 ``type1_mode = "spurious"`` one marker's detection is replaced by a false blob instead.
 Type II errors (``type2_rate``): a missed detection, no measurement (``valid`` False).
 
@@ -52,11 +59,12 @@ from relnav.quat import (
     quat_from_rotvec,
     quat_mul,
     rotation_matrix,
+    rotvec_from_quat,
     sign_continuous,
 )
 
 __all__ = ["Measurements", "simulate_measurements", "attitude_error", "image_indices", "project",
-           "pose_jacobian", "refine_pose"]
+           "pose_jacobian", "refine_pose", "COV_FLOOR_POSITION_M", "COV_FLOOR_ATTITUDE_RAD"]
 
 if TYPE_CHECKING:
     from relnav.scenario import Camera, Scenario
@@ -72,6 +80,13 @@ OPENCV_LM_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-1
 CAMERA_STREAM = 0xCA3E7A
 #: Image times must land on a truth sample to within this fraction of the image period.
 TIME_MATCH_TOL = 1e-9
+#: The reported covariance's floor, per block: every eigenvalue of the position block is at
+#: least ``COV_FLOOR_POSITION_M**2`` and of the attitude block ``COV_FLOOR_ATTITUDE_RAD**2``
+#: (10 um, 10 urad: far below what the camera resolves anywhere it sees the target; the
+#: ``euler`` law's roll sd ``range / 600`` reaches it only within 6 mm of the camera, where
+#: a range clamped to 1e-9 m once gave a roll variance of 1e-24 and an indefinite P).
+COV_FLOOR_POSITION_M = 1e-5
+COV_FLOOR_ATTITUDE_RAD = 1e-5
 
 
 class Truth(Protocol):
@@ -107,9 +122,10 @@ class Measurements:
     #: ``euler`` and ``white`` models, which solve no image
     eta2: np.ndarray
     #: (M, 6, 6) covariance the filters should use: of the error ``[r_true - r_meas (m),
-    #: dtheta (rad)]`` with ``q_true = q_meas ⊗ exp(dtheta)``, body axes. The same matrix is
-    #: the covariance of ``[r_meas - r_true, -dtheta]``, i.e. of the noise in a filter
-    #: residual ``[r_meas - r_pred, nu]`` with ``q_meas = q_pred ⊗ exp(nu)``
+    #: dtheta (rad)]``; ``cov_frame`` says which attitude error: ``"observer"``:
+    #: ``q_true = exp(dtheta_o) ⊗ q_meas`` (observer axes); ``"body"``: ``q_true = q_meas ⊗
+    #: exp(dtheta_b)`` (body axes of the measured attitude). The same matrix is the
+    #: covariance of ``[r_meas - r_true, -dtheta]``, i.e. of the noise in a filter residual
     cov: np.ndarray
     #: (M,) number of markers given to the pose solver (0 for ``euler``/``white`` and dropouts)
     n_markers: np.ndarray
@@ -120,6 +136,9 @@ class Measurements:
     pixels_px: np.ndarray
     #: the noise model that made these measurements
     model: str
+    #: the frame of ``cov``'s attitude block, ``"observer"`` or ``"body"`` (``run_filter``'s
+    #: ``attitude_cov_frame``)
+    cov_frame: str = "observer"
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
@@ -353,6 +372,7 @@ def simulate_measurements(scenario: "Scenario", truth: Truth, seed: int = 0) -> 
     else:  # guarded by the config loader
         raise ValueError(f"camera.model = {cam.model!r}: expected 'fiducial', 'euler' or 'white'")
     r, q, valid, outlier, dropout, eta2, cov, n_used, used, pixels = out
+    cov = floor_covariance(cov)
     q = sign_continuous(q, valid)
     nan = ~valid
     r[nan] = np.nan
@@ -373,11 +393,36 @@ def simulate_measurements(scenario: "Scenario", truth: Truth, seed: int = 0) -> 
         marker_used=used,
         pixels_px=pixels,
         model=cam.model,
+        cov_frame="observer" if cam.covariance_frame == "observer" else "body",
     )
 
 
+def floor_covariance(cov: np.ndarray) -> np.ndarray:
+    """``cov`` (M, 6, 6) with every eigenvalue of its position block raised to at least
+    ``COV_FLOOR_POSITION_M**2`` and of its attitude block to ``COV_FLOOR_ATTITUDE_RAD**2``.
+
+    The raise is a positive semidefinite matrix added to each diagonal block, so the result
+    stays positive definite and no variance goes down. NaN rows stay NaN."""
+    out = cov.copy()
+    ok = np.all(np.isfinite(cov), axis=(1, 2))
+    for sl, floor in ((slice(0, 3), COV_FLOOR_POSITION_M**2), (slice(3, 6), COV_FLOOR_ATTITUDE_RAD**2)):
+        blk = cov[ok][:, sl, sl]
+        lam, vec = np.linalg.eigh(0.5 * (blk + np.swapaxes(blk, 1, 2)))
+        low = lam < floor
+        if not np.any(low):
+            continue
+        rows = np.flatnonzero(ok)[np.any(low, axis=1)]
+        lam_r, vec_r = lam[np.any(low, axis=1)], vec[np.any(low, axis=1)]
+        add = np.einsum("sij,sj,skj->sik", vec_r, np.maximum(floor - lam_r, 0.0), vec_r)
+        out[rows, sl, sl] += 0.5 * (add + np.swapaxes(add, 1, 2))
+    return out
+
+
 def _type1_scale(cam: "Camera", d: _Draws) -> tuple[np.ndarray, np.ndarray]:
-    """Which frames carry a Type I error, and the noise standard-deviation factor."""
+    """Which frames carry a Type I error, and the noise standard-deviation factor
+    ``sqrt(type1_variance_factor)`` there (``type1_mode = "variance"``): of the pixel noise
+    (``fiducial``), of the pose noise (``euler``: position and the attitude rotation vector;
+    ``white``)."""
     is_type1 = d.type1 < cam.type1_rate
     scale = np.where(is_type1 & (cam.type1_mode == "variance"), math.sqrt(cam.type1_variance_factor), 1.0)
     return is_type1, scale
@@ -454,11 +499,14 @@ def _fiducial(cam: "Camera", xs: np.ndarray, d: _Draws) -> _ModelOutput:
     info, _ = _normal_equations(jac, e, w)
     sigma2 = _pixel_variance(cam, sse, n_pts)
     cov_c = sigma2[:, None, None] * _inverse_or_nan(info)
-    # to [r_obs, dtheta_body]: dr_obs = R_oc dt_cam, dtheta unchanged
-    tmat = np.zeros((6, 6))
-    tmat[:3, :3] = r_oc
-    tmat[3:, 3:] = np.eye(3)
-    cov_s = tmat @ cov_c @ tmat.T
+    # to [r_obs, dtheta]: dr_obs = R_oc dt_cam; the attitude error as solved is a body-axes
+    # rotation (R_cb -> R_cb exp(dtheta_b)). "observer": dtheta_o = R_oc R_cb dtheta_b, the
+    # same as sigma^2 (J_c^T J_c)^-1 with J_c the Jacobian on a camera-axes rotation at the
+    # solution, mapped by the calibrated R_oc; "measured_body": left in the measured body axes
+    tmat = np.zeros((len(solve), 6, 6))
+    tmat[:, :3, :3] = r_oc
+    tmat[:, 3:, 3:] = r_oc @ r_cb if cam.covariance_frame == "observer" else np.eye(3)
+    cov_s = tmat @ cov_c @ np.swapaxes(tmat, 1, 2)
     cov_s = 0.5 * (cov_s + np.swapaxes(cov_s, 1, 2))
     # a degenerate view (no information on some pose direction) gives no measurement
     good = np.all(np.isfinite(cov_s), axis=(1, 2))
@@ -644,14 +692,22 @@ def _euler(cam: "Camera", xs: np.ndarray, d: _Draws) -> _ModelOutput:
     dropout = d.type2 < cam.type2_rate
     is_type1, scale = _type1_scale(cam, d)
     r_true, q_true = xs[:, 0:3], xs[:, 6:10]
+    # a range below the floor's is clamped (the target at the camera); the covariance floor
+    # keeps the reported variance finite and positive there
     rng_m = np.maximum(np.linalg.norm(r_true - cam.position_obs_m, axis=1), 1e-9)
     dpx = cam.mean_focal_px * cam.euler_baseline_m / rng_m
-    s = cam.pixel_sigma_px * scale
-    w = s[:, None] * d.noise[:, 0:3]
+    s0 = cam.pixel_sigma_px
+    w = s0 * d.noise[:, 0:3]
     roll = w[:, 0] / dpx  # in-plane, first order
     tilt2 = np.sign(w[:, 1]) * np.sqrt(2.0 * np.abs(w[:, 1]) / dpx)  # eq. 68
     tilt3 = np.sign(w[:, 2]) * np.sqrt(2.0 * np.abs(w[:, 2]) / dpx)
     dq_l = quat_from_euler123(roll, tilt2, tilt3)  # eq. 85
+    # Type I: the pose noise's variance x type1_variance_factor, i.e. the rotation vector of
+    # dq_L (and the position error) times sqrt(factor). (Scaling the pixel sigma instead
+    # would grow the tilt variance, which is linear in s, by only sqrt(factor).)
+    t1 = scale != 1.0
+    if np.any(t1):
+        dq_l[t1] = quat_from_rotvec(scale[t1, None] * rotvec_from_quat(dq_l[t1]))
     r_ol = _los_frame(cam)
     q_ol = quat_from_matrix(r_ol)
     dq_obs = quat_mul(quat_mul(np.broadcast_to(q_ol, dq_l.shape), dq_l), quat_conj(q_ol)[None, :])
@@ -661,11 +717,17 @@ def _euler(cam: "Camera", xs: np.ndarray, d: _Draws) -> _ModelOutput:
     # var(tilt) = E[2|w|/d] = 2 s sqrt(2/pi) / d. The 1-2-3 composition adds a second-order
     # term to the roll, rotvec_1 = roll - tilt2 tilt3 / 2 + ... (Baker-Campbell-Hausdorff),
     # as large as the first-order roll itself at the defaults: var = s^2/d^2 + var(tilt)^2/4.
-    # Then dtheta_body = -R_meas^T R_oL rotvec(dq_L) to first order.
-    s0 = cam.pixel_sigma_px
+    # q_true = dq_obs* ⊗ q_meas, so the observer-axes error is dtheta_o = -R_oL rotvec(dq_L):
+    # covariance R_oL diag(var_L) R_oL^T, known to the camera (the line of sight and the
+    # range, not the noise draw).
     var_tilt = 2 * s0 * math.sqrt(2 / math.pi) / dpx
     var_l = np.stack([(s0 / dpx) ** 2 + 0.25 * var_tilt**2, var_tilt, var_tilt], 1)
-    a = np.swapaxes(rotation_matrix(q), 1, 2) @ r_ol
+    if cam.covariance_frame == "observer":
+        a = np.broadcast_to(r_ol, (m, 3, 3))
+    else:
+        # the artefact: dtheta_body = -R_meas^T R_oL rotvec(dq_L), rotated with the noisy
+        # measured attitude, so the precise roll axis is tilted by the noise itself
+        a = np.swapaxes(rotation_matrix(q), 1, 2) @ r_ol
     cov = np.zeros((m, 6, 6))
     cov[:, 0:3, 0:3] = np.eye(3) * cam.white_sigma_position_m**2
     cov[:, 3:6, 3:6] = np.einsum("sij,sj,skj->sik", a, var_l, a)
@@ -685,7 +747,8 @@ def _white(cam: "Camera", xs: np.ndarray, d: _Draws) -> _ModelOutput:
     """Additive Gaussian noise (section 8.3): ``r_meas = r_true - dr``,
     ``q_meas = q_true ⊗ exp(-dtheta)`` (so ``q_true = q_meas ⊗ exp(dtheta)``), with
     ``dr ~ N(0, sigma_r^2 I)``, ``dtheta ~ N(0, sigma_theta^2 I)`` in body axes; the
-    covariance is exactly ``diag(sigma_r^2 I, sigma_theta^2 I)``."""
+    covariance is exactly ``diag(sigma_r^2 I, sigma_theta^2 I)``, in either frame: the
+    observer-axes error ``R_meas dtheta = R_true dtheta`` is the same isotropic Gaussian."""
     m = xs.shape[0]
     dropout = d.type2 < cam.type2_rate
     is_type1, scale = _type1_scale(cam, d)

@@ -413,6 +413,11 @@ class Camera:
     min_markers_per_face: int
     refine: str
     covariance: str
+    #: the frame of the reported attitude covariance: ``"observer"`` (line of sight /
+    #: camera axes, what a real camera knows; the filters rotate it with their own predicted
+    #: attitude) or ``"measured_body"`` (rotated into body axes with the noisy measured
+    #: attitude: a noise-dependent artefact, kept for the decomposition)
+    covariance_frame: str
     type1_rate: float
     type1_mode: str
     type1_variance_factor: float
@@ -482,6 +487,7 @@ class Camera:
         min_markers = t.integer("min_markers_per_face", 4, min=4)
         refine = t.string("refine", "gauss_newton", choices=("gauss_newton", "opencv"))
         covariance = t.string("covariance", "pixel", choices=("pixel", "eta2", "max"))
+        cov_frame = t.string("covariance_frame", "observer", choices=("observer", "measured_body"))
         type1_rate = t.number("type1_rate", 0.05, min=0.0, max=1.0)
         type1_mode = t.string("type1_mode", "variance", choices=("variance", "spurious"))
         type1_factor = t.number("type1_variance_factor", 5.0, min=1.0)
@@ -511,11 +517,34 @@ class Camera:
             if type1_mode != "variance":
                 raise t.fail("type1_mode", type1_mode, f"'variance' with model = {model!r} (no markers to spoof)")
         return Camera(model, rate, latency, width, height, fx, fy, cx, cy, pos, q_oc / n, sigma, view,
-                      min_markers, refine, covariance, type1_rate, type1_mode, type1_factor, type2_rate,
+                      min_markers, refine, covariance, cov_frame, type1_rate, type1_mode, type1_factor, type2_rate,
                       white_r, white_th, baseline, layout)
 
 
 FILTER_KINDS = ("mekf", "ukf")
+
+
+@dataclass(frozen=True)
+class Statistics:
+    """How runs and campaigns are summarised (``[statistics]``, ``docs/configuration.md``)."""
+
+    #: the steady-state tables use ``t >= from_s`` (default 5 s, or half a shorter run);
+    #: every table is also given for the whole run
+    from_s: float
+    #: the bare propagator (dead reckoning) starts from the filters' initial estimate at the
+    #: filters' first time (``"filter"``), or from the true initial state (``"truth"``: an
+    #: oracle, labelled so in every table)
+    propagator_start: str
+
+    @staticmethod
+    def read(t: Table, timing: Timing) -> "Statistics":
+        # default: 5 s, or half a shorter run
+        from_s = t.number("from_s", min(5.0, timing.duration_s / 2), unit="s", min=0.0)
+        if from_s >= timing.duration_s:
+            raise t.fail("from_s", from_s, f"a time before the end of the run (< scenario.duration_s = {timing.duration_s} s)")
+        start = t.string("propagator_start", "filter", choices=("filter", "truth"))
+        t.finish()
+        return Statistics(from_s, start)
 
 
 @dataclass(frozen=True)
@@ -550,6 +579,9 @@ class FilterSettings:
     meas_cov_scale: float
     #: longest prediction substep, s
     max_dt_s: float
+    #: the MEKF's mean prediction: ``"rk4"`` (the nonlinear dynamics, eqs. 6-9, by RK4) or
+    #: ``"first_order"`` (the paper's eq. 30, ``x_k = A_d x_{k-1}``: a replication choice)
+    mekf_mean_propagation: str = "rk4"
 
     @staticmethod
     def default() -> "FilterSettings":
@@ -581,10 +613,11 @@ class FilterSettings:
                 raise t.fail("gate_probability", gate, "a probability strictly between 0 and 1 (omit the key for no gating)")
         meas_scale = t.number("meas_cov_scale", 1.0, positive=True)
         max_dt = t.number("max_dt_s", 0.01, unit="s", positive=True)
+        mean_prop = t.string("mekf_mean_propagation", "rk4", choices=("rk4", "first_order"))
         t.finish()
         return FilterSettings(tuple(kinds_raw), init, w0, sig["p0_sigma_r_m"], sig["p0_sigma_v_m_s"],
                               sig["p0_sigma_theta_rad"], sig["p0_sigma_omega_rad_s"], f_psd, tau_psd,
-                              f_scale, tau_scale, gate, meas_scale, max_dt)
+                              f_scale, tau_scale, gate, meas_scale, max_dt, mean_prop)
 
     def p0(self) -> np.ndarray:
         """P0 (12, 12), diagonal, on ``[dr, dv, dtheta, domega]``."""
@@ -596,12 +629,14 @@ class FilterSettings:
 
         The truth's torque intensity is in observer axes, the filters' in body axes: the same
         matrix when it is isotropic (the default); give ``torque_psd_n2m2_s`` otherwise.
+        The PSDs are what the config says whether or not the truth's drafts are on
+        (``[disturbance] enabled`` switches the truth only): a filter told Q = 0 becomes
+        over-confident and, in finite arithmetic, fails its covariance health check.
         """
-        on = disturbance.enabled
         f = self.force_psd_n2_s if self.force_psd_n2_s is not None else (
-            self.force_psd_scale * disturbance.force_intensity_n2_s * on)
+            self.force_psd_scale * disturbance.force_intensity_n2_s)
         tau = self.torque_psd_n2m2_s if self.torque_psd_n2m2_s is not None else (
-            self.torque_psd_scale * disturbance.torque_intensity_n2m2_s * on)
+            self.torque_psd_scale * disturbance.torque_intensity_n2m2_s)
         return psd3("force_psd_n2_s", f), psd3("torque_psd_n2m2_s", tau)
 
 
@@ -645,6 +680,8 @@ class Scenario:
     camera: Camera = field(default_factory=lambda: Camera.default())
     #: the estimators (``[filter]``, all keys optional)
     filter: FilterSettings = field(default_factory=lambda: FilterSettings.default())
+    #: the summaries (``[statistics]``, all keys optional)
+    statistics: Statistics = field(default_factory=lambda: Statistics(5.0, "filter"))
 
 
 def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any] | None, source: str) -> dict[str, Any]:
@@ -721,6 +758,7 @@ def scenario_from_dict(
     disturbance = Disturbance.read(top.table("disturbance"))
     camera = Camera.read(top.table("camera"))
     filter_settings = FilterSettings.read(top.table("filter"))
+    statistics = Statistics.read(top.table("statistics"), timing)
     top.finish()
     return Scenario(
         name=name,
@@ -734,4 +772,5 @@ def scenario_from_dict(
         raw=data,
         camera=camera,
         filter=filter_settings,
+        statistics=statistics,
     )
