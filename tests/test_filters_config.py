@@ -35,7 +35,9 @@ def test_psd_scale_explicit_and_disabled_drafts() -> None:
     sc = load({"force_psd_n2_s": 3e-8}, disturbance={"enabled": False})
     fpsd, tpsd = sc.filter.psds(sc.disturbance)
     np.testing.assert_array_equal(np.diag(fpsd), [3e-8] * 3)
-    np.testing.assert_array_equal(tpsd, 0.0 * np.eye(3))  # scaled from drafts that are off
+    # the PSDs are the config's whether or not the truth's drafts are on (issue 14: Q = 0
+    # aborted the run at t = 11.46 s): scale 1 of the switched-off drafts' intensity
+    np.testing.assert_array_equal(tpsd, np.diag(sc.disturbance.torque_intensity_n2m2_s))
 
 
 def test_p0_sigmas_scalar_or_per_axis() -> None:

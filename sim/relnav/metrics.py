@@ -88,3 +88,88 @@ def mean_confidence(values: np.ndarray, confidence: float = 0.95) -> tuple[np.nd
     m = v.mean(axis=0)
     half = stats.t.ppf(0.5 + confidence / 2.0, n - 1) * v.std(axis=0, ddof=1) / np.sqrt(n)
     return m, m - half, m + half
+
+
+# ---------------------------------------------------------------------------------------
+# Windowed NIS test: divergence
+# ---------------------------------------------------------------------------------------
+
+#: The windowed NIS test (``docs/filters.md``, "Divergence"): window length, the false-alarm
+#: probability of one window, the least updates a window needs, and how long the alarm must
+#: last to call it a divergence (longer than a 1 s burst of outliers).
+NIS_WINDOW_S = 1.0
+NIS_WINDOW_ALPHA = 1e-6
+NIS_WINDOW_MIN_UPDATES = 10
+NIS_DIVERGENCE_S = 2.0
+
+
+def median_nis_limit(m: int, dof: int = 6, alpha: float = NIS_WINDOW_ALPHA) -> float:
+    """Upper limit of the median of ``m`` independent χ²(dof) values: exceeded with
+    probability ``alpha`` by a consistent filter. The median is the order statistic
+    ``k = ceil(m / 2)``, whose law is exact: ``P(X_(k) <= x) = I_{F(x)}(k, m - k + 1)``."""
+    k = (m + 1) // 2
+    return float(stats.chi2.ppf(stats.beta.ppf(1.0 - alpha, k, m - k + 1), dof))
+
+
+@dataclass(frozen=True)
+class NisWindowTest:
+    """The windowed NIS test of one filter's run."""
+
+    #: (N,) bool: the median NIS over the window ending at this update is above its limit
+    alarm: np.ndarray
+    #: ``(t_start, t_end)`` of each alarm lasting at least ``NIS_DIVERGENCE_S``
+    divergences: list[tuple[float, float]]
+    #: total time (s) covered by alarms
+    alarm_s: float
+
+    @property
+    def diverged(self) -> bool:
+        return bool(self.divergences)
+
+
+def nis_window_test(t_s: np.ndarray, nis: np.ndarray, dof: int = 6, *, window_s: float = NIS_WINDOW_S,
+                    alpha: float = NIS_WINDOW_ALPHA, min_updates: int = NIS_WINDOW_MIN_UPDATES,
+                    divergence_s: float = NIS_DIVERGENCE_S) -> NisWindowTest:
+    """Sliding-window test of the NIS (rows without an update have NIS NaN).
+
+    At every update, the window is the updates in ``(t - window_s, t]``; with at least
+    ``min_updates`` of them, the alarm is raised when their median is above
+    :func:`median_nis_limit`. The median, not the mean, so that Type I outliers (5 % of the
+    images at 5x the variance) or gated outliers do not raise it, while a filter whose
+    covariance no longer describes its errors does. An alarm lasting ``divergence_s`` or
+    longer (first to last alarmed update) is a divergence."""
+    t = np.asarray(t_s, float)
+    x = np.asarray(nis, float)
+    have = np.isfinite(x) & np.isfinite(t)
+    idx = np.flatnonzero(have)
+    tu, xu = t[idx], x[idx]
+    alarm_u = np.zeros(idx.size, bool)
+    lo = np.searchsorted(tu, tu - window_s, side="right")
+    limits: dict[int, float] = {}
+    for j in range(idx.size):
+        m = j + 1 - int(lo[j])
+        if m < min_updates:
+            continue
+        if m not in limits:
+            limits[m] = median_nis_limit(m, dof, alpha)
+        w = xu[lo[j]: j + 1]
+        k = (m + 1) // 2
+        alarm_u[j] = float(np.partition(w, k - 1)[k - 1]) > limits[m]
+    alarm = np.zeros(t.shape, bool)
+    alarm[idx] = alarm_u
+    spans: list[tuple[float, float]] = []
+    total = 0.0
+    j = 0
+    while j < idx.size:
+        if not alarm_u[j]:
+            j += 1
+            continue
+        e = j
+        while e + 1 < idx.size and alarm_u[e + 1]:
+            e += 1
+        t0, t1 = float(tu[j]), float(tu[e])
+        total += t1 - t0
+        if t1 - t0 >= divergence_s:
+            spans.append((t0, t1))
+        j = e + 1
+    return NisWindowTest(alarm, spans, total)
