@@ -373,6 +373,12 @@ def simulate_measurements(scenario: "Scenario", truth: Truth, seed: int = 0) -> 
         raise ValueError(f"camera.model = {cam.model!r}: expected 'fiducial', 'euler' or 'white'")
     r, q, valid, outlier, dropout, eta2, cov, n_used, used, pixels = out
     cov = floor_covariance(cov)
+    if cam.flip_180_window_s is not None:
+        # the fault of [camera] flip_180_window_s: a half turn about the optical axis
+        lo, hi = cam.flip_180_window_s
+        flip = (ts >= lo) & (ts < hi)
+        half_turn = np.r_[0.0, cam.rot_obs_from_cam[:, 2]]  # quaternion of pi about camera z
+        q[flip] = quat_mul(np.broadcast_to(half_turn, q[flip].shape), q[flip])
     q = sign_continuous(q, valid)
     nan = ~valid
     r[nan] = np.nan

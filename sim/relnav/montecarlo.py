@@ -8,18 +8,20 @@ atomically; a trial whose file exists is not run again, so an interrupted campai
 where it stopped and ``--trials`` can be raised later. The aggregate (``summary.json``,
 ``campaign.npz`` and the figures) is recomputed from the trial files.
 
-What a trial keeps (``TRIAL_KEYS``), per filter ``f``:
+What a trial keeps, per filter ``f`` (and ``prop``, the bare propagator, for the RMS):
 
-* ``f_rms13`` (13,): RMS over ``t ≥ t_conv`` of each state difference (quaternion sign
-  aligned to truth), the paper's "state number 1–13" of fig. 15;
-* ``f_rms12`` (12,): the same for the error state;
+* ``f_rms13`` (13,): RMS over ``t >= [statistics] from_s`` of each state difference
+  (quaternion sign aligned to truth), the paper's "state number 1–13" of fig. 15;
+  ``f_rms13_all``: the same over the whole run (where the filters have an estimate);
+* ``f_rms12``, ``f_rms12_all`` (12,): the same for the error state;
 * ``f_sq12`` (T, 12): squared error-state errors on the recorded grid (every
-  ``RECORD_EVERY``-th truth step), for RMS against time and the PCRB;
-* ``f_nees``, ``f_nis`` (T,): NEES and NIS on that grid.
+  ``RECORD_EVERY``-th truth step), for RMS against time and the bounds;
+* ``f_nees``, ``f_nis`` (T,): NEES and NIS on that grid;
+* ``f_reinit`` (count), ``f_diverged`` (the windowed NIS test, ``relnav.metrics``).
 
-The PCRB is computed at aggregation from ``PCRB_TRIALS`` of the trials' truth trajectories
-and camera covariances, regenerated from their seeds (they are deterministic), with the
-true noise intensities.
+Every table is given twice: for ``t >= from_s`` and for the whole run. The bounds
+(:mod:`relnav.bounds`) are computed at aggregation from ``PCRB_TRIALS`` of the trials'
+truth trajectories and camera covariances, regenerated from their seeds.
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from relnav.metrics import ERROR_NAMES, STATE_NAMES, chi2_band, mean_confidence, paired_difference, rms, state_difference
+from relnav.metrics import (ERROR_NAMES, STATE_NAMES, chi2_band, error_state, mean_confidence, nis_window_test,
+                            paired_difference, rms, state_difference)
 from relnav.results import json_default, machine_description
 from relnav.scenario import Scenario, scenario_from_dict
 
@@ -45,8 +48,9 @@ PCRB_TRIALS = 50
 
 
 def convergence_time_s(scenario: Scenario) -> float:
-    """Statistics exclude the initial transient: the first 5 s (or half of a shorter run)."""
-    return min(5.0, scenario.timing.duration_s / 2)
+    """The steady-state tables start at ``[statistics] from_s`` (default 5 s, or half a
+    shorter run); every table is also given for the whole run."""
+    return scenario.statistics.from_s
 
 
 def trial_path(out_dir: Path, seed: int) -> Path:
@@ -82,9 +86,16 @@ def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict
         d13 = state_difference(tr.states, res.truth.x)
         arrays[f"{kind}_rms13"] = rms(d13[sel], axis=0)
         arrays[f"{kind}_rms12"] = rms(e12[sel], axis=0)
+        arrays[f"{kind}_rms13_all"] = rms(d13, axis=0)
+        arrays[f"{kind}_rms12_all"] = rms(e12, axis=0)
         arrays[f"{kind}_sq12"] = np.square(e12[rec]).astype(np.float32)
         arrays[f"{kind}_nees"] = res.nees(kind)[rec].astype(np.float32)
         arrays[f"{kind}_nis"] = tr.nis[rec].astype(np.float32)
+        arrays[f"{kind}_reinit"] = np.array(int(np.sum(getattr(tr, "reinit", None) if getattr(tr, "reinit", None) is not None else 0)))
+        arrays[f"{kind}_diverged"] = np.array(nis_window_test(res.t_s, tr.nis).diverged)
+    e_prop = error_state(res.prop, res.truth.x)
+    arrays["prop_rms12"] = rms(e_prop[sel], axis=0)
+    arrays["prop_rms12_all"] = rms(e_prop, axis=0)
     arrays["valid_images"] = np.array(int(np.sum(res.meas.valid)))
     arrays["outliers"] = np.array(int(np.sum(res.meas.outlier)))
     path = trial_path(Path(out_dir), seed)
@@ -204,42 +215,6 @@ def load_trials(out: Path, seeds: Sequence[int]) -> dict[str, np.ndarray]:
     return {k: np.stack(v) for k, v in stacks.items()}
 
 
-def pcrb_sigma(scenario: Scenario, seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-    """√diag of the PCRB on the truth grid (T, 12), from the truth of ``seeds``."""
-    from relnav import _relnav
-    from relnav.runs import filter_inputs, image_steps
-    from relnav.camera import simulate_measurements
-    from relnav.truth import simulate_truth
-
-    f_true = np.diag(scenario.disturbance.force_intensity_n2_s * scenario.disturbance.enabled)
-    tau_true = np.diag(scenario.disturbance.torque_intensity_n2m2_s * scenario.disturbance.enabled)
-    # a zero intensity would make the bound singular; the floor is far below any filter's
-    floor = 1e-30
-    f_true = f_true + floor * np.eye(3)
-    tau_true = tau_true + floor * np.eye(3)
-    p0 = scenario.filter.p0()
-    info_sum = None
-    for s in seeds:
-        truth = simulate_truth(scenario, seed=s)
-        meas = simulate_measurements(scenario, truth, seed=s)
-        fi = filter_inputs(scenario, truth, meas, image_steps(truth, meas))
-        start = int(np.flatnonzero(fi.valid)[0]) if scenario.filter.init == "measurement" else 0
-        info = _relnav.pcrb_information(
-            np.ascontiguousarray(truth.x), truth.dt_s, truth.mass_kg, truth.inertia_kg_m2, f_true, tau_true, p0,
-            np.ascontiguousarray(fi.cov / scenario.filter.meas_cov_scale), np.ascontiguousarray(fi.valid), start=start,
-            force_body_n=np.ascontiguousarray(truth.thrust_force_body_n),
-            torque_body_nm=np.ascontiguousarray(truth.thrust_torque_body_nm),
-        )
-        info_sum = info if info_sum is None else info_sum + info
-    assert info_sum is not None
-    mean_info = info_sum / len(seeds)
-    t = truth.t
-    sig = np.full((len(t), 12), np.nan)
-    ok = np.array([np.all(np.isfinite(m)) and np.any(m) for m in mean_info])
-    sig[ok] = np.sqrt(np.diagonal(np.linalg.inv(mean_info[ok]), axis1=1, axis2=2))
-    return t, sig
-
-
 #: A paired difference smaller than this fraction of the RMS is called "the same" even when
 #: its interval excludes zero: identical arithmetic up to rounding gives intervals of
 #: width 1e-19 that exclude zero and mean nothing for navigation.
@@ -257,21 +232,13 @@ def verdict(low: float, high: float, mean: float, scale: float) -> str:
     return "no significant difference"
 
 
-def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: bool = True, command: str = "") -> dict[str, Any]:
-    """Campaign statistics from the trial files; writes ``campaign.npz`` and figures."""
-    from relnav import plots
-
-    z = load_trials(out, seeds)
-    n = len(seeds)
-    kinds = [k for k in ("mekf", "ukf") if f"{k}_rms13" in z]
-    t = z["t_s"][0]
-    t_conv = convergence_time_s(scenario)
-    after = t >= t_conv
-    rows13 = []
+def _rms_rows(z: dict[str, np.ndarray], kinds: list[str], suffix: str) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The per-state RMS table (mean over trials) with the paired MEKF − UKF difference."""
+    rows = []
     mean13, low13, high13 = {}, {}, {}
     for k in kinds:
-        mean13[k], low13[k], high13[k] = mean_confidence(z[f"{k}_rms13"])
-    diff = paired_difference(z["mekf_rms13"], z["ukf_rms13"]) if len(kinds) == 2 else None
+        mean13[k], low13[k], high13[k] = mean_confidence(z[f"{k}_rms13{suffix}"])
+    diff = paired_difference(z[f"mekf_rms13{suffix}"], z[f"ukf_rms13{suffix}"]) if len(kinds) == 2 else None
     for i, s in enumerate(STATE_NAMES):
         row: dict[str, Any] = {"state": f"{i + 1} {s}"}
         for k in kinds:
@@ -282,11 +249,49 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
             row["95% CI high"] = float(diff.high[i])
             row["relative (%)"] = float(100 * diff.mean[i] / mean13["ukf"][i])
             row["verdict"] = verdict(diff.low[i], diff.high[i], diff.mean[i], mean13["ukf"][i])
-        rows13.append(row)
+        rows.append(row)
+    return rows, {"mean": mean13, "low": low13, "high": high13}
+
+
+def _error_state_rows(z: dict[str, np.ndarray], kinds: list[str], suffix: str) -> list[dict[str, Any]]:
+    """Error-state RMS of the filters and the bare propagator, mean over trials."""
+    rows = []
+    for i, e in enumerate(ERROR_NAMES):
+        row: dict[str, Any] = {"error state": e}
+        for k in kinds + ["prop"]:
+            key = f"{k}_rms12{suffix}"
+            if key in z:
+                row[f"{k}_rms"] = float(np.nanmean(z[key][:, i]))
+        rows.append(row)
+    return rows
+
+
+def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: bool = True, command: str = "") -> dict[str, Any]:
+    """Campaign statistics from the trial files; writes ``campaign.npz`` and figures."""
+    from relnav import plots
+    from relnav.bounds import bound_names, pcrb_sigma
+
+    z = load_trials(out, seeds)
+    n = len(seeds)
+    kinds = [k for k in ("mekf", "ukf") if f"{k}_rms13" in z]
+    t = z["t_s"][0]
+    t_conv = convergence_time_s(scenario)
+    windows = [(f"t >= {t_conv:g} s", "", t >= t_conv), ("whole run", "_all", np.ones(t.shape, bool))]
+    prop = ("propagator from the TRUE x0: an oracle" if scenario.statistics.propagator_start == "truth"
+            else "propagator from the filters' initial estimate")
+    tables: dict[str, Any] = {}
+    mean13 = low13 = high13 = None
+    for label, suffix, _ in windows:
+        if f"{kinds[0]}_rms13{suffix}" not in z:
+            continue  # trial files of an older version: steady state only
+        rows13, ci = _rms_rows(z, kinds, suffix)
+        if suffix == "":
+            mean13, low13, high13 = ci["mean"], ci["low"], ci["high"]
+        tables[f"RMS error per state, {label}, mean over trials, and the paired MEKF - UKF difference"] = rows13
+        tables[f"error-state RMS, {label} ({prop})"] = _error_state_rows(z, kinds, suffix)
     # consistency: average NEES / NIS over trials at each recorded step
     nees_band = chi2_band(12, n)
     nis_band = chi2_band(6, n)
-    cons = []
     avg_nees, avg_nis = {}, {}
     for k in kinds:
         with np.errstate(all="ignore"), warnings.catch_warnings():
@@ -294,25 +299,54 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
             warnings.simplefilter("ignore", category=RuntimeWarning)
             avg_nees[k] = np.nanmean(z[f"{k}_nees"].astype(float), axis=0)
             avg_nis[k] = np.nanmean(z[f"{k}_nis"].astype(float), axis=0)
-        a = avg_nees[k][after]
-        b = avg_nis[k][after]
-        cons.append({
-            "filter": k,
-            "mean NEES": float(np.nanmean(a)),
-            "steps in NEES band (%)": float(100 * np.mean((a >= nees_band[0]) & (a <= nees_band[1]))),
-            "mean NIS": float(np.nanmean(b)),
-            "steps in NIS band (%)": float(100 * np.nanmean(((b >= nis_band[0]) & (b <= nis_band[1]))[np.isfinite(b)])),
-        })
-    # RMS against time and the PCRB
-    rms_t = {k: np.sqrt(np.mean(z[f"{k}_sq12"].astype(float), axis=0)) for k in kinds}
-    _, sig_full = pcrb_sigma(scenario, list(seeds[: min(PCRB_TRIALS, n)]))
-    sig = sig_full[::RECORD_EVERY]
-    pcrb_rows = []
-    for i, e in enumerate(ERROR_NAMES):
-        row = {"error state": e, "sqrt PCRB (mean after t_conv)": float(np.nanmean(sig[after, i]))}
+    for label, _, sel in windows:
+        cons = []
         for k in kinds:
-            row[f"{k} RMS / sqrt PCRB"] = float(np.nanmean(rms_t[k][after, i] / sig[after, i]))
-        pcrb_rows.append(row)
+            a = avg_nees[k][sel]
+            b = avg_nis[k][sel]
+            fa, fb = np.isfinite(a), np.isfinite(b)
+            cons.append({
+                "filter": k,
+                "mean NEES": float(np.nanmean(a)),
+                "steps in NEES band (%)": float(100 * np.mean(((a >= nees_band[0]) & (a <= nees_band[1]))[fa])),
+                "mean NIS": float(np.nanmean(b)),
+                "steps in NIS band (%)": float(100 * np.mean(((b >= nis_band[0]) & (b <= nis_band[1]))[fb])),
+            })
+        tables[f"consistency, {label} (NEES band {nees_band[0]:.2f}..{nees_band[1]:.2f}, "
+               f"NIS band {nis_band[0]:.2f}..{nis_band[1]:.2f})"] = cons
+    health = []
+    for k in kinds:
+        r = z.get(f"{k}_reinit")
+        d = z.get(f"{k}_diverged")
+        health.append({
+            "filter": k,
+            "trials re-initialised": int(np.sum(r > 0)) if r is not None else 0,
+            "re-initialisations": int(np.sum(r)) if r is not None else 0,
+            "trials flagged diverged (windowed NIS)": int(np.sum(d)) if d is not None else 0,
+        })
+    tables["filter health (re-initialisations after a failed covariance check; windowed NIS divergence)"] = health
+    # RMS against time and the bounds
+    rms_t = {k: np.sqrt(np.nanmean(z[f"{k}_sq12"].astype(float), axis=0)) for k in kinds}
+    n_bound = min(PCRB_TRIALS, n)
+    sigs: dict[str, np.ndarray] = {}
+    for bkind, bname in bound_names(scenario).items():
+        _, sig_full = pcrb_sigma(scenario, list(seeds[:n_bound]), bkind)
+        sigs[bkind] = sig_full[::RECORD_EVERY]
+        for label, _, sel in windows:
+            rows = []
+            for i, e in enumerate(ERROR_NAMES):
+                sig = sigs[bkind]
+                ok = sel & np.isfinite(sig[:, i])
+                row = {"error state": e, "sqrt bound (mean)": float(np.mean(sig[ok, i]))}
+                for k in kinds:
+                    ratio = rms_t[k][ok, i] / sig[ok, i]
+                    row[f"{k} RMS / sqrt bound"] = float(np.nanmean(ratio))
+                rows.append(row)
+            tables[f"RMS error against the {bname}, {label} ({n_bound} truth trajectories)"] = rows
+    if "simulated" not in sigs:
+        tables["PCRB of the simulated noise"] = [{"note": f"not finite for camera.model = {scenario.camera.model!r}: the "
+                                                  "pixel law's tilt density |t| exp(-d^2 t^4 / 8 s^2) has unbounded Fisher "
+                                                  "information (docs/camera.md); only the nominal bound is given"}]
     summary = {
         "title": f"Monte Carlo campaign of {scenario.name}: {n} trials",
         "description": scenario.description,
@@ -320,24 +354,25 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
         "scenario": scenario.name,
         "trials": n,
         "seeds": [int(seeds[0]), int(seeds[-1])],
-        "convergence_time_s": t_conv,
+        "statistics_from_s": t_conv,
+        "propagator_start": scenario.statistics.propagator_start,
         "camera_model": scenario.camera.model,
-        "tables": {
-            "RMS error per state (t >= t_conv), mean over trials, and the paired MEKF - UKF difference": rows13,
-            f"consistency after t_conv (NEES band {nees_band[0]:.2f}..{nees_band[1]:.2f}, NIS band {nis_band[0]:.2f}..{nis_band[1]:.2f})": cons,
-            f"RMS error against the posterior Cramer-Rao bound ({min(PCRB_TRIALS, n)} truth trajectories)": pcrb_rows,
-        },
+        "camera_covariance_frame": scenario.camera.covariance_frame,
+        "mekf_mean_propagation": scenario.filter.mekf_mean_propagation,
+        "tables": tables,
     }
     tmp = out / ".campaign.tmp.npz"
-    np.savez(tmp, allow_pickle=False, t_s=t, pcrb_sigma=sig, nees_band=np.array(nees_band), nis_band=np.array(nis_band),
+    np.savez(tmp, allow_pickle=False, t_s=t, pcrb_sigma=sigs["nominal"], nees_band=np.array(nees_band),
+             nis_band=np.array(nis_band), **{f"pcrb_sigma_{b}": v for b, v in sigs.items()},
              **{f"{k}_rms_t": rms_t[k] for k in kinds}, **{f"{k}_avg_nees": avg_nees[k] for k in kinds},
-             **{f"{k}_avg_nis": avg_nis[k] for k in kinds}, **{f"{k}_rms13": z[f"{k}_rms13"] for k in kinds})
+             **{f"{k}_avg_nis": avg_nis[k] for k in kinds}, **{f"{k}_rms13": z[f"{k}_rms13"] for k in kinds},
+             **{f"{k}_rms13_all": z[f"{k}_rms13_all"] for k in kinds if f"{k}_rms13_all" in z})
     os.replace(tmp, out / "campaign.npz")
-    if figures:
+    if figures and mean13 is not None and low13 is not None and high13 is not None:
         plots.mc_rms_per_state(mean13, low13, high13, out)
         plots.mc_consistency(t, avg_nees, nees_band, out, name="NEES", dof=12)
         plots.mc_consistency(t, avg_nis, nis_band, out, name="NIS", dof=6)
-        plots.mc_pcrb(t, rms_t, sig, out)
+        plots.mc_pcrb(t, rms_t, sigs["nominal"], out)
     _write_json(out / "summary.json", summary)
     return summary
 

@@ -205,7 +205,7 @@ def mc_pcrb(t: np.ndarray, rms_err: Mapping[str, np.ndarray], pcrb_sigma: np.nda
         cols = [ERROR_NAMES.index(n) for n in names]
         for f in FILTERS:
             ax.semilogy(t, np.sqrt(np.sum(np.square(rms_err[f][:, cols]), axis=1)), lw=1.0, color=COLORS[f], label=f"{f.upper()} RMS")
-        ax.semilogy(t, np.sqrt(np.sum(np.square(pcrb_sigma[:, cols]), axis=1)), "k--", lw=1.0, label="√PCRB")
+        ax.semilogy(t, np.sqrt(np.sum(np.square(pcrb_sigma[:, cols]), axis=1)), "k--", lw=1.0, label="√PCRB (linear-Gaussian, nominal R)")
         ax.set_ylabel(ylabel)
         ax.set_title(group, fontsize=9)
         ax.grid(alpha=0.3, which="both")

@@ -6,8 +6,12 @@ A run is fully determined by its scenario and seed. The pieces:
 2. ``simulate_measurements(scenario, truth, seed)``: the camera (its own seeded streams);
 3. each filter of ``[filter] kinds`` through ``relnav.run_filter`` in-process, or through
    the Zenoh estimator process (``bus=``) — the same Rust code either way;
-4. the native Rust propagator from the true initial state with the known (thruster) inputs
-   only, i.e. what dead reckoning without a camera would give.
+4. the native Rust propagator with the known (thruster) inputs only, i.e. what dead
+   reckoning without a camera would give. By default (``[statistics] propagator_start =
+   "filter"``) it starts from the filters' initial estimate at the filters' first time
+   (NaN before): what a user without the filters' updates would have. ``"truth"`` starts
+   it from the true initial state: an oracle no real system has, labelled so in every
+   table.
 
 Row ``k`` of every output is truth step ``k`` (``t = k dt``). The filters see one row per
 truth step: a camera image at that step is a measurement (``valid``), any other step is
@@ -28,7 +32,7 @@ import numpy as np
 
 from relnav import _relnav
 from relnav.camera import Measurements, simulate_measurements
-from relnav.metrics import ERROR_NAMES, STATE_NAMES, error_state, rms
+from relnav.metrics import ERROR_NAMES, STATE_NAMES, error_state, nis_window_test, rms
 from relnav.scenario import Scenario
 from relnav.track import FilterTrack
 from relnav.truth import TruthRun, simulate_truth
@@ -48,11 +52,19 @@ class RunResult:
     meas: Measurements
     #: (M,) truth step of each image
     meas_step: np.ndarray
-    #: (N, 13) the native propagator
+    #: (N, 13) the native propagator (NaN before its start, see ``prop_start``)
     prop: np.ndarray
     tracks: dict[str, FilterTrack]
     #: what the estimator reported, for bus runs
     bus_status: dict[str, Any] = field(default_factory=dict)
+    #: where the propagator started: ``"filter"`` (the filters' initial estimate) or
+    #: ``"truth"`` (the oracle)
+    prop_start: str = "filter"
+
+    @property
+    def prop_label(self) -> str:
+        """The propagator's name in tables: says where it started."""
+        return "prop_oracle" if self.prop_start == "truth" else "prop"
 
     @property
     def t_s(self) -> np.ndarray:
@@ -138,7 +150,14 @@ def _filter_kwargs(scenario: Scenario) -> dict[str, Any]:
         P0=fs.p0(),
         gate_probability=fs.gate_probability,
         max_dt_s=fs.max_dt_s,
+        **({} if _cov_frame(scenario) == "body" else {"attitude_cov_frame": _cov_frame(scenario)}),
+        **({} if fs.mekf_mean_propagation == "rk4" else {"mekf_mean_propagation": fs.mekf_mean_propagation}),
     )
+
+
+def _cov_frame(scenario: Scenario) -> str:
+    """``run_filter``'s ``attitude_cov_frame`` for this camera (``Measurements.cov_frame``)."""
+    return "observer" if scenario.camera.covariance_frame == "observer" else "body"
 
 
 def _first_valid(fi: FilterInputs, scenario: Scenario) -> int:
@@ -227,6 +246,41 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str)
     return tracks, dict(run.status)
 
 
+def propagator_start(scenario: Scenario, fi: FilterInputs) -> tuple[int, np.ndarray]:
+    """Where the bare propagator starts: ``(step, x)``. ``[statistics] propagator_start =
+    "filter"``: the filters' own initial estimate at their first step (``init =
+    "measurement"``: the first valid measurement's ``r``, ``q``, ``v = 0``, ``ω =
+    init_omega_b_rad_s``; ``init = "truth"``: the true ``x0`` at 0). ``"truth"``: the true
+    initial state at step 0, an oracle."""
+    if scenario.statistics.propagator_start == "truth" or scenario.filter.init == "truth":
+        return 0, scenario.initial.x0
+    k = _first_valid(fi, scenario)
+    x = _relnav.init_from_measurement(np.ascontiguousarray(fi.r_m[k]), np.ascontiguousarray(fi.q[k]),
+                                      np.ascontiguousarray(scenario.filter.init_omega_b_rad_s))
+    return k, x
+
+
+def run_propagator(scenario: Scenario, truth: TruthRun, fi: FilterInputs) -> np.ndarray:
+    """(N, 13) dead reckoning from :func:`propagator_start` with the known thruster inputs
+    (NaN before the start)."""
+    k, x0 = propagator_start(scenario, fi)
+    n = len(truth.t)
+    out = np.full((n, 13), np.nan)
+    if k == n - 1:
+        out[k] = x0
+        return out
+    out[k:] = _relnav.propagate(
+        np.ascontiguousarray(x0),
+        truth.dt_s,
+        n - 1 - k,
+        truth.mass_kg,
+        truth.inertia_kg_m2,
+        force_body_n=np.ascontiguousarray(truth.thrust_force_body_n[k:]),
+        torque_body_nm=np.ascontiguousarray(truth.thrust_torque_body_nm[k:]),
+    )
+    return out
+
+
 def run_once(scenario: Scenario, seed: int = 0, *, bus: Any = None, target: str = "spheres") -> RunResult:
     """One complete run (see the module doc). ``bus``: a ready :class:`relnav.bus.Bus`."""
     truth = simulate_truth(scenario, seed=seed)
@@ -238,16 +292,9 @@ def run_once(scenario: Scenario, seed: int = 0, *, bus: Any = None, target: str 
         tracks = run_filters_inprocess(scenario, fi)
     else:
         tracks, status = run_filters_bus(scenario, fi, bus, target)
-    prop = _relnav.propagate(
-        truth.x[0],
-        truth.dt_s,
-        len(truth.t) - 1,
-        truth.mass_kg,
-        truth.inertia_kg_m2,
-        force_body_n=np.ascontiguousarray(truth.thrust_force_body_n),
-        torque_body_nm=np.ascontiguousarray(truth.thrust_torque_body_nm),
-    )
-    return RunResult(scenario, seed, truth, meas, steps, prop, tracks, status)
+    prop = run_propagator(scenario, truth, fi)
+    start = "truth" if scenario.statistics.propagator_start == "truth" else "filter"
+    return RunResult(scenario, seed, truth, meas, steps, prop, tracks, status, prop_start=start)
 
 
 # ---------------------------------------------------------------------------------------
@@ -290,16 +337,25 @@ def run_table(res: RunResult) -> dict[str, np.ndarray]:
         cols[f"{kind}_nis"] = tr.nis
         cols[f"{kind}_accepted"] = tr.acceptance
         cols[f"{kind}_nees"] = res.nees(kind)
+        cols[f"{kind}_reinit"] = _flags(getattr(tr, "reinit", None), n)
+        cols[f"{kind}_lost"] = _flags(getattr(tr, "lost", None), n)
+        cols[f"{kind}_nis_alarm"] = nis_window_test(res.t_s, tr.nis).alarm
     return cols
 
 
+def _flags(v: np.ndarray | None, n: int) -> np.ndarray:
+    return np.zeros(n, bool) if v is None else np.asarray(v, dtype=bool)
+
+
 def rms_table(res: RunResult, after_s: float = 0.0) -> list[dict[str, Any]]:
-    """RMS error per error state for each filter (and the propagator), after ``after_s``."""
+    """RMS error per error state for each filter and the propagator (``prop``: from the
+    filters' initial estimate; ``prop_oracle``: from the true x0), over ``t >= after_s``
+    (rows with no estimate are left out)."""
     t = res.t_s
     sel = t >= after_s
     rows = []
     errs = {k: res.errors(k)[sel] for k in res.tracks}
-    errs["prop"] = error_state(res.prop, res.truth.x)[sel]
+    errs[res.prop_label] = error_state(res.prop, res.truth.x)[sel]
     units = ["m"] * 3 + ["m/s"] * 3 + ["rad"] * 3 + ["rad/s"] * 3
     for i, e in enumerate(ERROR_NAMES):
         row: dict[str, Any] = {"state": e, "unit": units[i]}
@@ -309,8 +365,19 @@ def rms_table(res: RunResult, after_s: float = 0.0) -> list[dict[str, Any]]:
     return rows
 
 
+def window_names(res_or_scenario: RunResult | Scenario) -> list[tuple[str, float]]:
+    """The two statistics windows of every table: ``(label, from_s)``, the steady state
+    from ``[statistics] from_s`` and the whole run."""
+    sc = res_or_scenario.scenario if isinstance(res_or_scenario, RunResult) else res_or_scenario
+    return [(f"t >= {sc.statistics.from_s:g} s", sc.statistics.from_s), ("whole run", 0.0)]
+
+
+def _prop_note(res: RunResult) -> str:
+    return ("propagator from the TRUE x0: an oracle" if res.prop_start == "truth"
+            else "propagator from the filters' initial estimate")
+
+
 def summary(res: RunResult, command: str = "") -> dict[str, Any]:
-    t_conv = min(5.0, float(res.t_s[-1]) / 2)
     out: dict[str, Any] = {
         "title": f"run of {res.scenario.name}, seed {res.seed}",
         "description": res.scenario.description,
@@ -318,27 +385,45 @@ def summary(res: RunResult, command: str = "") -> dict[str, Any]:
         "scenario": res.scenario.name,
         "seed": res.seed,
         "camera_model": res.scenario.camera.model,
+        "statistics_from_s": res.scenario.statistics.from_s,
+        "propagator_start": res.prop_start,
         "measurements": {
             "images": int(len(res.meas.t_s)),
             "valid": int(np.sum(res.meas.valid)),
             "outliers_injected": int(np.sum(res.meas.outlier)),
         },
-        "tables": {f"RMS error after t = {t_conv:g} s": rms_table(res, after_s=t_conv)},
+        "tables": {},
     }
-    cons = []
+    for label, t0 in window_names(res):
+        out["tables"][f"RMS error, {label} ({_prop_note(res)})"] = rms_table(res, after_s=t0)
+    health: dict[str, Any] = {}
+    for label, t0 in window_names(res):
+        cons = []
+        sel = res.t_s >= t0
+        for k, tr in res.tracks.items():
+            nees = res.nees(k)
+            cons.append(
+                {
+                    "filter": k,
+                    "mean_nees": float(np.nanmean(nees[sel])) if np.any(np.isfinite(nees[sel])) else float("nan"),
+                    "mean_nis": float(np.nanmean(tr.nis[sel])) if np.any(np.isfinite(tr.nis[sel])) else float("nan"),
+                    "updates": int(np.sum(np.isfinite(tr.nis[sel]))),
+                    "rejected_by_gate": int(np.sum((tr.updated & ~tr.accepted)[sel])),
+                }
+            )
+        out["tables"][f"consistency, {label} (NEES: 12 dof, NIS: 6 dof when consistent)"] = cons
     for k, tr in res.tracks.items():
-        nees = res.nees(k)
-        sel = res.t_s >= t_conv
-        cons.append(
-            {
-                "filter": k,
-                "mean_nees": float(np.nanmean(nees[sel])),
-                "mean_nis": float(np.nanmean(tr.nis[sel])) if np.any(np.isfinite(tr.nis[sel])) else float("nan"),
-                "updates": int(np.sum(np.isfinite(tr.nis))),
-                "rejected_by_gate": int(np.sum(tr.updated & ~tr.accepted)),
-            }
-        )
-    out["tables"]["consistency (NEES: 12 dof, NIS: 6 dof when consistent)"] = cons
+        test = nis_window_test(res.t_s, tr.nis)
+        reinit = _flags(getattr(tr, "reinit", None), len(res.t_s))
+        health[k] = {
+            "reinitialisations": int(np.sum(reinit)),
+            "reinit_times_s": [float(v) for v in res.t_s[reinit]],
+            "lost_steps": int(np.sum(_flags(getattr(tr, "lost", None), len(res.t_s)))),
+            "nis_alarm_s": test.alarm_s,
+            "diverged": test.diverged,
+            "divergences_s": [list(d) for d in test.divergences],
+        }
+    out["filter_health"] = health
     if res.bus_status:
         out["bus_status"] = res.bus_status
     return out
@@ -363,6 +448,26 @@ def print_summary(s: Mapping[str, Any], file: Any = None) -> None:
                 v = r[c]
                 cells.append((f"{v:.4g}" if isinstance(v, float) else str(v)).rjust(w))
             print("  ".join(cells), file=f)
+    for line in health_lines(s):
+        print(line, file=f)
+
+
+def health_lines(s: Mapping[str, Any]) -> list[str]:
+    """Console lines for re-initialisations and windowed-NIS divergences (empty if none)."""
+    lines = []
+    for k, h in s.get("filter_health", {}).items():
+        if h["reinitialisations"]:
+            times = ", ".join(f"{t:.2f}" for t in h["reinit_times_s"][:5])
+            more = " ..." if h["reinitialisations"] > 5 else ""
+            lines.append(f"{k}: re-initialised {h['reinitialisations']} time(s) after a failed covariance check "
+                         f"(t = {times}{more} s; {h['lost_steps']} steps without an estimate)")
+        if h["diverged"]:
+            spans = ", ".join(f"{a:.2f}-{b:.2f}" for a, b in h["divergences_s"])
+            lines.append(f"{k}: DIVERGENCE flagged by the windowed NIS test (median NIS over 1 s above its "
+                         f"limit for >= 2 s: t = {spans} s)")
+    if lines:
+        lines.insert(0, "")
+    return lines
 
 
 def write_parquet(cols: Mapping[str, np.ndarray], path: Path) -> None:

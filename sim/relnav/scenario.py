@@ -426,6 +426,10 @@ class Camera:
     white_sigma_attitude_rad: float
     euler_baseline_m: float
     layout: _fid.FiducialLayout
+    #: a fault for tests of the filters' recovery: images with ``start <= t_s < end`` report
+    #: the attitude turned by 180 degrees about the optical axis (the pattern's markers
+    #: taken for each other); None: no such fault
+    flip_180_window_s: tuple[float, float] | None = None
 
     @property
     def camera_matrix(self) -> np.ndarray:
@@ -495,6 +499,12 @@ class Camera:
         white_r = t.number("white_sigma_position_m", 0.002, unit="m", min=0.0)
         white_th = t.number("white_sigma_attitude_rad", 0.02, unit="rad", min=0.0)
         baseline = t.number("euler_baseline_m", 2 * _fid.SPHERES_MARKER_OFFSET_M, unit="m", positive=True)
+        flip = None
+        if "flip_180_window_s" in t._data:
+            w = t.array("flip_180_window_s", (2,), unit="s")
+            if not 0.0 <= w[0] < w[1]:
+                raise t.fail("flip_180_window_s", w.tolist(), "[start, end] in s with 0 <= start < end")
+            flip = (float(w[0]), float(w[1]))
         face_tables = t.tables("faces")
         faces = []
         for ft in face_tables:
@@ -518,7 +528,7 @@ class Camera:
                 raise t.fail("type1_mode", type1_mode, f"'variance' with model = {model!r} (no markers to spoof)")
         return Camera(model, rate, latency, width, height, fx, fy, cx, cy, pos, q_oc / n, sigma, view,
                       min_markers, refine, covariance, cov_frame, type1_rate, type1_mode, type1_factor, type2_rate,
-                      white_r, white_th, baseline, layout)
+                      white_r, white_th, baseline, layout, flip)
 
 
 FILTER_KINDS = ("mekf", "ukf")
