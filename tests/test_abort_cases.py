@@ -4,7 +4,10 @@ reports every re-initialisation consistently in run.parquet, summary.json and th
 
 1. ``spin_x`` with the truth's drafts off: the filters' PSDs used to drop to zero with
    them (Q = 0: "P after update is not positive definite" at t = 11.46 s). Now the PSDs
-   stay; and with Q = 0 forced explicitly the filter re-initialises instead of aborting.
+   stay. With the camera's covariance floor even an explicit Q = 0 no longer fails, so a
+   failure is forced (Q = 0 and R scaled by 1e-16: a filter told its measurements are
+   exact) to check that the restarts are reported, and a milder one (R x 1e-12) to check
+   that the windowed NIS test flags the divergence.
 2. ``spin_x`` seed 14, PSDs kept: the range goes to 0 at t = 10 s, where the euler camera
    reported a roll variance ~1e-24; its covariance is floored now.
 3. A 1 s burst of 180°-flipped attitudes with gating: the lock-out recovery inflated P by
@@ -63,11 +66,22 @@ def test_drafts_off_completes_and_forced_zero_q_reinitialises(tmp_path: Path):
     p = relnav_run(tmp_path / "a", "--set", "disturbance.enabled=false")
     counts = check_completed(p, tmp_path / "a")
     assert counts == {"mekf": 0, "ukf": 0}, "with the PSDs kept the filters need no restart"
-    # Q = 0 given explicitly: the old failure, now a reported restart instead of an abort
-    p = relnav_run(tmp_path / "b", "--set", "disturbance.enabled=false", "--set", "filter.force_psd_n2_s=0",
-                   "--set", "filter.torque_psd_n2m2_s=0")
-    counts = check_completed(p, tmp_path / "b")
-    assert sum(counts.values()) >= 1, f"Q = 0 should make a filter fail and restart: {counts}\n{p.stdout}"
+    q0 = ["--set", "disturbance.enabled=false", "--set", "filter.force_psd_n2_s=0", "--set", "filter.torque_psd_n2m2_s=0"]
+    p = relnav_run(tmp_path / "b", *q0)
+    assert check_completed(p, tmp_path / "b") == {"mekf": 0, "ukf": 0}, "Q = 0 alone no longer breaks the filters"
+    # a forced failure: reported restarts instead of an abort
+    p = relnav_run(tmp_path / "c", *q0, "--set", "filter.meas_cov_scale=1e-16")
+    counts = check_completed(p, tmp_path / "c")
+    assert counts["mekf"] >= 1 and counts["ukf"] >= 1, f"the forced failure should restart both filters: {counts}"
+    # a milder one: no failure, but the windowed NIS test flags the divergence
+    p = relnav_run(tmp_path / "d", *q0, "--set", "filter.meas_cov_scale=1e-12")
+    check_completed(p, tmp_path / "d")
+    s = json.loads((tmp_path / "d" / "summary.json").read_text())
+    for kind in ("mekf", "ukf"):
+        assert s["filter_health"][kind]["diverged"], f"{kind}: an over-confident filter must be flagged"
+        assert re.search(rf"^{kind}: DIVERGENCE flagged", p.stdout, re.M), p.stdout
+    cols = read_parquet(tmp_path / "d" / "run.parquet")
+    assert cols["mekf_nis_alarm"].any()
 
 
 @pytest.mark.slow

@@ -121,3 +121,19 @@ def test_statistics_table_is_validated():
         relnav.load_scenario(CONFIGS / "spin_x.toml", {"statistics.propagator_start": "oracle"})
     with pytest.raises(ConfigError, match=r"unknown key\(s\) statistics.window"):
         relnav.load_scenario(CONFIGS / "spin_x.toml", {"statistics.window": 1})
+
+
+def test_python_rotation_matches_the_binding_observer_frame():
+    """relnav.bounds rotates the observer-frame R with the true attitude in numpy; the
+    binding's pcrb_information(attitude_cov_frame="observer") does it in Rust: the same."""
+    from relnav import _relnav
+
+    sc = relnav.load_scenario(CONFIGS / "spin_x.toml", {"scenario.duration_s": 1.0, "camera.type2_rate": 0.0})
+    truth = relnav.simulate_truth(sc, seed=2)
+    meas = relnav.simulate_measurements(sc, truth, seed=2)
+    x = np.ascontiguousarray(truth.x)
+    args = (x, truth.dt_s, truth.mass_kg, truth.inertia_kg_m2, 1e-8 * np.eye(3), 1e-10 * np.eye(3), np.eye(12) * 1e-2)
+    valid = np.ones(len(truth.t), bool)
+    a = _relnav.pcrb_information(*args, np.ascontiguousarray(meas.cov), valid, attitude_cov_frame="observer")
+    b = _relnav.pcrb_information(*args, np.ascontiguousarray(body_measurement_covariances(x[:, 6:10], meas.cov)), valid)
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-6)

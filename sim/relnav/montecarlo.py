@@ -91,7 +91,7 @@ def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict
         arrays[f"{kind}_sq12"] = np.square(e12[rec]).astype(np.float32)
         arrays[f"{kind}_nees"] = res.nees(kind)[rec].astype(np.float32)
         arrays[f"{kind}_nis"] = tr.nis[rec].astype(np.float32)
-        arrays[f"{kind}_reinit"] = np.array(int(np.sum(getattr(tr, "reinit", None) if getattr(tr, "reinit", None) is not None else 0)))
+        arrays[f"{kind}_reinit"] = np.array(tr.reinit_count)
         arrays[f"{kind}_diverged"] = np.array(nis_window_test(res.t_s, tr.nis).diverged)
     e_prop = error_state(res.prop, res.truth.x)
     arrays["prop_rms12"] = rms(e_prop[sel], axis=0)

@@ -150,8 +150,8 @@ def _filter_kwargs(scenario: Scenario) -> dict[str, Any]:
         P0=fs.p0(),
         gate_probability=fs.gate_probability,
         max_dt_s=fs.max_dt_s,
-        **({} if _cov_frame(scenario) == "body" else {"attitude_cov_frame": _cov_frame(scenario)}),
-        **({} if fs.mekf_mean_propagation == "rk4" else {"mekf_mean_propagation": fs.mekf_mean_propagation}),
+        attitude_cov_frame=_cov_frame(scenario),
+        mekf_mean_propagation=fs.mekf_mean_propagation,
     )
 
 
@@ -230,6 +230,7 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str)
         gate_probability=kw["gate_probability"],
         max_substep_s=kw["max_dt_s"],
         filters=tuple(fs.kinds),
+        mekf_mean_propagation=kw["mekf_mean_propagation"],
     )
     stream = PoseStream(
         t_s=np.ascontiguousarray(fi.t_s[v]),
@@ -238,6 +239,7 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str)
         cov=np.ascontiguousarray(fi.cov[v]),
         force_body_n=np.ascontiguousarray(fi.force_body_n[v]),
         torque_body_nm=np.ascontiguousarray(fi.torque_body_nm[v]),
+        attitude_cov_frame=kw["attitude_cov_frame"],
     )
     run = bus.run(target, stream, setup)
     n = len(fi.t_s)
@@ -337,14 +339,14 @@ def run_table(res: RunResult) -> dict[str, np.ndarray]:
         cols[f"{kind}_nis"] = tr.nis
         cols[f"{kind}_accepted"] = tr.acceptance
         cols[f"{kind}_nees"] = res.nees(kind)
-        cols[f"{kind}_reinit"] = _flags(getattr(tr, "reinit", None), n)
-        cols[f"{kind}_lost"] = _flags(getattr(tr, "lost", None), n)
+        cols[f"{kind}_reinit"] = _flags(tr.reinit, n)
+        cols[f"{kind}_lost"] = _flags(tr.lost, n)
         cols[f"{kind}_nis_alarm"] = nis_window_test(res.t_s, tr.nis).alarm
     return cols
 
 
-def _flags(v: np.ndarray | None, n: int) -> np.ndarray:
-    return np.zeros(n, bool) if v is None else np.asarray(v, dtype=bool)
+def _flags(v: np.ndarray, n: int) -> np.ndarray:
+    return np.asarray(v, dtype=bool).reshape(n)
 
 
 def rms_table(res: RunResult, after_s: float = 0.0) -> list[dict[str, Any]]:
@@ -414,11 +416,11 @@ def summary(res: RunResult, command: str = "") -> dict[str, Any]:
         out["tables"][f"consistency, {label} (NEES: 12 dof, NIS: 6 dof when consistent)"] = cons
     for k, tr in res.tracks.items():
         test = nis_window_test(res.t_s, tr.nis)
-        reinit = _flags(getattr(tr, "reinit", None), len(res.t_s))
+        reinit = _flags(tr.reinit, len(res.t_s))
         health[k] = {
             "reinitialisations": int(np.sum(reinit)),
             "reinit_times_s": [float(v) for v in res.t_s[reinit]],
-            "lost_steps": int(np.sum(_flags(getattr(tr, "lost", None), len(res.t_s)))),
+            "lost_steps": int(np.sum(_flags(tr.lost, len(res.t_s)))),
             "nis_alarm_s": test.alarm_s,
             "diverged": test.diverged,
             "divergences_s": [list(d) for d in test.divergences],
