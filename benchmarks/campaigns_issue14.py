@@ -8,6 +8,9 @@ Runs ``relnav montecarlo`` (the real CLI, with ``--set`` overrides) for
   (``t >= from_s`` and the whole run) — ``--decomposition-trials`` each (200);
 * the paired MEKF − UKF campaigns: ``spin_x``, ``paper_regime`` with ``rk4`` and with
   ``first_order`` (``--trials`` each, 500);
+* on/off runs behind the explanations (200 each): ``paper_regime`` with the camera at
+  10 Hz and 2 Hz, ``white_noise`` with Type I (both bounds finite), ``spin_x`` with the
+  oracle propagator;
 
 and keeps each campaign's ``summary.json`` (a few kB, no trial files) in
 ``docs/results/issue14/``. The trial directories go to ``runs/issue14/`` (ignored by git;
@@ -46,6 +49,17 @@ def paired() -> dict[str, tuple[str, list[str]]]:
         "spin_x": ("configs/spin_x.toml", []),
         "paper_regime_rk4": ("configs/paper_regime.toml", ["filter.mekf_mean_propagation=rk4"]),
         "paper_regime_first_order": ("configs/paper_regime.toml", ["filter.mekf_mean_propagation=first_order"]),
+    }
+
+
+def extra() -> dict[str, tuple[str, list[str]]]:
+    """On/off measurements behind the README's explanations (200 trials each)."""
+    return {
+        "paper_regime_rk4_10hz": ("configs/paper_regime.toml", ["camera.rate_hz=10"]),
+        "paper_regime_rk4_2hz": ("configs/paper_regime.toml", ["camera.rate_hz=2"]),
+        "white_noise": ("configs/white_noise.toml", []),
+        "white_noise_type1": ("configs/white_noise.toml", ["camera.type1_rate=0.05"]),
+        "spin_x_prop_oracle": ("configs/spin_x.toml", ["statistics.propagator_start=truth"]),
     }
 
 
@@ -122,7 +136,8 @@ def main() -> None:
         print(markdown())
         return
     todo = {**{k: (*v, args.decomposition_trials) for k, v in decomposition().items()},
-            **{k: (*v, args.trials) for k, v in paired().items()}}
+            **{k: (*v, args.trials) for k, v in paired().items()},
+            **{k: (*v, args.decomposition_trials) for k, v in extra().items()}}
     for name, (config, sets, trials) in todo.items():
         if args.only and name not in args.only:
             continue

@@ -137,3 +137,13 @@ def test_python_rotation_matches_the_binding_observer_frame():
     a = _relnav.pcrb_information(*args, np.ascontiguousarray(meas.cov), valid, attitude_cov_frame="observer")
     b = _relnav.pcrb_information(*args, np.ascontiguousarray(body_measurement_covariances(x[:, 6:10], meas.cov)), valid)
     np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-6)
+
+
+def test_trajectory_average_is_above_the_information_average():
+    """mean(inv J) >= inv(mean J) (Jensen, matrix convexity of the inverse), per diagonal."""
+    sc = relnav.load_scenario(CONFIGS / "paper_regime.toml", SHORT)
+    _, a = pcrb_sigma(sc, [0, 1, 2], average="information")
+    _, b = pcrb_sigma(sc, [0, 1, 2], average="trajectory")
+    assert np.all(b[1:] >= a[1:] * (1 - 1e-9))
+    with pytest.raises(ValueError, match="average"):
+        pcrb_sigma(sc, [0], average="median")

@@ -11,6 +11,15 @@
   order). For the ``euler`` pixel law it is not finite (the tilt density has unbounded
   Fisher information) and none is returned.
 
+Each trajectory's information ``J_k`` comes from the covariance-form recursion along it.
+Over the campaign's trajectories the bound is reported two ways: ``inv(mean J)`` (the
+information averaged, as the PCRB's expectation; the smaller, by Jensen) and
+``mean(inv J)`` (the per-trajectory bounds averaged). They agree when the trajectories are
+alike (``spin_x``) and part when they are not: in ``paper_regime`` the drafts randomise
+the tumble, the camera's precise roll axis falls on different body axes in different
+trials, and averaging the information makes every axis look precise (attitude bound 0.008
+against 0.028 rad per trajectory).
+
 Both use the true process noise (the truth's drafts; a zero intensity floored far below any
 filter's) and the prior the truth is drawn from: the truth's x0 is fixed and unknown to the
 filters, so the prior is **diffuse**, ``J0 = diag(1 / DIFFUSE_SIGMA²)`` at t = 0 plus the
@@ -84,9 +93,12 @@ def information_factors(scenario: Scenario, n_markers: np.ndarray) -> np.ndarray
 
 
 def pcrb_sigma(scenario: Scenario, seeds: Sequence[int], kind: str = "nominal", *,
-               diffuse_sigma: float = DIFFUSE_SIGMA) -> tuple[np.ndarray, np.ndarray]:
-    """√diag of the PCRB on the truth grid (T, 12), averaged information over the truth of
-    ``seeds`` (module doc). ``kind``: ``"nominal"`` or ``"simulated"``."""
+               diffuse_sigma: float = DIFFUSE_SIGMA, average: str = "information") -> tuple[np.ndarray, np.ndarray]:
+    """√diag of the PCRB on the truth grid (T, 12) over the truth of ``seeds`` (module
+    doc). ``kind``: ``"nominal"`` or ``"simulated"``; ``average``: ``"information"``
+    (``inv(mean J)``) or ``"trajectory"`` (``mean(inv J)``)."""
+    if average not in ("information", "trajectory"):
+        raise ValueError(f"average = {average!r}: expected 'information' or 'trajectory'")
     from relnav import _relnav
     from relnav.camera import simulate_measurements
     from relnav.runs import image_steps
@@ -129,11 +141,14 @@ def pcrb_sigma(scenario: Scenario, seeds: Sequence[int], kind: str = "nominal", 
             force_body_n=np.ascontiguousarray(truth.thrust_force_body_n),
             torque_body_nm=np.ascontiguousarray(truth.thrust_torque_body_nm),
         )
-        info_sum = info if info_sum is None else info_sum + info
+        # "trajectory": each row's own bound (every row is past the diffuse start: invertible)
+        term = np.linalg.inv(info) if average == "trajectory" else info
+        info_sum = term if info_sum is None else info_sum + term
         t = truth.t
     assert info_sum is not None
-    mean_info = info_sum / len(seeds)
+    mean = info_sum / len(seeds)
     sig = np.full((len(t), 12), np.nan)
-    ok = np.array([np.all(np.isfinite(m)) and np.any(m) for m in mean_info])
-    sig[ok] = np.sqrt(np.diagonal(np.linalg.inv(mean_info[ok]), axis1=1, axis2=2))
+    ok = np.array([np.all(np.isfinite(m)) and np.any(m) for m in mean])
+    cov = np.linalg.inv(mean[ok]) if average == "information" else mean[ok]
+    sig[ok] = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
     return t, sig

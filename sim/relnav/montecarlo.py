@@ -253,15 +253,16 @@ def _rms_rows(z: dict[str, np.ndarray], kinds: list[str], suffix: str) -> tuple[
     return rows, {"mean": mean13, "low": low13, "high": high13}
 
 
-def _error_state_rows(z: dict[str, np.ndarray], kinds: list[str], suffix: str) -> list[dict[str, Any]]:
-    """Error-state RMS of the filters and the bare propagator, mean over trials."""
+def _error_state_rows(z: dict[str, np.ndarray], kinds: list[str], suffix: str, prop_label: str) -> list[dict[str, Any]]:
+    """Error-state RMS of the filters and the bare propagator (``prop_label``: ``prop``, or
+    ``prop_oracle`` from the true x0), mean over trials."""
     rows = []
     for i, e in enumerate(ERROR_NAMES):
         row: dict[str, Any] = {"error state": e}
         for k in kinds + ["prop"]:
             key = f"{k}_rms12{suffix}"
             if key in z:
-                row[f"{k}_rms"] = float(np.nanmean(z[key][:, i]))
+                row[f"{prop_label if k == 'prop' else k}_rms"] = float(np.nanmean(z[key][:, i]))
         rows.append(row)
     return rows
 
@@ -288,7 +289,8 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
         if suffix == "":
             mean13, low13, high13 = ci["mean"], ci["low"], ci["high"]
         tables[f"RMS error per state, {label}, mean over trials, and the paired MEKF - UKF difference"] = rows13
-        tables[f"error-state RMS, {label} ({prop})"] = _error_state_rows(z, kinds, suffix)
+        prop_label = "prop_oracle" if scenario.statistics.propagator_start == "truth" else "prop"
+        tables[f"error-state RMS, {label} ({prop})"] = _error_state_rows(z, kinds, suffix, prop_label)
     # consistency: average NEES / NIS over trials at each recorded step
     nees_band = chi2_band(12, n)
     nis_band = chi2_band(6, n)
@@ -331,18 +333,23 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
     sigs: dict[str, np.ndarray] = {}
     for bkind, bname in bound_names(scenario).items():
         _, sig_full = pcrb_sigma(scenario, list(seeds[:n_bound]), bkind)
+        _, sig_traj = pcrb_sigma(scenario, list(seeds[:n_bound]), bkind, average="trajectory")
         sigs[bkind] = sig_full[::RECORD_EVERY]
+        sigs[f"{bkind}_trajectory"] = sig_traj[::RECORD_EVERY]
         for label, _, sel in windows:
             rows = []
             for i, e in enumerate(ERROR_NAMES):
-                sig = sigs[bkind]
-                ok = sel & np.isfinite(sig[:, i])
-                row = {"error state": e, "sqrt bound (mean)": float(np.mean(sig[ok, i]))}
-                for k in kinds:
-                    ratio = rms_t[k][ok, i] / sig[ok, i]
-                    row[f"{k} RMS / sqrt bound"] = float(np.nanmean(ratio))
+                row: dict[str, Any] = {"error state": e}
+                for avg, name in (("", "inv(mean J)"), ("_trajectory", "mean(inv J)")):
+                    sig = sigs[bkind + avg]
+                    ok = sel & np.isfinite(sig[:, i])
+                    # medians over the window: the first rows hold the diffuse prior's bound
+                    row[f"sqrt bound {name}"] = float(np.median(sig[ok, i]))
+                    for k in kinds:
+                        row[f"{k} RMS / sqrt bound {name}"] = float(np.nanmedian(rms_t[k][ok, i] / sig[ok, i]))
                 rows.append(row)
-            tables[f"RMS error against the {bname}, {label} ({n_bound} truth trajectories)"] = rows
+            tables[f"RMS error against the {bname}, {label} ({n_bound} truth trajectories; information averaged, "
+                   f"and per-trajectory bounds averaged; medians over the window)"] = rows
     if "simulated" not in sigs:
         tables["PCRB of the simulated noise"] = [{"note": f"not finite for camera.model = {scenario.camera.model!r}: the "
                                                   "pixel law's tilt density |t| exp(-d^2 t^4 / 8 s^2) has unbounded Fisher "
