@@ -50,3 +50,21 @@ def test_observer_and_measured_body_runs_differ_and_both_complete():
     ea, eb = a.tracks["mekf"].states, b.tracks["mekf"].states
     assert np.all(np.isfinite(ea[1:])) and np.all(np.isfinite(eb[1:]))
     assert np.max(np.abs(ea[1:] - eb[1:])) > 1e-6
+
+
+@pytest.mark.slow
+def test_bus_run_equals_in_process_with_the_observer_frame_and_first_order(tmp_path):
+    """runs.run_once through the real estimator process on loopback gives the in-process
+    estimates bit for bit at every measurement, with the camera's observer-frame R and the
+    first-order MEKF mean (both passed on the bus by runs.run_filters_bus)."""
+    from bus_support import connected_bus, running_estimator
+
+    sc = relnav.load_scenario(CONFIGS / "spin_x.toml", {"scenario.duration_s": 2.0,
+                                                         "filter.mekf_mean_propagation": "first_order"})
+    ref = run_once(sc, seed=5)
+    with running_estimator(tmp_path) as (_, ep), connected_bus(ep) as b:
+        via_bus = run_once(sc, seed=5, bus=b)
+    rows = ref.meas_step[ref.meas.valid]
+    for kind in ("mekf", "ukf"):
+        np.testing.assert_array_equal(via_bus.tracks[kind].states[rows], ref.tracks[kind].states[rows])
+        np.testing.assert_array_equal(via_bus.tracks[kind].covariances[rows], ref.tracks[kind].covariances[rows])
