@@ -61,6 +61,8 @@ def extra() -> dict[str, tuple[str, list[str]]]:
         "white_noise_type1": ("configs/white_noise.toml", ["camera.type1_rate=0.05"]),
         "spin_x_prop_oracle": ("configs/spin_x.toml", ["statistics.propagator_start=truth"]),
         "robust": ("configs/robust.toml", []),
+        "mistuned_x2": ("configs/mistuned_x2.toml", []),
+        "thruster_manoeuvre": ("configs/thruster_manoeuvre.toml", []),
     }
 
 
