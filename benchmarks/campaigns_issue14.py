@@ -9,8 +9,9 @@ Runs ``relnav montecarlo`` (the real CLI, with ``--set`` overrides) for
 * the paired MEKF − UKF campaigns: ``spin_x``, ``paper_regime`` with ``rk4`` and with
   ``first_order`` (``--trials`` each, 500);
 * on/off runs behind the explanations (200 each): ``paper_regime`` with the camera at
-  10 Hz and 2 Hz, ``white_noise`` with Type I (both bounds finite), ``spin_x`` with the
-  oracle propagator;
+  10 Hz and 2 Hz, ``white_noise`` with and without Type I (both bounds finite), ``spin_x``
+  with the oracle propagator and from the truth with a small P0, ``robust``,
+  ``mistuned_x2``, ``thruster_manoeuvre``;
 
 and keeps each campaign's ``summary.json`` (a few kB, no trial files) in
 ``docs/results/issue14/``. The trial directories go to ``runs/issue14/`` (ignored by git;
@@ -61,6 +62,9 @@ def extra() -> dict[str, tuple[str, list[str]]]:
         "white_noise_type1": ("configs/white_noise.toml", ["camera.type1_rate=0.05"]),
         "spin_x_prop_oracle": ("configs/spin_x.toml", ["statistics.propagator_start=truth"]),
         "robust": ("configs/robust.toml", []),
+        "decomp_fix_t1off_truth_smallp0": ("configs/spin_x.toml", [
+            "camera.type1_rate=0.0", "filter.init=truth", "filter.p0_sigma_r_m=1e-4", "filter.p0_sigma_v_m_s=1e-4",
+            "filter.p0_sigma_theta_rad=1e-3", "filter.p0_sigma_omega_rad_s=1e-3"]),
         "mistuned_x2": ("configs/mistuned_x2.toml", []),
         "thruster_manoeuvre": ("configs/thruster_manoeuvre.toml", []),
     }
