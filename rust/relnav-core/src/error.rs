@@ -146,8 +146,19 @@ pub enum FilterError {
         limit: usize,
     },
     /// Unknown filter name.
-    #[error("unknown filter kind {0:?}: expected \"mekf\" or \"ukf\"")]
+    #[error("unknown filter kind {0:?}: expected \"mekf\", \"ukf\" or \"rmekf\"")]
     UnknownKind(String),
+
+    /// A numeric setting outside its range.
+    #[error("{what} must be {allowed}, got {value}")]
+    BadSetting {
+        /// The setting.
+        what: &'static str,
+        /// Its range.
+        allowed: &'static str,
+        /// What was given.
+        value: f64,
+    },
 
     /// A named option given a value it does not have.
     #[error("unknown {what} {got:?}: expected {expected}")]

@@ -6,7 +6,8 @@
 //!
 //! Modules depend on each other one way: `attitude` ← `dynamics` ← `propagate`;
 //! `error` and `linalg` under everything; `stats` on those; `filter` (its interface and
-//! shared parts, then `filter::mekf` and `filter::ukf`, then `filter::any`) and `pcrb` on
+//! shared parts, then `filter::mekf` and `filter::ukf`, `filter::rmekf` on the MEKF, then
+//! `filter::any`) and `pcrb` on
 //! top.
 //!
 //! # Example
@@ -71,9 +72,10 @@ pub(crate) mod testkit;
 pub use dynamics::{ErrorMatrix, ErrorVector, Inputs, RigidBody, RigidState, StateVector, ERROR_DIM, STATE_DIM};
 pub use error::{FilterError, ModelError};
 pub use filter::any::AnyFilter;
-pub use filter::config::{FilterConfig, MeanPropagation};
+pub use filter::config::{FilterConfig, MeanPropagation, StudentT};
 pub use filter::measurement::{CovFrame, Matrix6, Measurement, Vector6};
 pub use filter::mekf::Mekf;
+pub use filter::rmekf::Rmekf;
 pub use filter::track::{Track, TrackStart, TrackStep};
 pub use filter::ukf::Ukf;
 pub use filter::{Filter, FilterKind, UpdateReport};

@@ -109,7 +109,7 @@ fn process_noise_zero_collapses_p_and_the_track_survives() {
     let p0 = p0(0.01, 0.2, 0.05, 0.3);
     let (truth, ms) = observer_frame_run(0.0, 2000, 5, roll);
     let cfg = config(0.0, 0.0);
-    for kind in [FilterKind::Mekf, FilterKind::Ukf] {
+    for kind in FilterKind::ALL {
         let run = run_track(kind, &cfg, &ms, &p0);
         match bare_failure(kind, &cfg, &ms, &p0) {
             Some(k) => check_survives(kind, &run, k, &truth, "Q = 0"),
@@ -118,7 +118,7 @@ fn process_noise_zero_collapses_p_and_the_track_survives() {
     }
     // the cause is Q = 0: with the nominal process noise the bare filters get through
     let (_, ms) = observer_frame_run(1.0, 2000, 5, roll);
-    for kind in [FilterKind::Mekf, FilterKind::Ukf] {
+    for kind in FilterKind::ALL {
         assert_eq!(bare_failure(kind, &config(1e-8, 1e-10), &ms, &p0), None, "{kind} with Q");
     }
 }
@@ -132,7 +132,7 @@ fn range_to_zero_roll_variance_1e_minus_24_and_the_track_survives() {
     let (truth, ms) = observer_frame_run(1.0, 1000, 14, |k| if degenerate.contains(&k) { 1e-24 } else { 1.6e-9 });
     let cfg = config(1e-8, 1e-10);
     let p0 = p0(0.01, 0.2, 0.05, 0.3);
-    for kind in [FilterKind::Mekf, FilterKind::Ukf] {
+    for kind in FilterKind::ALL {
         let run = run_track(kind, &cfg, &ms, &p0);
         match bare_failure(kind, &cfg, &ms, &p0) {
             Some(k) => {
@@ -172,7 +172,7 @@ fn flipped_attitude_burst_with_gating_inflates_p_boundedly_and_completes() {
         .collect();
     let cfg = config(1e-8, 1e-10).with_gate(Some(0.99)).unwrap();
     let p0 = p0(0.01, 0.2, 0.05, 0.3);
-    for kind in [FilterKind::Mekf, FilterKind::Ukf] {
+    for kind in FilterKind::ALL {
         let run = run_track(kind, &cfg, &ms, &p0);
         // P's growth from one measurement to the next: the prediction adds little; a
         // recovery at most LOCKOUT_MAX_INFLATION (the old rule, NIS / 6, was ~1e10 here)

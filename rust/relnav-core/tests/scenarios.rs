@@ -125,6 +125,11 @@ fn ukf_recovers_from_gate_lockout() {
 }
 
 #[test]
+fn rmekf_recovers_from_gate_lockout() {
+    recovers_from_gate_lockout(FilterKind::Rmekf);
+}
+
+#[test]
 fn mekf_converges_on_paper_scenario() {
     converges(FilterKind::Mekf);
 }
@@ -132,6 +137,11 @@ fn mekf_converges_on_paper_scenario() {
 #[test]
 fn ukf_converges_on_paper_scenario() {
     converges(FilterKind::Ukf);
+}
+
+#[test]
+fn rmekf_converges_on_paper_scenario() {
+    converges(FilterKind::Rmekf);
 }
 
 /// On the same data the two filters must agree far better than either knows the state:
@@ -224,6 +234,11 @@ fn ukf_time_driver() {
     time_driver(FilterKind::Ukf);
 }
 
+#[test]
+fn rmekf_time_driver() {
+    time_driver(FilterKind::Rmekf);
+}
+
 /// Bad input is a typed error naming the problem, and the filter is left exactly as it was.
 fn bad_input_leaves_filter_unchanged(kind: FilterKind) {
     let mut rng = Rng::new(4);
@@ -309,6 +324,11 @@ fn ukf_bad_input_leaves_filter_unchanged() {
     bad_input_leaves_filter_unchanged(FilterKind::Ukf);
 }
 
+#[test]
+fn rmekf_bad_input_leaves_filter_unchanged() {
+    bad_input_leaves_filter_unchanged(FilterKind::Rmekf);
+}
+
 /// Gating at p = 0.99: of good measurements a fraction 1 − p is rejected (the NIS of a
 /// consistent filter is χ²₆); injected outliers (a 10σ position or attitude jump) all are.
 fn gating(kind: FilterKind) {
@@ -363,6 +383,11 @@ fn mekf_gating_rejects_outliers_and_keeps_good_measurements() {
 #[test]
 fn ukf_gating_rejects_outliers_and_keeps_good_measurements() {
     gating(FilterKind::Ukf);
+}
+
+#[test]
+fn rmekf_gating_rejects_outliers_and_keeps_good_measurements() {
+    gating(FilterKind::Rmekf);
 }
 
 /// 10⁶ steps (2.8 h at 100 Hz) with outliers (5 % Type I at 5× variance, which the
@@ -423,4 +448,9 @@ fn mekf_covariance_healthy_over_a_million_steps() {
 #[test]
 fn ukf_covariance_healthy_over_a_million_steps() {
     million_steps(FilterKind::Ukf);
+}
+
+#[test]
+fn rmekf_covariance_healthy_over_a_million_steps() {
+    million_steps(FilterKind::Rmekf);
 }

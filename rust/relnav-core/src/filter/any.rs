@@ -1,5 +1,5 @@
-//! Either filter, chosen at run time: what the estimator process and the Python bindings
-//! hold. The one module that names both implementations; every call is delegated to the
+//! Any filter, chosen at run time: what the estimator process and the Python bindings
+//! hold. The one module that names all three implementations; every call is delegated to the
 //! concrete filter, the provided time-path methods too (so that the transactional backup
 //! is the concrete filter's own clone).
 
@@ -10,22 +10,25 @@ use crate::error::FilterError;
 use crate::filter::config::FilterConfig;
 use crate::filter::measurement::{init_from_measurement, Measurement};
 use crate::filter::mekf::Mekf;
+use crate::filter::rmekf::Rmekf;
 use crate::filter::ukf::Ukf;
 use crate::filter::{Filter, FilterKind, UpdateReport};
 
-/// Either filter, chosen at run time (the estimator and the bindings hold one of these).
+/// Any filter, chosen at run time (the estimator and the bindings hold one of these).
 #[derive(Clone, Debug)]
-#[allow(clippy::large_enum_variant)] // both are ~2 kB, held by value: no allocation
+#[allow(clippy::large_enum_variant)] // all are ~2 kB, held by value: no allocation
 pub enum AnyFilter {
     /// A [`Mekf`].
     Mekf(Mekf),
     /// A [`Ukf`].
     Ukf(Ukf),
+    /// An [`Rmekf`].
+    Rmekf(Rmekf),
 }
 
 impl AnyFilter {
     /// A filter of `kind` at time `t0_s` with estimate `state` and error covariance `p0`
-    /// (see [`Mekf::new`], [`Ukf::new`]).
+    /// (see [`Mekf::new`], [`Ukf::new`], [`Rmekf::new`]).
     pub fn new_kind(
         kind: FilterKind,
         config: &FilterConfig,
@@ -36,6 +39,7 @@ impl AnyFilter {
         Ok(match kind {
             FilterKind::Mekf => Self::Mekf(Mekf::new(config, state, p0, t0_s)?),
             FilterKind::Ukf => Self::Ukf(Ukf::new(config, state, p0, t0_s)?),
+            FilterKind::Rmekf => Self::Rmekf(Rmekf::new(config, state, p0, t0_s)?),
         })
     }
 
@@ -57,6 +61,7 @@ macro_rules! delegate {
         match $self {
             AnyFilter::Mekf($f) => $e,
             AnyFilter::Ukf($f) => $e,
+            AnyFilter::Rmekf($f) => $e,
         }
     };
 }

@@ -10,7 +10,8 @@ use crate::filter::discretize::ProcessNoise;
 use crate::filter::gate::Gate;
 use crate::filter::health::check_initial;
 use crate::filter::measurement::Measurement;
-use crate::filter::update::correct_shared;
+use crate::filter::measurement::{Matrix6, Vector6};
+use crate::filter::update::{correct_shared, linear_update, LinearUpdate};
 use crate::filter::UpdateReport;
 use crate::linalg::{check_finite, symmetrize};
 use crate::propagate::check_dt;
@@ -71,6 +72,16 @@ impl Common {
     /// lower Cholesky factor of the new P.
     #[inline(always)]
     pub(crate) fn correct(&mut self, m: &Measurement) -> Result<(UpdateReport, ErrorMatrix), FilterError> {
-        correct_shared(&mut self.state, &mut self.p, self.t_s, m, &mut self.gate)
+        correct_shared(&mut self.state, &mut self.p, self.t_s, m, &mut self.gate, linear_update)
+    }
+
+    /// [`Common::correct`] with another update rule in place of `linear_update` (the
+    /// robust MEKF's), called as `update(P⁻, ν, R, gate)`.
+    #[inline(always)]
+    pub(crate) fn correct_with<U>(&mut self, m: &Measurement, update: U) -> Result<(UpdateReport, ErrorMatrix), FilterError>
+    where
+        U: FnOnce(&ErrorMatrix, &Vector6, &Matrix6, Option<f64>) -> Result<LinearUpdate, FilterError>,
+    {
+        correct_shared(&mut self.state, &mut self.p, self.t_s, m, &mut self.gate, update)
     }
 }

@@ -1,6 +1,6 @@
 //! The filter configuration: the model the filter assumes (mass properties, process
-//! noise intensities), the optional chi-square gate, the longest prediction substep and
-//! how the MEKF propagates its mean.
+//! noise intensities), the optional chi-square gate, the longest prediction substep, how
+//! the MEKF propagates its mean, and the settings of the robust MEKF's Student-t update.
 
 use nalgebra::Matrix3;
 
@@ -51,6 +51,68 @@ impl std::str::FromStr for MeanPropagation {
     }
 }
 
+/// Default degrees of freedom `ν` of the robust MEKF's Student-t noise model.
+pub const DEFAULT_STUDENT_T_DOF: f64 = 15.0;
+
+/// Default cap on the robust MEKF's variational iterations per update.
+pub const DEFAULT_STUDENT_T_MAX_ITERATIONS: u32 = 10;
+
+/// Default tolerance of the robust MEKF's iterations (relative change of `E[λ]`).
+pub const DEFAULT_STUDENT_T_TOLERANCE: f64 = 1e-3;
+
+/// Largest accepted iteration cap of the robust MEKF (one byte on the bus).
+pub const MAX_STUDENT_T_ITERATIONS: u32 = 100;
+
+/// The robust MEKF's measurement-noise model and its iterations (`filter::rmekf`): the
+/// noise is Student-t, `v | λ ~ N(0, Σ/λ)`, `λ ~ Gamma(ν/2, ν/2)`, one `λ` per image, with
+/// the scale `Σ = (ν − 2)/ν · R` so that its covariance is the measurement's `R`. The other
+/// filters ignore it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StudentT {
+    /// Degrees of freedom `ν > 2` (a finite covariance, which `R` is); large `ν` tends to
+    /// the Gaussian (the MEKF's update).
+    pub dof: f64,
+    /// Most variational iterations per update, 1 to [`MAX_STUDENT_T_ITERATIONS`].
+    pub max_iterations: u32,
+    /// Stop when `|E[λ]ₖ − E[λ]ₖ₋₁| ≤ tolerance · E[λ]ₖ`; in (0, 1).
+    pub tolerance: f64,
+}
+
+impl Default for StudentT {
+    fn default() -> Self {
+        Self {
+            dof: DEFAULT_STUDENT_T_DOF,
+            max_iterations: DEFAULT_STUDENT_T_MAX_ITERATIONS,
+            tolerance: DEFAULT_STUDENT_T_TOLERANCE,
+        }
+    }
+}
+
+impl StudentT {
+    /// `dof` finite and > 2, `max_iterations` in 1..=[`MAX_STUDENT_T_ITERATIONS`],
+    /// `tolerance` in (0, 1).
+    pub fn validate(&self) -> Result<(), FilterError> {
+        if !(self.dof.is_finite() && self.dof > 2.0) {
+            return Err(FilterError::BadSetting {
+                what: "rmekf_dof",
+                allowed: "finite and > 2 (the noise must have the covariance R)",
+                value: self.dof,
+            });
+        }
+        if !(1..=MAX_STUDENT_T_ITERATIONS).contains(&self.max_iterations) {
+            return Err(FilterError::BadSetting {
+                what: "rmekf_max_iterations",
+                allowed: "an integer from 1 to 100",
+                value: f64::from(self.max_iterations),
+            });
+        }
+        if !(self.tolerance > 0.0 && self.tolerance < 1.0) {
+            return Err(FilterError::BadSetting { what: "rmekf_tolerance", allowed: "in (0, 1)", value: self.tolerance });
+        }
+        Ok(())
+    }
+}
+
 /// Everything a filter needs besides its initial state: the model and the noise it assumes.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FilterConfig {
@@ -67,6 +129,9 @@ pub struct FilterConfig {
     /// The MEKF's mean propagation (default RK4). The UKF ignores it: each of its sigma
     /// points goes through RK4, which is what makes it an unscented filter (`filter::ukf`).
     pub mean_propagation: MeanPropagation,
+    /// The robust MEKF's Student-t update (default [`StudentT::default`]); the MEKF and the
+    /// UKF ignore it.
+    pub student_t: StudentT,
 }
 
 impl FilterConfig {
@@ -79,6 +144,7 @@ impl FilterConfig {
             gate_probability: None,
             max_dt_s: DEFAULT_MAX_DT_S,
             mean_propagation: MeanPropagation::Rk4,
+            student_t: StudentT::default(),
         };
         c.validate()?;
         Ok(c)
@@ -103,7 +169,15 @@ impl FilterConfig {
         Self { mean_propagation, ..self }
     }
 
-    /// PSDs symmetric positive semi-definite, gate probability in (0, 1), `max_dt_s > 0`.
+    /// The same configuration with other robust-MEKF settings (validated).
+    pub fn with_student_t(self, student_t: StudentT) -> Result<Self, FilterError> {
+        let c = Self { student_t, ..self };
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// PSDs symmetric positive semi-definite, gate probability in (0, 1), `max_dt_s > 0`,
+    /// the Student-t settings ([`StudentT::validate`]).
     pub fn validate(&self) -> Result<(), FilterError> {
         check_psd3("force_psd_n2_s", &self.force_psd_n2_s)?;
         check_psd3("torque_psd_n2m2_s", &self.torque_psd_n2m2_s)?;
@@ -115,7 +189,7 @@ impl FilterConfig {
         if !(self.max_dt_s.is_finite() && self.max_dt_s > 0.0) {
             return Err(FilterError::BadMaxDt(self.max_dt_s));
         }
-        Ok(())
+        self.student_t.validate()
     }
 
     /// The NIS gate `χ²₆(p)` (None without gating).
@@ -149,5 +223,29 @@ mod tests {
         assert!((g - 16.811_893_829_770_93).abs() < 1e-9);
         assert_eq!("ukf".parse::<FilterKind>().unwrap(), FilterKind::Ukf);
         assert!(matches!("ekf".parse::<FilterKind>(), Err(FilterError::UnknownKind(_))));
+        assert_eq!("rmekf".parse::<FilterKind>().unwrap(), FilterKind::Rmekf);
+    }
+
+    #[test]
+    fn student_t_settings_are_validated() {
+        let c = FilterConfig::new(spheres(), Matrix3::zeros(), Matrix3::zeros()).unwrap();
+        assert_eq!(c.student_t, StudentT::default());
+        let ok = StudentT { dof: 2.5, max_iterations: 100, tolerance: 1e-9 };
+        assert_eq!(c.with_student_t(ok).unwrap().student_t, ok);
+        let bad = |s: StudentT, what: &str| match c.with_student_t(s) {
+            Err(FilterError::BadSetting { what: w, .. }) => assert_eq!(w, what),
+            other => panic!("{s:?}: {other:?}"),
+        };
+        for dof in [2.0, 1.0, 0.0, -3.0, f64::NAN, f64::INFINITY] {
+            bad(StudentT { dof, ..ok }, "rmekf_dof");
+        }
+        for max_iterations in [0, 101] {
+            bad(StudentT { max_iterations, ..ok }, "rmekf_max_iterations");
+        }
+        for tolerance in [0.0, 1.0, -1e-3, f64::NAN] {
+            bad(StudentT { tolerance, ..ok }, "rmekf_tolerance");
+        }
+        let e = c.with_student_t(StudentT { dof: 2.0, ..ok }).unwrap_err().to_string();
+        assert!(e.contains("rmekf_dof") && e.contains("> 2") && e.contains('2'), "{e}");
     }
 }

@@ -84,26 +84,32 @@ impl Mekf {
     }
 }
 
+/// The MEKF's prediction step (module doc) on the shared state `c`, to `t_end_s` with `u`
+/// held; also the robust MEKF's (`filter::rmekf`).
+#[inline(always)]
+pub(crate) fn predict_step(c: &mut Common, t_end_s: f64, u: &Inputs) -> Result<(), FilterError> {
+    let dt = c.step_length(t_end_s)?;
+    let body = &c.config.body;
+    // Φ and Qd at the start of the step (eqs. 29–30)
+    let (phi, qd) = transition_and_noise(body, &c.state, u, &c.noise, dt);
+    // the mean through the full nonlinear dynamics (eqs. 6–9): RK4, or one Euler step
+    let x = match c.config.mean_propagation {
+        MeanPropagation::Rk4 => rk4_step(body, &c.state.to_vector(), u, dt),
+        MeanPropagation::FirstOrder => euler_step(body, &c.state.to_vector(), u, dt),
+    };
+    // P⁻ = Φ P Φᵀ + Qd (both exactly symmetric by construction, so the sum is too)
+    let p = phi.propagate_covariance(&c.p) + qd;
+    // (P's finiteness is part of the health check that ends every predict_to/process)
+    c.commit_prediction(t_end_s, &x, p)
+}
+
 impl Filter for Mekf {
     fn kind(&self) -> FilterKind {
         FilterKind::Mekf
     }
 
     fn step_to(&mut self, t_end_s: f64, u: &Inputs) -> Result<(), FilterError> {
-        let c = &self.c;
-        let dt = c.step_length(t_end_s)?;
-        let body = &c.config.body;
-        // Φ and Qd at the start of the step (eqs. 29–30)
-        let (phi, qd) = transition_and_noise(body, &c.state, u, &c.noise, dt);
-        // the mean through the full nonlinear dynamics (eqs. 6–9): RK4, or one Euler step
-        let x = match c.config.mean_propagation {
-            MeanPropagation::Rk4 => rk4_step(body, &c.state.to_vector(), u, dt),
-            MeanPropagation::FirstOrder => euler_step(body, &c.state.to_vector(), u, dt),
-        };
-        // P⁻ = Φ P Φᵀ + Qd (both exactly symmetric by construction, so the sum is too)
-        let p = phi.propagate_covariance(&c.p) + qd;
-        // (P's finiteness is part of the health check that ends every predict_to/process)
-        self.c.commit_prediction(t_end_s, &x, p)
+        predict_step(&mut self.c, t_end_s, u)
     }
 
     fn correct(&mut self, m: &Measurement) -> Result<UpdateReport, FilterError> {

@@ -1,9 +1,10 @@
 //! The filters: the [`Filter`] interface and its one time path, [`FilterKind`] and
 //! [`UpdateReport`] here; what the filters share (configuration, measurement, health check,
-//! gate, discretisation, update) and the two implementations in the submodules below.
+//! gate, discretisation, update) and the three implementations in the submodules below.
 //!
 //! Dependencies point one way: this module names no implementation; `mekf` and `ukf`
-//! implement [`Filter`] on the shared parts; `any` is the one place that names both.
+//! implement [`Filter`] on the shared parts, `rmekf` on the MEKF's prediction and the shared
+//! update with a Student-t noise model; `any` is the one place that names all three.
 //!
 //! # Conventions at this interface (see `docs/conventions.md`)
 //!
@@ -43,7 +44,7 @@
 //! If any step fails the filter is left exactly as it was before the call.
 //! A missed frame is simply not processed: the next `process` predicts across the gap.
 
-/// Either filter chosen at run time ([`any::AnyFilter`]): the one place naming both.
+/// Any filter chosen at run time ([`any::AnyFilter`]): the one place naming all three.
 pub mod any;
 /// What both filters carry: configuration, noise, gate, estimate, covariance, time.
 mod common;
@@ -61,6 +62,8 @@ pub mod inputs;
 pub mod measurement;
 /// The multiplicative extended Kalman filter (MRP-type attitude error).
 pub mod mekf;
+/// The robust MEKF: the MEKF's prediction, a variational-Bayes Student-t update.
+pub mod rmekf;
 /// A filter run that never aborts: lost on a failed step, restarted from the next measurement.
 pub mod track;
 /// The multiplicative unscented Kalman filter (USQUE).
@@ -99,23 +102,33 @@ pub struct UpdateReport {
     pub gate_threshold: Option<f64>,
     /// The innovation `ν = [r_meas − r̂ (m), g(q̂* ⊗ q_meas) (rad)]`, attitude as GRP (≈ δθ).
     pub innovation: Vector6,
+    /// The factor the update multiplied `R` by: 1 for the MEKF and the UKF; the robust
+    /// MEKF's `(ν − 2) / (ν E[λ])` (large for an image it takes to be an outlier); 1 when
+    /// the measurement was not applied.
+    pub r_scale: f64,
 }
 
-/// The two filters.
+/// The three filters.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum FilterKind {
     /// Multiplicative extended Kalman filter (`mekf`).
     Mekf,
     /// Multiplicative unscented Kalman filter, USQUE (`ukf`).
     Ukf,
+    /// Robust MEKF with a variational-Bayes Student-t update (`rmekf`).
+    Rmekf,
 }
 
 impl FilterKind {
-    /// `"mekf"` or `"ukf"`.
+    /// All three, in code order.
+    pub const ALL: [FilterKind; 3] = [FilterKind::Mekf, FilterKind::Ukf, FilterKind::Rmekf];
+
+    /// `"mekf"`, `"ukf"` or `"rmekf"`.
     pub fn name(self) -> &'static str {
         match self {
             Self::Mekf => "mekf",
             Self::Ukf => "ukf",
+            Self::Rmekf => "rmekf",
         }
     }
 }
@@ -132,6 +145,7 @@ impl FromStr for FilterKind {
         match s {
             "mekf" => Ok(Self::Mekf),
             "ukf" => Ok(Self::Ukf),
+            "rmekf" => Ok(Self::Rmekf),
             other => Err(FilterError::UnknownKind(other.to_string())),
         }
     }

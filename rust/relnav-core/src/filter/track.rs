@@ -219,7 +219,7 @@ mod tests {
         let (cfg, p0) = (config(), p0(0.01, 0.1, 0.05, 0.1));
         let w0 = Vector3::new(0.0, 0.0, 0.1);
         let cov = pose_cov(0.002, 0.02);
-        for kind in [FilterKind::Mekf, FilterKind::Ukf] {
+        for kind in FilterKind::ALL {
             let mut t = Track::new(kind, &cfg, TrackStart::FirstMeasurement, &p0, w0).unwrap();
             assert!(t.estimate().is_none() && t.predicted(0.5, &Inputs::default()).unwrap().is_none());
             assert_eq!(t.process(&meas(0.0, 1.0, cov), &Inputs::default()).unwrap(), TrackStep::Initialised);

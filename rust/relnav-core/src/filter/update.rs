@@ -49,6 +49,8 @@ pub struct LinearUpdate {
     pub nis: f64,
     /// Whether applied.
     pub accepted: bool,
+    /// The factor `R` was multiplied by (1 for the linear update, and when rejected).
+    pub r_scale: f64,
 }
 
 /// What the update needs from a pose innovation: `B = P Hᵀ` (12×6), `S = H P Hᵀ + R`,
@@ -179,13 +181,20 @@ pub fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f6
     let st = innovation_statistics(p, nu, r)?;
     if let Some(g) = gate {
         if st.nis > g {
-            return Ok(LinearUpdate { dx: zero(), p: *p, nis: st.nis, accepted: false });
+            return Ok(LinearUpdate { dx: zero(), p: *p, nis: st.nis, accepted: false, r_scale: 1.0 });
         }
     }
+    Ok(apply_update(p, nu, &st, st.nis, 1.0))
+}
+
+/// The gain, correction and Joseph form (eqs. 42–44) from the statistics `st` of the `R`
+/// to be applied; `nis` and `r_scale` are reported as given.
+#[inline(always)]
+pub(crate) fn apply_update(p: &ErrorMatrix, nu: &Vector6, st: &InnovationStatistics, nis: f64, r_scale: f64) -> LinearUpdate {
     // K = P Hᵀ S⁻¹ (eq. 42)
     let k = gain(&st.b, &st.l);
     let dx = k * nu;
-    Ok(LinearUpdate { dx, p: joseph_update(p, &k, &st.b, &st.s), nis: st.nis, accepted: true })
+    LinearUpdate { dx, p: joseph_update(p, &k, &st.b, &st.s), nis, accepted: true, r_scale }
 }
 
 /// The reset (the paper's eq. 19): add the correction `δx = [δr, δv, a, δω]` to `s`, the
@@ -202,9 +211,11 @@ pub(crate) fn reset(s: &RigidState, dx: &ErrorVector) -> RigidState {
     }
 }
 
-/// The update both filters share (`m` validated, at time `t_s`): innovation with the sign
-/// flip, [`linear_update`], [`reset`], health check of the resulting P; then, and only if
-/// every step succeeded, the new state, covariance and gate record are written in place.
+/// The update all filters share (`m` validated, at time `t_s`): innovation with the sign
+/// flip, `update` (the MEKF's and UKF's [`linear_update`], or the robust MEKF's
+/// Student-t update, called as `update(P⁻, ν, R, gate)`), [`reset`], health check of the
+/// resulting P; then, and only if every step succeeded, the new state, covariance and gate
+/// record are written in place.
 /// Returns the report and the lower Cholesky factor of the new P (the health check's; the
 /// UKF reuses it for its next sigma points).
 #[inline(always)]
@@ -214,6 +225,7 @@ pub(crate) fn correct_shared(
     t_s: f64,
     m: &Measurement,
     gate: &mut Gate,
+    update: impl FnOnce(&ErrorMatrix, &Vector6, &Matrix6, Option<f64>) -> Result<LinearUpdate, FilterError>,
 ) -> Result<(UpdateReport, ErrorMatrix), FilterError> {
     let nu = innovation(state, m);
     // R in the filter's error-state axes: rotated with the predicted attitude if the
@@ -225,9 +237,9 @@ pub(crate) fn correct_shared(
         // covariance is inflated, by at most LOCKOUT_MAX_INFLATION, towards the point where
         // this innovation is consistent (NIS = m), then the measurement is applied ungated.
         let nis = innovation_statistics(p, &nu, &r)?.nis;
-        linear_update(&(*p * lockout_inflation(nis)), &nu, &r, None)?
+        update(&(*p * lockout_inflation(nis)), &nu, &r, None)?
     } else {
-        linear_update(p, &nu, &r, threshold)?
+        update(p, &nu, &r, threshold)?
     };
     let new_state = if up.accepted { reset(state, &up.dx) } else { *state };
     check_finite("state after update", &new_state.to_vector())?;
@@ -235,7 +247,9 @@ pub(crate) fn correct_shared(
     gate.record(up.nis);
     *state = new_state;
     *p = up.p;
-    Ok((UpdateReport { t_s, nis: up.nis, accepted: up.accepted, gate_threshold: threshold, innovation: nu }, chol))
+    let report =
+        UpdateReport { t_s, nis: up.nis, accepted: up.accepted, gate_threshold: threshold, innovation: nu, r_scale: up.r_scale };
+    Ok((report, chol))
 }
 #[cfg(test)]
 mod tests {
