@@ -19,7 +19,7 @@ use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, Quaternion, Vector3};
-use relnav_core::{CovFrame, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6, Measurement};
+use relnav_core::{CovFrame, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6, Measurement, StudentT};
 use relnav_core::{ErrorMatrix, Inputs, MeanPropagation, RigidBody, RigidState, StateVector, Track, TrackStart, TrackStep};
 use relnav_wire::MeanPropagation as WireMean;
 use relnav_wire::{
@@ -95,8 +95,8 @@ struct Counters {
     rejected: u64,
     lost: u64,
     filter_errors: u64,
-    gated: [u64; 2],
-    reinitialised: [u64; 2],
+    gated: [u64; 3],
+    reinitialised: [u64; 3],
     by_reason: [u64; REASON_COUNT],
 }
 
@@ -211,6 +211,7 @@ fn core_kind(k: FilterKind) -> CoreKind {
     match k {
         FilterKind::Mekf => CoreKind::Mekf,
         FilterKind::Ukf => CoreKind::Ukf,
+        FilterKind::Rmekf => CoreKind::Rmekf,
     }
 }
 
@@ -218,6 +219,7 @@ fn slot_index(k: FilterKind) -> usize {
     match k {
         FilterKind::Mekf => 0,
         FilterKind::Ukf => 1,
+        FilterKind::Rmekf => 2,
     }
 }
 
@@ -232,7 +234,12 @@ pub fn filter_config(c: &Configure) -> Result<FilterConfig, FilterError> {
     Ok(FilterConfig::new(body, Matrix3::from_row_slice(&c.force_psd_n2_s), Matrix3::from_row_slice(&c.torque_psd_n2m2_s))?
         .with_gate(gate)?
         .with_max_dt(c.max_substep_s)?
-        .with_mean_propagation(mean))
+        .with_mean_propagation(mean)
+        .with_student_t(StudentT {
+            dof: c.rmekf_dof,
+            max_iterations: u32::from(c.rmekf_max_iterations),
+            tolerance: c.rmekf_tolerance,
+        })?)
 }
 
 /// The measurement and inputs a pose carries, as relnav-core takes them.
@@ -658,7 +665,7 @@ mod tests {
         Configure {
             target: target(),
             run_id: 7,
-            filters: 3,
+            filters: 7,
             init,
             mean_propagation: WireMean::Rk4,
             mass_kg: SPHERES_MASS_KG,
@@ -670,6 +677,9 @@ mod tests {
             t0_s: 0.0,
             x0,
             p0_12x12: p0,
+            rmekf_dof: relnav_core::filter::config::DEFAULT_STUDENT_T_DOF,
+            rmekf_max_iterations: relnav_core::filter::config::DEFAULT_STUDENT_T_MAX_ITERATIONS as u8,
+            rmekf_tolerance: relnav_core::filter::config::DEFAULT_STUDENT_T_TOLERANCE,
         }
     }
 
@@ -806,7 +816,7 @@ mod tests {
         for init in [InitMode::Given, InitMode::FromFirstMeasurement] {
             let c = configure(init);
             let (outs, _) = run_engine(&c, &ps, &[]);
-            let mut counts = [0u64; 2];
+            let mut counts = [0u64; 3];
             for kind in FilterKind::ALL {
                 let got = decode_estimates(&outs, kind);
                 assert_eq!(got.len(), ps.len());
@@ -839,10 +849,7 @@ mod tests {
                 counts[slot_index(kind)] = lost.len() as u64;
             }
             let s = last_status(&outs);
-            assert_eq!(
-                (s.filter_errors, s.reinitialised_mekf, s.reinitialised_ukf),
-                (counts[0] + counts[1], counts[0], counts[1])
-            );
+            assert_eq!((s.filter_errors, s.reinitialised_mekf, s.reinitialised_ukf), (counts.iter().sum(), counts[0], counts[1]));
         }
     }
 
@@ -952,7 +959,7 @@ mod tests {
             }
         }
         let s = last_status(&dirty);
-        assert_eq!((s.filter_errors, s.rejected, s.lost), (2, 0, 0));
+        assert_eq!((s.filter_errors, s.rejected, s.lost), (FilterKind::ALL.len() as u64, 0, 0));
     }
 
     #[test]

@@ -33,7 +33,7 @@ use codec::Reader;
 /// The first two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"RN";
 /// The wire version this crate encodes and the only one it decodes.
-pub const VERSION: u8 = 2;
+pub const VERSION: u8 = 3;
 /// Header length: magic (2), version (1), kind (1), body length (u32 LE).
 pub const HEADER_LEN: usize = 8;
 

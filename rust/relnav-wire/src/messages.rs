@@ -12,17 +12,20 @@ pub enum FilterKind {
     Mekf,
     /// The multiplicative UKF (USQUE).
     Ukf,
+    /// The robust MEKF (variational-Bayes Student-t update).
+    Rmekf,
 }
 
 impl FilterKind {
-    /// Both filters, in code order.
-    pub const ALL: [FilterKind; 2] = [FilterKind::Mekf, FilterKind::Ukf];
+    /// All filters, in code order.
+    pub const ALL: [FilterKind; 3] = [FilterKind::Mekf, FilterKind::Ukf, FilterKind::Rmekf];
 
     /// The name used in key expressions (`relnav/<target>/estimate/<name>`).
     pub fn name(self) -> &'static str {
         match self {
             Self::Mekf => "mekf",
             Self::Ukf => "ukf",
+            Self::Rmekf => "rmekf",
         }
     }
     /// Parse a key-expression name.
@@ -30,6 +33,7 @@ impl FilterKind {
         match s {
             "mekf" => Some(Self::Mekf),
             "ukf" => Some(Self::Ukf),
+            "rmekf" => Some(Self::Rmekf),
             _ => None,
         }
     }
@@ -37,12 +41,14 @@ impl FilterKind {
         match self {
             Self::Mekf => 1,
             Self::Ukf => 2,
+            Self::Rmekf => 4,
         }
     }
     fn from_code(c: u8) -> Result<Self, WireError> {
         match c {
             1 => Ok(Self::Mekf),
             2 => Ok(Self::Ukf),
+            4 => Ok(Self::Rmekf),
             v => Err(WireError::BadEnum { field: "filter", value: u64::from(v) }),
         }
     }
@@ -150,7 +156,7 @@ pub struct Configure {
     pub target: TargetId,
     /// Caller-chosen run id, echoed in every [`Status`] of this run.
     pub run_id: u64,
-    /// Filters to run: a bitmask of [`FilterKind::bit`] (1 = MEKF, 2 = UKF, 3 = both).
+    /// Filters to run: a bitmask of [`FilterKind::bit`] (1 = MEKF, 2 = UKF, 4 = robust MEKF).
     pub filters: u8,
     /// Initialisation.
     pub init: InitMode,
@@ -176,6 +182,12 @@ pub struct Configure {
     pub x0: [f64; 13],
     /// Initial error covariance, row-major 12×12.
     pub p0_12x12: [f64; 144],
+    /// The robust MEKF's Student-t degrees of freedom (> 2).
+    pub rmekf_dof: f64,
+    /// The robust MEKF's iteration cap per update (1–100).
+    pub rmekf_max_iterations: u8,
+    /// The robust MEKF's tolerance on the relative change of `E[λ]`, in (0, 1).
+    pub rmekf_tolerance: f64,
 }
 
 /// The end of one target's run: simulator → estimator on `relnav/<target>/control`.
@@ -341,7 +353,8 @@ const CONFIGURE_FIELDS: &[(&str, usize, usize)] = &[
     ("filters", 48, 1),
     ("init", 49, 1),
     ("mean_propagation", 50, 1),
-    ("reserved", 51, 5),
+    ("rmekf_max_iterations", 51, 1),
+    ("reserved", 52, 4),
     ("mass_kg", 56, 8),
     ("inertia_kg_m2", 64, 72),
     ("force_psd_n2_s", 136, 72),
@@ -351,6 +364,8 @@ const CONFIGURE_FIELDS: &[(&str, usize, usize)] = &[
     ("t0_s", 296, 8),
     ("x0", 304, 104),
     ("p0_12x12", 408, 1152),
+    ("rmekf_dof", 1560, 8),
+    ("rmekf_tolerance", 1568, 8),
 ];
 const END_OF_RUN_FIELDS: &[(&str, usize, usize)] =
     &[("target", 8, 32), ("run_id", 40, 8), ("sent", 48, 8), ("flags", 56, 1), ("reserved", 57, 7)];
@@ -373,7 +388,7 @@ const STATUS_FIELDS: &[(&str, usize, usize)] = &[
 
 pub(crate) const CAMERA_POSE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 3 * 8 + 4 * 8 + 36 * 8 + 3 * 8 + 3 * 8 + 8;
 pub(crate) const ESTIMATE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 13 * 8 + 144 * 8 + 8 + 5 * 8;
-pub(crate) const CONFIGURE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 3 * 9 * 8 + 8 + 8 + 8 + 13 * 8 + 144 * 8;
+pub(crate) const CONFIGURE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 3 * 9 * 8 + 8 + 8 + 8 + 13 * 8 + 144 * 8 + 8 + 8;
 pub(crate) const END_OF_RUN_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8;
 pub(crate) const STATUS_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 9 * 8 + crate::REASON_COUNT * 8;
 
@@ -518,7 +533,7 @@ impl Estimate {
 }
 
 impl Configure {
-    /// Encode with header (1560 bytes).
+    /// Encode with header (1576 bytes).
     pub fn encode(&self) -> Vec<u8> {
         let mut w = writer(Kind::Configure);
         w.target(&self.target);
@@ -532,7 +547,8 @@ impl Configure {
             MeanPropagation::Rk4 => 0,
             MeanPropagation::FirstOrder => 1,
         });
-        w.zeros(5);
+        w.u8(self.rmekf_max_iterations);
+        w.zeros(4);
         w.f64(self.mass_kg);
         w.f64s(&self.inertia_kg_m2);
         w.f64s(&self.force_psd_n2_s);
@@ -542,6 +558,8 @@ impl Configure {
         w.f64(self.t0_s);
         w.f64s(&self.x0);
         w.f64s(&self.p0_12x12);
+        w.f64(self.rmekf_dof);
+        w.f64(self.rmekf_tolerance);
         w.buf
     }
 
@@ -562,7 +580,7 @@ impl Configure {
         let target = r.target()?;
         let run_id = r.u64()?;
         let filters = r.u8()?;
-        if filters == 0 || filters & !0b11 != 0 {
+        if filters == 0 || filters & !0b111 != 0 {
             return Err(WireError::BadEnum { field: "filters", value: u64::from(filters) });
         }
         let init = match r.u8()? {
@@ -575,7 +593,8 @@ impl Configure {
             1 => MeanPropagation::FirstOrder,
             v => return Err(WireError::BadEnum { field: "mean_propagation", value: u64::from(v) }),
         };
-        r.reserved(5)?;
+        let rmekf_max_iterations = r.u8()?;
+        r.reserved(4)?;
         let mass_kg = r.f64("mass_kg")?;
         let inertia_kg_m2 = r.f64s::<9>("inertia_kg_m2")?;
         let force_psd_n2_s = r.f64s::<9>("force_psd_n2_s")?;
@@ -585,6 +604,8 @@ impl Configure {
         let t0_s = r.f64("t0_s")?;
         let x0 = r.f64s::<13>("x0")?;
         let p0_12x12 = r.f64s::<144>("p0_12x12")?;
+        let rmekf_dof = r.f64("rmekf_dof")?;
+        let rmekf_tolerance = r.f64("rmekf_tolerance")?;
         check_positive("mass_kg", mass_kg)?;
         check_covariance::<3>("inertia_kg_m2", &inertia_kg_m2)?;
         check_psd3("force_psd_n2_s", &force_psd_n2_s)?;
@@ -599,6 +620,15 @@ impl Configure {
         check_positive("max_substep_s", max_substep_s)?;
         check_state("x0", &x0)?;
         check_covariance::<12>("p0_12x12", &p0_12x12)?;
+        if !(1..=100).contains(&rmekf_max_iterations) {
+            return Err(WireError::BadEnum { field: "rmekf_max_iterations", value: u64::from(rmekf_max_iterations) });
+        }
+        if rmekf_dof <= 2.0 {
+            return Err(WireError::OutOfRange { field: "rmekf_dof", allowed: "> 2", value: rmekf_dof });
+        }
+        if !(rmekf_tolerance > 0.0 && rmekf_tolerance < 1.0) {
+            return Err(WireError::OutOfRange { field: "rmekf_tolerance", allowed: "in (0, 1)", value: rmekf_tolerance });
+        }
         Ok(Self {
             target,
             run_id,
@@ -614,6 +644,9 @@ impl Configure {
             t0_s,
             x0,
             p0_12x12,
+            rmekf_dof,
+            rmekf_max_iterations,
+            rmekf_tolerance,
         })
     }
 }

@@ -41,7 +41,7 @@ fn layout_table_is_contiguous_and_matches_the_encoder() {
     }
     assert_eq!(Kind::CameraPose.message_len(), 456);
     assert_eq!(Kind::Estimate.message_len(), 1368);
-    assert_eq!(Kind::Configure.message_len(), 1560);
+    assert_eq!(Kind::Configure.message_len(), 1576);
     assert_eq!(Kind::EndOfRun.message_len(), 64);
     assert_eq!(Kind::Status.message_len(), 256);
 }
@@ -122,10 +122,10 @@ fn wrong_lengths_and_headers_are_typed() {
     as_status[3] = Kind::CameraPose.code();
     assert!(matches!(decode(&as_status), Err(WireError::WrongLength { .. })));
     // Version, magic, kind.
-    for old_or_new in [1, 3] {
+    for old_or_new in [2, 4] {
         let mut v = good.clone();
         v[2] = old_or_new;
-        assert_eq!(decode(&v), Err(WireError::UnsupportedVersion { found: old_or_new, supported: 2 }));
+        assert_eq!(decode(&v), Err(WireError::UnsupportedVersion { found: old_or_new, supported: 3 }));
     }
     let mut magic = good.clone();
     magic[0] = b'X';
@@ -222,6 +222,25 @@ fn configuration_ranges_and_enums() {
     let mut b = base.encode();
     b[offset_of(Kind::Configure, "reserved") + 2] = 1;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "reserved", value: 1 })));
+    // version 3: the robust MEKF's bit and settings
+    let mut b = base.encode();
+    b[offset_of(Kind::Configure, "filters")] = 8;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "filters", value: 8 })));
+    for n in [0u8, 101] {
+        let mut b = base.encode();
+        b[offset_of(Kind::Configure, "rmekf_max_iterations")] = n;
+        assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "rmekf_max_iterations", .. })), "{n}");
+    }
+    for (dof, tol) in [(2.0, 1e-3), (-1.0, 1e-3), (4.0, 0.0), (4.0, 1.0)] {
+        let field = if dof <= 2.0 { "rmekf_dof" } else { "rmekf_tolerance" };
+        match decode(&Configure { rmekf_dof: dof, rmekf_tolerance: tol, ..base }.encode()) {
+            Err(WireError::OutOfRange { field: f, .. }) => assert_eq!(f, field),
+            other => panic!("{dof}, {tol}: {other:?}"),
+        }
+    }
+    let c = Configure { filters: 4, rmekf_dof: 2.5, rmekf_max_iterations: 100, rmekf_tolerance: 0.5, ..base };
+    assert_eq!(Configure::decode(&c.encode()).unwrap(), c);
+    assert!(c.runs(FilterKind::Rmekf) && !c.runs(FilterKind::Mekf));
     let mut b = estimate().encode();
     b[offset_of(Kind::Estimate, "filter")] = 3;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "filter", value: 3 })));

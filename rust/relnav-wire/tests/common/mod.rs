@@ -89,7 +89,7 @@ pub fn configure() -> Configure {
     Configure {
         target: target("T_2"),
         run_id: 42,
-        filters: 3,
+        filters: 7,
         init: InitMode::FromFirstMeasurement,
         mean_propagation: MeanPropagation::FirstOrder,
         mass_kg: SPHERES_MASS_KG,
@@ -101,6 +101,9 @@ pub fn configure() -> Configure {
         t0_s: 0.0,
         x0,
         p0_12x12: p0,
+        rmekf_dof: 3.5,
+        rmekf_max_iterations: 12,
+        rmekf_tolerance: 1e-4,
     }
 }
 
