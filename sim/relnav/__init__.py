@@ -1,7 +1,7 @@
 """relnav: relative navigation testbed for a tumbling spacecraft.
 
 MuJoCo provides the truth, a camera model turns it into pose measurements, and the Rust
-filters (MEKF and USQUE-UKF in ``relnav-core``) estimate the target's state, either
+filters (MEKF, USQUE-UKF and the robust Student-t MEKF in ``relnav-core``) estimate the target's state, either
 in-process through these bindings or in the Zenoh estimator process.
 
 State layout everywhere: ``x = [r(3), v(3), q(4: w, x, y, z), omega(3)]``, see
@@ -10,6 +10,7 @@ State layout everywhere: ``x = [r(3), v(3), q(4: w, x, y, z), omega(3)]``, see
 
 from relnav._relnav import (
     Mekf,
+    Rmekf,
     Ukf,
     __version__,
     chi2_quantile,
@@ -28,6 +29,7 @@ __all__ = [
     "propagate",
     "Mekf",
     "Ukf",
+    "Rmekf",
     "run_filter",
     "nees",
     "chi2_quantile",

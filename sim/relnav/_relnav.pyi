@@ -110,9 +110,12 @@ def wire_encode_configure(
     max_substep_s: float = 0.01,
     validate: bool = True,
     mekf_mean_propagation: str = "rk4",
+    rmekf_dof: float = 15.0,
+    rmekf_max_iterations: int = 10,
+    rmekf_tolerance: float = 0.001,
 ) -> bytes:
-    """Encode a target's filter configuration (starts its run); ``filters`` defaults to
-    ``["mekf", "ukf"]``."""
+    """Encode a target's filter configuration (starts its run); ``filters`` (a subset of
+    ``["mekf", "ukf", "rmekf"]``) defaults to ``["mekf", "ukf"]``."""
 
 def wire_encode_end_of_run(target: str, run_id: int, sent: int, shutdown: bool = False) -> bytes:
     """Encode an end-of-run (``sent`` payloads were put on the pose key)."""
@@ -145,7 +148,7 @@ def wire_message_len(kind: str) -> int:
 def wire_field_offsets(kind: str) -> list[tuple[str, int, int]]:
     """``(field, offset, length)`` of each field of ``kind``, offsets from the message start (header is bytes 0..8)."""
 
-# --- filters (relnav-core filter/mekf/ukf; docs/filters.md) -----------------------------
+# --- filters (relnav-core filter/mekf/ukf/rmekf; docs/filters.md) -----------------------------
 
 @final
 class Mekf:
@@ -163,6 +166,9 @@ class Mekf:
         max_dt_s: float = 0.01,
         t0_s: float = 0.0,
         mekf_mean_propagation: str = "rk4",
+        rmekf_dof: float = 15.0,
+        rmekf_max_iterations: int = 10,
+        rmekf_tolerance: float = 0.001,
     ) -> Self:
         """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
         Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
@@ -217,7 +223,7 @@ class Mekf:
         """Time of the estimate (s)."""
     @property
     def kind(self) -> str:
-        """``"mekf"`` or ``"ukf"``."""
+        """``"mekf"``, ``"ukf"`` or ``"rmekf"``."""
 
 @final
 class Ukf:
@@ -235,6 +241,9 @@ class Ukf:
         max_dt_s: float = 0.01,
         t0_s: float = 0.0,
         mekf_mean_propagation: str = "rk4",
+        rmekf_dof: float = 15.0,
+        rmekf_max_iterations: int = 10,
+        rmekf_tolerance: float = 0.001,
     ) -> Self:
         """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
         Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
@@ -289,7 +298,84 @@ class Ukf:
         """Time of the estimate (s)."""
     @property
     def kind(self) -> str:
-        """``"mekf"`` or ``"ukf"``."""
+        """``"mekf"``, ``"ukf"`` or ``"rmekf"``."""
+
+@final
+class Rmekf:
+    """The robust MEKF of relnav-core (docs/filters.md): the MEKF's prediction and a
+    variational-Bayes Student-t update (one noise scale per image; ``rmekf_dof`` > 2,
+    ``rmekf_max_iterations`` 1..100, ``rmekf_tolerance`` in (0, 1))."""
+
+    def __new__(
+        cls,
+        x0: npt.ArrayLike,
+        P0: npt.ArrayLike,
+        mass_kg: float,
+        inertia_kg_m2: npt.ArrayLike,
+        force_psd_n2_s: npt.ArrayLike,
+        torque_psd_n2m2_s: npt.ArrayLike,
+        gate_probability: float | None = None,
+        max_dt_s: float = 0.01,
+        t0_s: float = 0.0,
+        mekf_mean_propagation: str = "rk4",
+        rmekf_dof: float = 15.0,
+        rmekf_max_iterations: int = 10,
+        rmekf_tolerance: float = 0.001,
+    ) -> Self:
+        """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
+        Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
+        (``relnav.psd``); ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s."""
+    def predict(
+        self,
+        dt_s: float,
+        force_body_n: npt.ArrayLike | None = None,
+        torque_body_nm: npt.ArrayLike | None = None,
+    ) -> int:
+        """Predict by ``dt_s`` in substeps of at most ``max_dt_s``; returns the substep count."""
+    def predict_to(
+        self,
+        t_s: float,
+        force_body_n: npt.ArrayLike | None = None,
+        torque_body_nm: npt.ArrayLike | None = None,
+    ) -> int:
+        """Predict to the absolute time ``t_s``; returns the substep count."""
+    def update(
+        self,
+        r_m: npt.ArrayLike,
+        q: npt.ArrayLike,
+        R: npt.ArrayLike,
+        attitude_cov_frame: str = "body",
+    ) -> tuple[float, bool]:
+        """Update at the current time with ``r_m`` (3,), ``q`` (4,) [w,x,y,z], ``R`` (6, 6) on
+        ``[r (m), dtheta (rad)]``, its attitude block in ``attitude_cov_frame`` axes
+        (``"body"``: ``q_true = q_meas ⊗ exp(dθ)``; ``"observer"``: ``q_true = exp(dθ) ⊗ q_meas``,
+        rotated by the filter with its predicted attitude); returns ``(nis, accepted)``."""
+    def process(
+        self,
+        t_s: float,
+        r_m: npt.ArrayLike,
+        q: npt.ArrayLike,
+        R: npt.ArrayLike,
+        force_body_n: npt.ArrayLike | None = None,
+        torque_body_nm: npt.ArrayLike | None = None,
+        attitude_cov_frame: str = "body",
+    ) -> tuple[float, bool]:
+        """Predict to ``t_s`` with the inputs held, then update (``attitude_cov_frame`` as in
+        ``update``); returns ``(nis, accepted)``."""
+    def nees(self, x_true: npt.ArrayLike) -> float:
+        """NEES of the current estimate against ``x_true`` (13,)."""
+    @property
+    def state(self) -> npt.NDArray[np.float64]:
+        """The estimate (13,)."""
+    @property
+    def covariance(self) -> npt.NDArray[np.float64]:
+        """The error covariance (12, 12) on ``[dr, dv, dtheta, domega]``."""
+    @property
+    def time_s(self) -> float:
+        """Time of the estimate (s)."""
+    @property
+    def kind(self) -> str:
+        """``"mekf"``, ``"ukf"`` or ``"rmekf"``."""
 
 def run_filter(
     kind: str,
@@ -312,8 +398,11 @@ def run_filter(
     max_dt_s: float = 0.01,
     attitude_cov_frame: str = "body",
     mekf_mean_propagation: str = "rk4",
+    rmekf_dof: float = 15.0,
+    rmekf_max_iterations: int = 10,
+    rmekf_tolerance: float = 0.001,
 ) -> dict[str, Any]:
-    """Run ``kind`` ("mekf" | "ukf") over N measurements (GIL released).
+    """Run ``kind`` ("mekf" | "ukf" | "rmekf") over N measurements (GIL released).
 
     ``t_s`` (N,), ``r_m`` (N, 3), ``q`` (N, 4), ``R`` (6, 6) or (N, 6, 6), its attitude block
     in ``attitude_cov_frame`` axes (``"body"`` or ``"observer"``); inputs (N, 3), row k held
@@ -323,10 +412,13 @@ def run_filter(
     where it restarts from that measurement with ``P0`` (v = 0, rate ``omega0_b_rad_s``, else
     ``x0``'s, else 0). Returns ``states`` (N, 13), ``covariances`` (N, 12, 12), ``nis`` (N,)
     (NaN where no update ran), ``accepted`` (N,), ``updated`` (N,), ``reinit`` (N,) bool
-    (restarted at that row), ``lost`` (N,) bool (no valid estimate at that row) and
-    ``reinit_count`` (int). ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s.
+    (restarted at that row), ``lost`` (N,) bool (no valid estimate at that row), ``r_scale``
+    (N,) (the factor the update multiplied R by: 1 for the MEKF and UKF, the robust MEKF's
+    ``(nu - 2)/(nu E[lambda])``; NaN where no update ran) and ``reinit_count`` (int). ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s.
     ``mekf_mean_propagation``: ``"rk4"`` or ``"first_order"`` (one Euler step of the full
-    model per substep, the paper's eq. 30); the UKF ignores it (docs/filters.md)."""
+    model per substep, the paper's eq. 30); the UKF ignores it (docs/filters.md).
+    ``rmekf_dof`` (> 2), ``rmekf_max_iterations`` (1..100), ``rmekf_tolerance`` (in (0, 1)):
+    the robust MEKF's Student-t settings; the other filters ignore them."""
 
 def nees(
     states: npt.ArrayLike, covariances: npt.ArrayLike, truth: npt.ArrayLike

@@ -1,4 +1,4 @@
-//! Bindings of the filters: the `Mekf` and `Ukf` classes, and the argument conversions the
+//! Bindings of the filters: the `Mekf`, `Ukf` and `Rmekf` classes, and the argument conversions the
 //! filter bindings share (configuration, frames, inputs). Conversion and delegation only:
 //! every filter step is `relnav_core::filter::Filter::process` / `predict_to`, the same calls
 //! the estimator makes.
@@ -7,13 +7,16 @@ use nalgebra::{Quaternion, Vector3};
 use numpy::ndarray::{Array1, Array2};
 use numpy::{IntoPyArray, PyArray1, PyArray2};
 use pyo3::prelude::*;
-use relnav_core::filter::config::DEFAULT_MAX_DT_S;
+use relnav_core::filter::config::{
+    DEFAULT_MAX_DT_S, DEFAULT_STUDENT_T_DOF, DEFAULT_STUDENT_T_MAX_ITERATIONS, DEFAULT_STUDENT_T_TOLERANCE,
+    MAX_STUDENT_T_ITERATIONS,
+};
 use relnav_core::stats;
-use relnav_core::{AnyFilter, CovFrame, Filter, FilterConfig, FilterKind, MeanPropagation, Measurement};
+use relnav_core::{AnyFilter, CovFrame, Filter, FilterConfig, FilterKind, MeanPropagation, Measurement, StudentT};
 use relnav_core::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector, ERROR_DIM, STATE_DIM};
 
 use crate::convert::{matrix3, psd3, square, vector, F64Like};
-use crate::error::BindingResult;
+use crate::error::{BindingError, BindingResult};
 
 /// `"body"` or `"observer"`: the axes of a measurement covariance's attitude block.
 pub(crate) fn cov_frame(name: &str) -> BindingResult<CovFrame> {
@@ -24,6 +27,25 @@ pub(crate) fn cov_frame(name: &str) -> BindingResult<CovFrame> {
 pub(crate) fn mean_propagation(name: &str) -> BindingResult<MeanPropagation> {
     Ok(name.parse::<MeanPropagation>()?)
 }
+
+/// The robust MEKF's settings (`rmekf_dof`, `rmekf_max_iterations`, `rmekf_tolerance`;
+/// relnav-core validates them, the iteration count is checked here for its integer range).
+pub(crate) fn student_t(dof: f64, max_iterations: i64, tolerance: f64) -> BindingResult<StudentT> {
+    let max_iterations =
+        u32::try_from(max_iterations).ok().filter(|n| (1..=MAX_STUDENT_T_ITERATIONS).contains(n)).ok_or_else(|| {
+            BindingError::Argument(format!(
+                "rmekf_max_iterations must be an integer from 1 to {MAX_STUDENT_T_ITERATIONS}, got {max_iterations}"
+            ))
+        })?;
+    Ok(StudentT { dof, max_iterations, tolerance })
+}
+
+/// Defaults of the robust MEKF's settings, for the signatures.
+pub(crate) const DOF: f64 = DEFAULT_STUDENT_T_DOF;
+/// See [`DOF`].
+pub(crate) const ITERATIONS: i64 = DEFAULT_STUDENT_T_MAX_ITERATIONS as i64;
+/// See [`DOF`].
+pub(crate) const TOLERANCE: f64 = DEFAULT_STUDENT_T_TOLERANCE;
 
 /// An optional (3,) input vector (`None`: zero).
 fn input3(name: &str, a: Option<&F64Like<'_>>) -> BindingResult<Vector3<f64>> {
@@ -65,12 +87,14 @@ pub(crate) fn config(
     gate_probability: Option<f64>,
     max_dt_s: f64,
     mekf_mean_propagation: &str,
+    student_t: StudentT,
 ) -> BindingResult<FilterConfig> {
     let body = RigidBody::new(mass_kg, matrix3("inertia_kg_m2", inertia_kg_m2)?)?;
     Ok(FilterConfig::new(body, psd3("force_psd_n2_s", force_psd_n2_s)?, psd3("torque_psd_n2m2_s", torque_psd_n2m2_s)?)?
         .with_gate(gate_probability)?
         .with_max_dt(max_dt_s)?
-        .with_mean_propagation(mean_propagation(mekf_mean_propagation)?))
+        .with_mean_propagation(mean_propagation(mekf_mean_propagation)?)
+        .with_student_t(student_t)?)
 }
 
 /// A state as a (13,) array.
@@ -95,8 +119,8 @@ macro_rules! filter_class {
         impl $name {
             #[new]
             #[pyo3(
-                signature = (x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, t0_s=0.0, mekf_mean_propagation="rk4"),
-                text_signature = "(x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=0.01, t0_s=0.0, mekf_mean_propagation='rk4')"
+                signature = (x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, t0_s=0.0, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
+                text_signature = "(x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=0.01, t0_s=0.0, mekf_mean_propagation='rk4', rmekf_dof=15.0, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
             )]
             #[allow(non_snake_case, clippy::too_many_arguments)]
             fn new(
@@ -110,8 +134,12 @@ macro_rules! filter_class {
                 max_dt_s: f64,
                 t0_s: f64,
                 mekf_mean_propagation: &str,
+                rmekf_dof: f64,
+                rmekf_max_iterations: i64,
+                rmekf_tolerance: f64,
             ) -> BindingResult<Self> {
-                let cfg = config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation)?;
+                let t = student_t(rmekf_dof, rmekf_max_iterations, rmekf_tolerance)?;
+                let cfg = config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation, t)?;
                 let x: StateVector = vector::<STATE_DIM>("x0", &x0)?;
                 let p0 = square::<12>("P0", &P0)?;
                 Ok(Self { inner: AnyFilter::new_kind($kind, &cfg, &RigidState::from_vector(&x), &p0, t0_s)? })
@@ -231,7 +259,7 @@ macro_rules! filter_class {
                 self.inner.time_s()
             }
 
-            /// Which filter this is: `"mekf"` or `"ukf"`.
+            /// Which filter this is: `"mekf"`, `"ukf"` or `"rmekf"`.
             #[getter]
             fn kind(&self) -> &'static str {
                 self.inner.kind().name()
@@ -258,6 +286,8 @@ dtype=float64) takes):
     t0_s: time of x0 (s).
     mekf_mean_propagation: \"rk4\" (default) or \"first_order\" (one Euler step of the full
         model per substep, the paper's eq. 30).
+    rmekf_dof, rmekf_max_iterations, rmekf_tolerance: the robust MEKF's Student-t settings
+        (see Rmekf); accepted and ignored here.
 
 Raises:
     ValueError: a bad shape or value (a body no physics allows, P0 not positive definite, ...)."
@@ -272,4 +302,22 @@ accepted and ignored: the UKF's sigma points always go through RK4.
 
 Raises:
     ValueError: a bad shape or value."
+);
+filter_class!(
+    Rmekf,
+    FilterKind::Rmekf,
+    "The robust MEKF of relnav-core (docs/filters.md): the MEKF's prediction and a
+variational-Bayes update for Student-t measurement noise (v | lambda ~ N(0, S/lambda),
+lambda ~ Gamma(nu/2, nu/2), one lambda per image, scale S = (nu - 2)/nu R so that R stays
+the noise covariance).
+
+Arguments as Mekf's (arrays under the module's coercion rule), and:
+    rmekf_dof: the degrees of freedom nu, finite and > 2 (default 15).
+    rmekf_max_iterations: most variational iterations per update, 1 to 100 (default 10).
+    rmekf_tolerance: stop when E[lambda] changes by at most this fraction, in (0, 1)
+        (default 1e-3).
+gate_probability gates on the NIS with the nominal R.
+
+Raises:
+    ValueError: a bad shape or value (rmekf_dof <= 2, ...)."
 );

@@ -16,7 +16,7 @@
 mod convert;
 /// The one Rust → Python error conversion.
 mod error;
-/// `Mekf`, `Ukf`, and the argument conversions the filter bindings share.
+/// `Mekf`, `Ukf`, `Rmekf`, and the argument conversions the filter bindings share.
 mod filters;
 /// Size checks before allocating (`MemoryError`, not an abort).
 mod memory;
@@ -41,6 +41,7 @@ fn _relnav(m: &Bound<'_, PyModule>) -> PyResult<()> {
     wire::register(m)?;
     m.add_class::<filters::Mekf>()?;
     m.add_class::<filters::Ukf>()?;
+    m.add_class::<filters::Rmekf>()?;
     m.add_function(wrap_pyfunction!(run::run_filter, m)?)?;
     m.add_function(wrap_pyfunction!(stats::nees, m)?)?;
     m.add_function(wrap_pyfunction!(stats::chi2_quantile, m)?)?;

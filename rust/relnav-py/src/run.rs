@@ -12,7 +12,7 @@ use relnav_core::{Track, TrackStart, TrackStep, ERROR_DIM, STATE_DIM};
 
 use crate::convert::{mask, rows3, square, vector, view1, view2, BoolLike, F64Like};
 use crate::error::{BindingError, BindingResult};
-use crate::filters::{config, cov_frame};
+use crate::filters::{config, cov_frame, student_t, DOF, ITERATIONS, TOLERANCE};
 use crate::memory;
 
 /// Run one filter over N measurements (GIL released).
@@ -29,7 +29,7 @@ use crate::memory;
 ///
 /// Arguments (arrays under the module's coercion rule: anything numpy.asarray(a,
 /// dtype=float64) takes; `valid` as bool):
-///     kind: "mekf" or "ukf".
+///     kind: "mekf", "ukf" or "rmekf".
 ///     t_s: (N,) measurement times (s), non-decreasing.
 ///     r_m: (N, 3) measured positions, observer axes (m).
 ///     q: (N, 4) measured attitudes q_obs_from_body `[w, x, y, z]`, unit to 1e-6.
@@ -50,20 +50,25 @@ use crate::memory;
 ///         filter's predicted attitude).
 ///     mekf_mean_propagation: "rk4" or "first_order" (the MEKF's mean by one Euler step
 ///         per substep, the paper's eq. 30); the UKF ignores it.
+///     rmekf_dof, rmekf_max_iterations, rmekf_tolerance: the robust MEKF's Student-t
+///         degrees of freedom (> 2), iteration cap (1 to 100) and tolerance (in (0, 1));
+///         the other filters ignore them.
 ///
 /// Returns:
 ///     dict with "states" (N, 13), "covariances" (N, 12, 12), "nis" (N,) (NaN without an
 ///     update), "accepted" (N,) bool (applied, not gated out), "updated" (N,) bool (an
 ///     update was made), "reinit" (N,) bool (restarted at that row), "lost" (N,) bool (no
-///     valid estimate at that row: NaN) and "reinit_count" (int).
+///     valid estimate at that row: NaN), "r_scale" (N,) (the factor the update multiplied R
+///     by: 1 for the MEKF and the UKF, the robust MEKF's (nu - 2)/(nu E[lambda]); NaN
+///     without an update) and "reinit_count" (int).
 ///
 /// Raises:
 ///     ValueError: a bad shape or value, or a bad measurement (naming the row).
 ///     MemoryError: the result would not fit in the memory available.
 #[pyfunction]
 #[pyo3(
-    signature = (kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, attitude_cov_frame="body", mekf_mean_propagation="rk4"),
-    text_signature = "(kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=0.01, attitude_cov_frame='body', mekf_mean_propagation='rk4')"
+    signature = (kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, attitude_cov_frame="body", mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
+    text_signature = "(kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=0.01, attitude_cov_frame='body', mekf_mean_propagation='rk4', rmekf_dof=15.0, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
 )]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 pub fn run_filter<'py>(
@@ -88,11 +93,15 @@ pub fn run_filter<'py>(
     max_dt_s: f64,
     attitude_cov_frame: &str,
     mekf_mean_propagation: &str,
+    rmekf_dof: f64,
+    rmekf_max_iterations: i64,
+    rmekf_tolerance: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let kind: FilterKind = kind.parse().map_err(BindingError::from)?;
     let frame = cov_frame(attitude_cov_frame)?;
+    let t = student_t(rmekf_dof, rmekf_max_iterations, rmekf_tolerance)?;
     let cfg =
-        config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation)?;
+        config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation, t)?;
     let times = view1("t_s", &t_s, None)?;
     let n = times.len();
     if n == 0 {
@@ -148,6 +157,7 @@ pub fn run_filter<'py>(
         states: memory::with_capacity("run_filter's states", n * STATE_DIM)?,
         covs: memory::with_capacity("run_filter's covariances", n * ERROR_DIM * ERROR_DIM)?,
         nis: vec![f64::NAN; n],
+        r_scale: vec![f64::NAN; n],
         accepted: vec![false; n],
         updated: vec![false; n],
         reinit: vec![false; n],
@@ -167,6 +177,7 @@ pub fn run_filter<'py>(
                     match track.process(m, &u).map_err(|e| row_err(k, e))? {
                         TrackStep::Updated(rep) => {
                             o.nis[k] = rep.nis;
+                            o.r_scale[k] = rep.r_scale;
                             o.accepted[k] = rep.accepted;
                             o.updated[k] = true;
                         }
@@ -188,6 +199,7 @@ pub fn run_filter<'py>(
     d.set_item("states", Array2::from_shape_vec((n, STATE_DIM), out.states).map_err(shape_err)?.into_pyarray(py))?;
     d.set_item("covariances", Array3::from_shape_vec((n, ERROR_DIM, ERROR_DIM), out.covs).map_err(shape_err)?.into_pyarray(py))?;
     d.set_item("nis", Array1::from_vec(out.nis).into_pyarray(py))?;
+    d.set_item("r_scale", Array1::from_vec(out.r_scale).into_pyarray(py))?;
     d.set_item("accepted", Array1::from_vec(out.accepted).into_pyarray(py))?;
     d.set_item("updated", Array1::from_vec(out.updated).into_pyarray(py))?;
     d.set_item("reinit", Array1::from_vec(out.reinit).into_pyarray(py))?;
@@ -203,6 +215,7 @@ struct Out {
     /// (n, 12, 12) row-major
     covs: Vec<f64>,
     nis: Vec<f64>,
+    r_scale: Vec<f64>,
     accepted: Vec<bool>,
     updated: Vec<bool>,
     reinit: Vec<bool>,

@@ -18,7 +18,7 @@ use relnav_core::{CovFrame, MeanPropagation as CoreMean};
 
 use crate::convert::{array, row_major, view1, view2, view3, F64Like};
 use crate::error::{BindingError, BindingResult};
-use crate::filters::{cov_frame, mean_propagation};
+use crate::filters::{cov_frame, mean_propagation, student_t, DOF, ITERATIONS, TOLERANCE};
 use crate::memory;
 
 fn optional3(name: &str, a: Option<&F64Like<'_>>) -> BindingResult<[f64; 3]> {
@@ -40,7 +40,8 @@ fn checked(bytes: Vec<u8>, validate: bool) -> BindingResult<Vec<u8>> {
 }
 
 fn filter_kind(name: &str) -> BindingResult<FilterKind> {
-    FilterKind::from_name(name).ok_or_else(|| BindingError::Argument(format!("filter must be \"mekf\" or \"ukf\", got {name:?}")))
+    FilterKind::from_name(name)
+        .ok_or_else(|| BindingError::Argument(format!("filter must be \"mekf\", \"ukf\" or \"rmekf\", got {name:?}")))
 }
 
 /// Encode one camera pose measurement (456 bytes, docs/wire.md).
@@ -167,7 +168,7 @@ pub fn wire_encode_camera_poses<'py>(
     PyList::new(py, items)
 }
 
-/// Encode a filter configuration for one target (1560 bytes; it starts the target's run).
+/// Encode a filter configuration for one target (1576 bytes; it starts the target's run).
 ///
 /// Arguments (arrays under the module's coercion rule):
 ///     target: target id. run_id: the caller's run id, echoed by every status.
@@ -177,11 +178,13 @@ pub fn wire_encode_camera_poses<'py>(
 ///     p0: (12, 12) initial covariance, also every restart's.
 ///     t0_s: time of x0 (s), for init="given".
 ///     init: "given" (start from x0 at t0_s) or "first_measurement".
-///     filters: a subset of ["mekf", "ukf"].
+///     filters: a subset of ["mekf", "ukf", "rmekf"].
 ///     gate_probability: chi-square gate probability in (0, 1); None or 0: no gate.
 ///     max_substep_s: longest prediction substep (s).
 ///     validate: decode the result back and raise if it is malformed.
 ///     mekf_mean_propagation: "rk4" or "first_order" (the UKF ignores it).
+///     rmekf_dof, rmekf_max_iterations, rmekf_tolerance: the robust MEKF's settings (as
+///         relnav.run_filter's); sent whichever filters run.
 ///
 /// Returns:
 ///     bytes.
@@ -190,8 +193,8 @@ pub fn wire_encode_camera_poses<'py>(
 ///     ValueError: a bad shape, name or value; with `validate`, a message the decoder refuses.
 #[pyfunction]
 #[pyo3(
-    signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4"),
-    text_signature = "(target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init='given', filters=['mekf', 'ukf'], gate_probability=None, max_substep_s=0.01, validate=True, mekf_mean_propagation='rk4')"
+    signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
+    text_signature = "(target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init='given', filters=['mekf', 'ukf'], gate_probability=None, max_substep_s=0.01, validate=True, mekf_mean_propagation='rk4', rmekf_dof=15.0, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
 )]
 #[allow(clippy::too_many_arguments)]
 pub fn wire_encode_configure<'py>(
@@ -211,7 +214,12 @@ pub fn wire_encode_configure<'py>(
     max_substep_s: f64,
     validate: bool,
     mekf_mean_propagation: &str,
+    rmekf_dof: f64,
+    rmekf_max_iterations: i64,
+    rmekf_tolerance: f64,
 ) -> BindingResult<Bound<'py, PyBytes>> {
+    let t = student_t(rmekf_dof, rmekf_max_iterations, rmekf_tolerance)?;
+    t.validate()?;
     let mean_propagation = match mean_propagation(mekf_mean_propagation)? {
         CoreMean::Rk4 => MeanPropagation::Rk4,
         CoreMean::FirstOrder => MeanPropagation::FirstOrder,
@@ -240,6 +248,9 @@ pub fn wire_encode_configure<'py>(
         t0_s,
         x0: array::<13>("x0", &x0)?,
         p0_12x12: row_major::<144>("p0", 12, &p0)?,
+        rmekf_dof: t.dof,
+        rmekf_max_iterations: t.max_iterations as u8,
+        rmekf_tolerance: t.tolerance,
     };
     Ok(PyBytes::new(py, &checked(c.encode(), validate)?))
 }
@@ -393,6 +404,9 @@ pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyD
             set("t0_s", c.t0_s.into_pyobject(py)?.into_any())?;
             set("x0", v1(&c.x0))?;
             set("p0", m2(&c.p0_12x12, 12))?;
+            set("rmekf_dof", c.rmekf_dof.into_pyobject(py)?.into_any())?;
+            set("rmekf_max_iterations", c.rmekf_max_iterations.into_pyobject(py)?.into_any())?;
+            set("rmekf_tolerance", c.rmekf_tolerance.into_pyobject(py)?.into_any())?;
         }
         Message::EndOfRun(e) => {
             set("run_id", e.run_id.into_pyobject(py)?.into_any())?;
@@ -488,6 +502,7 @@ pub fn wire_peek(data: &[u8]) -> BindingResult<(&'static str, Option<&'static st
     let filter = match data[off("filter")] {
         1 => Some(FilterKind::Mekf.name()),
         2 => Some(FilterKind::Ukf.name()),
+        4 => Some(FilterKind::Rmekf.name()),
         _ => None,
     };
     let s = off("seq");
