@@ -46,6 +46,11 @@ def setup_for(sc, init: str, gate: float | None) -> bus.FilterSetup:
         init=init,
         gate_probability=gate,
         max_substep_s=0.01,
+        filters=("mekf", "ukf", "rmekf"),
+        # not the defaults, so that the settings are seen to travel in the configure
+        rmekf_dof=4.5,
+        rmekf_max_iterations=7,
+        rmekf_tolerance=1e-4,
     )
 
 
@@ -57,6 +62,9 @@ def in_process(kind: str, s: bus.PoseStream, st: bus.FilterSetup) -> dict:
         max_dt_s=st.max_substep_s,
         attitude_cov_frame=s.attitude_cov_frame,
         mekf_mean_propagation=st.mekf_mean_propagation,
+        rmekf_dof=st.rmekf_dof,
+        rmekf_max_iterations=st.rmekf_max_iterations,
+        rmekf_tolerance=st.rmekf_tolerance,
     )
     if st.init == "given":
         args.update(x0=st.x0, t0_s=st.t0_s)
@@ -94,7 +102,7 @@ def test_val_bus_estimates_equal_in_process_bit_for_bit(tmp_path, config, seed, 
     st = run.status
     assert (st["received"], st["rejected"], st["lost"], st["missing"], st["filter_errors"]) == (n, 0, 0, 0, 0), f"no loss: {st}"
     assert run.sent == n
-    for kind in ("mekf", "ukf"):
+    for kind in ("mekf", "ukf", "rmekf"):
         tr = run.tracks[kind]
         ref = in_process(kind, stream, setup)
         assert np.array_equal(tr.seq, np.arange(n)), f"{kind}: every pose answered exactly once"
@@ -117,7 +125,8 @@ def test_val_bus_estimates_equal_in_process_bit_for_bit(tmp_path, config, seed, 
             assert np.array_equal(same[key], ref[key]), f"{kind}: as_run_filter()[{key!r}] differs"
         assert np.array_equal(same["nis"], ref["nis"], equal_nan=True), f"{kind}: as_run_filter() NIS differ"
         gated = int((~tr.accepted[first:]).sum())
-        assert st[f"gated_{kind}"] == gated, f"{kind}: status counts {st[f'gated_{kind}']} gated, estimates say {gated}"
+        if kind != "rmekf":  # the status counts the MEKF's and the UKF's gate
+            assert st[f"gated_{kind}"] == gated, f"{kind}: status counts {st[f'gated_{kind}']} gated, estimates say {gated}"
         # And the filters did their job (the thruster scenario's camera has outliers, which
         # the gate removes): the second half of the run tracks the MuJoCo truth.
         err = np.linalg.norm(tr.states[n // 2 :, 0:3] - truth[n // 2 :, 0:3], axis=1)
@@ -133,13 +142,15 @@ def test_observer_frame_first_order_and_restarts_equal_in_process_bit_for_bit(tm
     rows' NaN and the restart rows included, equals ``relnav.run_filter`` bit for bit."""
     t, r, q, cov, _ = observer_stream(400, degenerate=range(200, 260))
     stream = bus.PoseStream(t_s=t, r_m=r, q=q, cov=cov, attitude_cov_frame="observer")
-    setup = default_setup(init=init, mekf_mean_propagation=mean, t0_s=0.0)
+    setup = default_setup(
+        init=init, mekf_mean_propagation=mean, t0_s=0.0, filters=("mekf", "ukf", "rmekf"), rmekf_dof=3.0, rmekf_max_iterations=20
+    )
     with running_estimator(tmp_path) as (est, ep):
         with connected_bus(ep) as b:
             run = b.run("issue14", stream, setup, pace="flow", window=16)
         assert est.alive()
     st = run.status
-    for kind in ("mekf", "ukf"):
+    for kind in ("mekf", "ukf", "rmekf"):
         ref = in_process(kind, stream, setup)
         assert ref["reinit_count"] >= 1, f"{kind}: the degenerate poses must break the filter at least once"
         tr = run.as_run_filter(kind)
@@ -147,8 +158,10 @@ def test_observer_frame_first_order_and_restarts_equal_in_process_bit_for_bit(tm
             a, b_ = tr[name], (stream.t_s if name == "t_s" else ref[name])
             same = np.array_equal(a.view(np.uint64), b_.view(np.uint64)) if a.dtype == float else np.array_equal(a, b_)
             assert same, f"{kind} ({mean}, {init}): {name} differs between the bus and in-process"
-        assert st[f"reinitialised_{kind}"] == ref["reinit_count"] == tr.reinit_count
-    assert st["filter_errors"] == sum(int(run.as_run_filter(k).lost.sum()) for k in ("mekf", "ukf"))
+        if kind != "rmekf":  # (the status counts the MEKF's and the UKF's restarts)
+            assert st[f"reinitialised_{kind}"] == ref["reinit_count"]
+        assert ref["reinit_count"] == tr.reinit_count
+    assert st["filter_errors"] == sum(int(run.as_run_filter(k).lost.sum()) for k in ("mekf", "ukf", "rmekf"))
     assert (st["received"], st["rejected"], st["lost"], st["missing"]) == (400, 0, 0, 0)
 
 

@@ -38,6 +38,10 @@ class FilterSetup:
     filters: tuple[str, ...] = FILTERS
     #: ``"rk4"`` or ``"first_order"`` (``relnav.run_filter(mekf_mean_propagation=...)``)
     mekf_mean_propagation: str = "rk4"
+    #: the robust MEKF's settings (``relnav.run_filter(rmekf_dof=...)`` etc.)
+    rmekf_dof: float = 15.0
+    rmekf_max_iterations: int = 10
+    rmekf_tolerance: float = 1e-3
 
     def __post_init__(self) -> None:
         # a PSD of the wrong shape is an error here, not in the middle of a run
@@ -60,6 +64,9 @@ class FilterSetup:
             gate_probability=self.gate_probability,
             max_substep_s=float(self.max_substep_s),
             mekf_mean_propagation=self.mekf_mean_propagation,
+            rmekf_dof=float(self.rmekf_dof),
+            rmekf_max_iterations=int(self.rmekf_max_iterations),
+            rmekf_tolerance=float(self.rmekf_tolerance),
         )
 
 
