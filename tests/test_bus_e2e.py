@@ -49,6 +49,7 @@ def setup_for(sc, init: str, gate: float | None) -> bus.FilterSetup:
         filters=("mekf", "ukf", "rmekf"),
         # not the defaults, so that the settings are seen to travel in the configure
         rmekf_dof=4.5,
+        rmekf_r_is_covariance=True,
         rmekf_max_iterations=7,
         rmekf_tolerance=1e-4,
     )
@@ -63,6 +64,7 @@ def in_process(kind: str, s: bus.PoseStream, st: bus.FilterSetup) -> dict:
         attitude_cov_frame=s.attitude_cov_frame,
         mekf_mean_propagation=st.mekf_mean_propagation,
         rmekf_dof=st.rmekf_dof,
+        rmekf_r_is_covariance=st.rmekf_r_is_covariance,
         rmekf_max_iterations=st.rmekf_max_iterations,
         rmekf_tolerance=st.rmekf_tolerance,
     )

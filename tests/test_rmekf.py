@@ -28,7 +28,7 @@ def quat_from_grp(g: np.ndarray) -> np.ndarray:
     return np.concatenate([[w], g * (1.0 + w) / 4.0])
 
 
-def dense_vb_update(x: np.ndarray, p: np.ndarray, r_m, q, R, dof: float, iterations: int, tol: float):
+def dense_vb_update(x: np.ndarray, p: np.ndarray, r_m, q, R, dof: float, iterations: int, tol: float, r_is_cov: bool):
     """The VB Student-t update written the textbook way in 12 dimensions: H formed, S, K and
     P+ by numpy inverses, beta = e' Sigma^-1 e + tr(Sigma^-1 H P+ H'), then the reset."""
     h = np.zeros((6, 12))
@@ -36,7 +36,7 @@ def dense_vb_update(x: np.ndarray, p: np.ndarray, r_m, q, R, dof: float, iterati
     qe = x[6:10]
     q = q if q @ qe >= 0 else -q
     nu = np.concatenate([r_m - x[:3], grp(quat_mul(quat_conj(qe), q))])
-    sigma = R * (dof - 2.0) / dof
+    sigma = R * (dof - 2.0) / dof if r_is_cov else R
     si = np.linalg.inv(sigma)
     w = 1.0
     for _ in range(iterations):
@@ -69,10 +69,11 @@ def test_val_one_update_matches_a_dense_numpy_vb_update(scale):
     x = PAPER_X0.copy()
     r_m = x[:3] + np.array([0.002, -0.001, 0.003]) * scale
     q = quat_mul(x[6:10], quat_from_rotvec(np.array([0.01, -0.005, 0.02]) * scale))
-    for dof in (3.0, 6.0):
-        f = relnav.Rmekf(x, p, MASS, INERTIA, 0.0, 0.0, rmekf_dof=dof, rmekf_max_iterations=50, rmekf_tolerance=1e-9)
+    for dof, r_is_cov in ((3.0, True), (6.0, True), (1.5, False), (20.0, False)):
+        f = relnav.Rmekf(x, p, MASS, INERTIA, 0.0, 0.0, rmekf_dof=dof, rmekf_r_is_covariance=r_is_cov,
+                         rmekf_max_iterations=50, rmekf_tolerance=1e-9)
         f.update(r_m, q, R)
-        want_x, want_p, _ = dense_vb_update(x, p, r_m, q, R, dof, 50, 1e-9)
+        want_x, want_p, _ = dense_vb_update(x, p, r_m, q, R, dof, 50, 1e-9, r_is_cov)
         np.testing.assert_allclose(f.state, want_x, rtol=0, atol=1e-12)
         np.testing.assert_allclose(f.covariance, want_p, rtol=1e-9, atol=1e-18)
     # ... and it is not the MEKF's update (for a large innovation, far from it)
@@ -84,7 +85,7 @@ def test_val_one_update_matches_a_dense_numpy_vb_update(scale):
 
 def test_class_equals_run_filter_bit_for_bit_and_reports_r_scale():
     t, truth, r, q = make_run(3, steps=400)
-    settings = dict(rmekf_dof=4.0, rmekf_max_iterations=7, rmekf_tolerance=1e-4)
+    settings = dict(rmekf_dof=4.0, rmekf_r_is_covariance=True, rmekf_max_iterations=7, rmekf_tolerance=1e-4)
     out = run("rmekf", t, r, q, x0=PAPER_X0, gate_probability=0.999, **settings)
     f = relnav.Rmekf(PAPER_X0, P0, MASS, INERTIA, FORCE_PSD, TORQUE_PSD, gate_probability=0.999, **settings)
     for k in range(len(t)):
@@ -105,7 +106,8 @@ def test_class_equals_run_filter_bit_for_bit_and_reports_r_scale():
 @pytest.mark.parametrize(
     "kw, words",
     [
-        (dict(rmekf_dof=2.0), ["rmekf_dof", "> 2"]),
+        (dict(rmekf_dof=2.0, rmekf_r_is_covariance=True), ["rmekf_dof", "> 2", "rmekf_r_is_covariance"]),
+        (dict(rmekf_dof=0.0), ["rmekf_dof", "> 0"]),
         (dict(rmekf_dof=float("nan")), ["rmekf_dof"]),
         (dict(rmekf_max_iterations=0), ["rmekf_max_iterations", "1 to 100"]),
         (dict(rmekf_max_iterations=101), ["rmekf_max_iterations"]),
@@ -137,7 +139,7 @@ def test_large_dof_is_the_mekf_and_outliers_are_down_weighted():
     bad = np.arange(300, 600, 30)
     r2 = r.copy()
     r2[bad] += np.array([30 * SIGMA_R, 0, 0])
-    m2, rm2 = run("mekf", t, r2, q), run("rmekf", t, r2, q, rmekf_dof=4.0)
+    m2, rm2 = run("mekf", t, r2, q), run("rmekf", t, r2, q, rmekf_dof=4.0, rmekf_r_is_covariance=True)
     assert np.all(rm2["r_scale"][bad] > 20), rm2["r_scale"][bad]
     good = np.setdiff1d(np.arange(250, 601), bad)
     assert np.median(rm2["r_scale"][good]) < 1.0, "a typical image gets R below nominal (the t core is narrower)"
@@ -166,7 +168,7 @@ def test_val_rmekf_beats_the_mekf_on_student_t_noise():
     for seed in range(20):
         t, truth, r, q = student_t_run(seed, 1000, 3.0)
         errs = {}
-        for kind, kw in (("mekf", {}), ("rmekf", dict(rmekf_dof=3.0))):
+        for kind, kw in (("mekf", {}), ("rmekf", dict(rmekf_dof=3.0, rmekf_r_is_covariance=True))):
             out = run(kind, t, r, q, x0=PAPER_X0, **kw)
             late = slice(500, None)
             pos = np.sqrt(np.mean((out["states"][late, :3] - truth[late, :3]) ** 2))

@@ -38,6 +38,7 @@ __all__ = [
     "wire_field_offsets",
     "Mekf",
     "Ukf",
+    "Rmekf",
     "run_filter",
     "nees",
     "chi2_quantile",
@@ -110,7 +111,8 @@ def wire_encode_configure(
     max_substep_s: float = 0.01,
     validate: bool = True,
     mekf_mean_propagation: str = "rk4",
-    rmekf_dof: float = 15.0,
+    rmekf_dof: float = 20.0,
+    rmekf_r_is_covariance: bool = False,
     rmekf_max_iterations: int = 10,
     rmekf_tolerance: float = 0.001,
 ) -> bytes:
@@ -166,7 +168,8 @@ class Mekf:
         max_dt_s: float = 0.01,
         t0_s: float = 0.0,
         mekf_mean_propagation: str = "rk4",
-        rmekf_dof: float = 15.0,
+        rmekf_dof: float = 20.0,
+        rmekf_r_is_covariance: bool = False,
         rmekf_max_iterations: int = 10,
         rmekf_tolerance: float = 0.001,
     ) -> Self:
@@ -241,7 +244,8 @@ class Ukf:
         max_dt_s: float = 0.01,
         t0_s: float = 0.0,
         mekf_mean_propagation: str = "rk4",
-        rmekf_dof: float = 15.0,
+        rmekf_dof: float = 20.0,
+        rmekf_r_is_covariance: bool = False,
         rmekf_max_iterations: int = 10,
         rmekf_tolerance: float = 0.001,
     ) -> Self:
@@ -303,8 +307,9 @@ class Ukf:
 @final
 class Rmekf:
     """The robust MEKF of relnav-core (docs/filters.md): the MEKF's prediction and a
-    variational-Bayes Student-t update (one noise scale per image; ``rmekf_dof`` > 2,
-    ``rmekf_max_iterations`` 1..100, ``rmekf_tolerance`` in (0, 1))."""
+    variational-Bayes Student-t update (one noise scale per image; ``rmekf_dof`` > 0, > 2
+    with ``rmekf_r_is_covariance``; ``rmekf_max_iterations`` 1..100, ``rmekf_tolerance`` in
+    (0, 1))."""
 
     def __new__(
         cls,
@@ -318,7 +323,8 @@ class Rmekf:
         max_dt_s: float = 0.01,
         t0_s: float = 0.0,
         mekf_mean_propagation: str = "rk4",
-        rmekf_dof: float = 15.0,
+        rmekf_dof: float = 20.0,
+        rmekf_r_is_covariance: bool = False,
         rmekf_max_iterations: int = 10,
         rmekf_tolerance: float = 0.001,
     ) -> Self:
@@ -398,7 +404,8 @@ def run_filter(
     max_dt_s: float = 0.01,
     attitude_cov_frame: str = "body",
     mekf_mean_propagation: str = "rk4",
-    rmekf_dof: float = 15.0,
+    rmekf_dof: float = 20.0,
+    rmekf_r_is_covariance: bool = False,
     rmekf_max_iterations: int = 10,
     rmekf_tolerance: float = 0.001,
 ) -> dict[str, Any]:
@@ -414,11 +421,12 @@ def run_filter(
     (NaN where no update ran), ``accepted`` (N,), ``updated`` (N,), ``reinit`` (N,) bool
     (restarted at that row), ``lost`` (N,) bool (no valid estimate at that row), ``r_scale``
     (N,) (the factor the update multiplied R by: 1 for the MEKF and UKF, the robust MEKF's
-    ``(nu - 2)/(nu E[lambda])``; NaN where no update ran) and ``reinit_count`` (int). ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s.
+    ``1/E[lambda]``, times ``(nu - 2)/nu`` when R is the covariance; NaN where no update ran) and ``reinit_count`` (int). ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s.
     ``mekf_mean_propagation``: ``"rk4"`` or ``"first_order"`` (one Euler step of the full
     model per substep, the paper's eq. 30); the UKF ignores it (docs/filters.md).
-    ``rmekf_dof`` (> 2), ``rmekf_max_iterations`` (1..100), ``rmekf_tolerance`` (in (0, 1)):
-    the robust MEKF's Student-t settings; the other filters ignore them."""
+    ``rmekf_dof`` (> 0; > 2 with ``rmekf_r_is_covariance``: R is the Student-t noise's
+    covariance, not its scale), ``rmekf_max_iterations`` (1..100), ``rmekf_tolerance`` (in
+    (0, 1)): the robust MEKF's Student-t settings; the other filters ignore them."""
 
 def nees(
     states: npt.ArrayLike, covariances: npt.ArrayLike, truth: npt.ArrayLike

@@ -237,6 +237,7 @@ pub fn filter_config(c: &Configure) -> Result<FilterConfig, FilterError> {
         .with_mean_propagation(mean)
         .with_student_t(StudentT {
             dof: c.rmekf_dof,
+            r_is_covariance: c.rmekf_r_is_covariance,
             max_iterations: u32::from(c.rmekf_max_iterations),
             tolerance: c.rmekf_tolerance,
         })?)
@@ -678,6 +679,7 @@ mod tests {
             x0,
             p0_12x12: p0,
             rmekf_dof: relnav_core::filter::config::DEFAULT_STUDENT_T_DOF,
+            rmekf_r_is_covariance: false,
             rmekf_max_iterations: relnav_core::filter::config::DEFAULT_STUDENT_T_MAX_ITERATIONS as u8,
             rmekf_tolerance: relnav_core::filter::config::DEFAULT_STUDENT_T_TOLERANCE,
         }

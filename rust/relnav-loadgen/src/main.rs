@@ -382,6 +382,7 @@ fn configure(name: TargetId, run_id: u64, x0: &StateVector) -> Configure {
         x0: x,
         p0_12x12: p0,
         rmekf_dof: relnav_core::filter::config::DEFAULT_STUDENT_T_DOF,
+        rmekf_r_is_covariance: false,
         rmekf_max_iterations: relnav_core::filter::config::DEFAULT_STUDENT_T_MAX_ITERATIONS as u8,
         rmekf_tolerance: relnav_core::filter::config::DEFAULT_STUDENT_T_TOLERANCE,
     }

@@ -28,16 +28,17 @@ pub(crate) fn mean_propagation(name: &str) -> BindingResult<MeanPropagation> {
     Ok(name.parse::<MeanPropagation>()?)
 }
 
-/// The robust MEKF's settings (`rmekf_dof`, `rmekf_max_iterations`, `rmekf_tolerance`;
-/// relnav-core validates them, the iteration count is checked here for its integer range).
-pub(crate) fn student_t(dof: f64, max_iterations: i64, tolerance: f64) -> BindingResult<StudentT> {
+/// The robust MEKF's settings (`rmekf_dof`, `rmekf_r_is_covariance`, `rmekf_max_iterations`,
+/// `rmekf_tolerance`; relnav-core validates them, the iteration count is checked here for its
+/// integer range).
+pub(crate) fn student_t(dof: f64, r_is_covariance: bool, max_iterations: i64, tolerance: f64) -> BindingResult<StudentT> {
     let max_iterations =
         u32::try_from(max_iterations).ok().filter(|n| (1..=MAX_STUDENT_T_ITERATIONS).contains(n)).ok_or_else(|| {
             BindingError::Argument(format!(
                 "rmekf_max_iterations must be an integer from 1 to {MAX_STUDENT_T_ITERATIONS}, got {max_iterations}"
             ))
         })?;
-    Ok(StudentT { dof, max_iterations, tolerance })
+    Ok(StudentT { dof, r_is_covariance, max_iterations, tolerance })
 }
 
 /// Defaults of the robust MEKF's settings, for the signatures.
@@ -119,8 +120,8 @@ macro_rules! filter_class {
         impl $name {
             #[new]
             #[pyo3(
-                signature = (x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, t0_s=0.0, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
-                text_signature = "(x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=0.01, t0_s=0.0, mekf_mean_propagation='rk4', rmekf_dof=15.0, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
+                signature = (x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, t0_s=0.0, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
+                text_signature = "(x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=0.01, t0_s=0.0, mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
             )]
             #[allow(non_snake_case, clippy::too_many_arguments)]
             fn new(
@@ -135,10 +136,11 @@ macro_rules! filter_class {
                 t0_s: f64,
                 mekf_mean_propagation: &str,
                 rmekf_dof: f64,
+                rmekf_r_is_covariance: bool,
                 rmekf_max_iterations: i64,
                 rmekf_tolerance: f64,
             ) -> BindingResult<Self> {
-                let t = student_t(rmekf_dof, rmekf_max_iterations, rmekf_tolerance)?;
+                let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
                 let cfg = config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation, t)?;
                 let x: StateVector = vector::<STATE_DIM>("x0", &x0)?;
                 let p0 = square::<12>("P0", &P0)?;
@@ -286,8 +288,8 @@ dtype=float64) takes):
     t0_s: time of x0 (s).
     mekf_mean_propagation: \"rk4\" (default) or \"first_order\" (one Euler step of the full
         model per substep, the paper's eq. 30).
-    rmekf_dof, rmekf_max_iterations, rmekf_tolerance: the robust MEKF's Student-t settings
-        (see Rmekf); accepted and ignored here.
+    rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance: the robust
+        MEKF's Student-t settings (see Rmekf); accepted and ignored here.
 
 Raises:
     ValueError: a bad shape or value (a body no physics allows, P0 not positive definite, ...)."
@@ -308,16 +310,19 @@ filter_class!(
     FilterKind::Rmekf,
     "The robust MEKF of relnav-core (docs/filters.md): the MEKF's prediction and a
 variational-Bayes update for Student-t measurement noise (v | lambda ~ N(0, S/lambda),
-lambda ~ Gamma(nu/2, nu/2), one lambda per image, scale S = (nu - 2)/nu R so that R stays
-the noise covariance).
+lambda ~ Gamma(nu/2, nu/2), one lambda per image; scale S = R, or (nu - 2)/nu R when R is
+the covariance of the Student-t noise).
 
 Arguments as Mekf's (arrays under the module's coercion rule), and:
-    rmekf_dof: the degrees of freedom nu, finite and > 2 (default 15).
+    rmekf_dof: the degrees of freedom nu, finite and > 0 (default 20).
+    rmekf_r_is_covariance: R is the covariance of the Student-t noise (S = (nu - 2)/nu R,
+        nu > 2), not its scale matrix (S = R, the default: the covariance of an ordinary
+        image, heavier ones on top).
     rmekf_max_iterations: most variational iterations per update, 1 to 100 (default 10).
     rmekf_tolerance: stop when E[lambda] changes by at most this fraction, in (0, 1)
         (default 1e-3).
 gate_probability gates on the NIS with the nominal R.
 
 Raises:
-    ValueError: a bad shape or value (rmekf_dof <= 2, ...)."
+    ValueError: a bad shape or value (rmekf_dof <= 0, ...)."
 );

@@ -50,16 +50,18 @@ use crate::memory;
 ///         filter's predicted attitude).
 ///     mekf_mean_propagation: "rk4" or "first_order" (the MEKF's mean by one Euler step
 ///         per substep, the paper's eq. 30); the UKF ignores it.
-///     rmekf_dof, rmekf_max_iterations, rmekf_tolerance: the robust MEKF's Student-t
-///         degrees of freedom (> 2), iteration cap (1 to 100) and tolerance (in (0, 1));
-///         the other filters ignore them.
+///     rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance: the robust
+///         MEKF's Student-t degrees of freedom (> 0; > 2 when R is taken as the noise's
+///         covariance rather than its scale), iteration cap (1 to 100) and tolerance (in
+///         (0, 1)); the other filters ignore them.
 ///
 /// Returns:
 ///     dict with "states" (N, 13), "covariances" (N, 12, 12), "nis" (N,) (NaN without an
 ///     update), "accepted" (N,) bool (applied, not gated out), "updated" (N,) bool (an
 ///     update was made), "reinit" (N,) bool (restarted at that row), "lost" (N,) bool (no
 ///     valid estimate at that row: NaN), "r_scale" (N,) (the factor the update multiplied R
-///     by: 1 for the MEKF and the UKF, the robust MEKF's (nu - 2)/(nu E[lambda]); NaN
+///     by: 1 for the MEKF and the UKF, the robust MEKF's 1/E[lambda] (times (nu - 2)/nu when
+///     R is the covariance); NaN
 ///     without an update) and "reinit_count" (int).
 ///
 /// Raises:
@@ -67,8 +69,8 @@ use crate::memory;
 ///     MemoryError: the result would not fit in the memory available.
 #[pyfunction]
 #[pyo3(
-    signature = (kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, attitude_cov_frame="body", mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
-    text_signature = "(kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=0.01, attitude_cov_frame='body', mekf_mean_propagation='rk4', rmekf_dof=15.0, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
+    signature = (kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, attitude_cov_frame="body", mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
+    text_signature = "(kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=0.01, attitude_cov_frame='body', mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
 )]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 pub fn run_filter<'py>(
@@ -94,12 +96,13 @@ pub fn run_filter<'py>(
     attitude_cov_frame: &str,
     mekf_mean_propagation: &str,
     rmekf_dof: f64,
+    rmekf_r_is_covariance: bool,
     rmekf_max_iterations: i64,
     rmekf_tolerance: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let kind: FilterKind = kind.parse().map_err(BindingError::from)?;
     let frame = cov_frame(attitude_cov_frame)?;
-    let t = student_t(rmekf_dof, rmekf_max_iterations, rmekf_tolerance)?;
+    let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
     let cfg =
         config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation, t)?;
     let times = view1("t_s", &t_s, None)?;

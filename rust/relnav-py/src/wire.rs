@@ -183,7 +183,8 @@ pub fn wire_encode_camera_poses<'py>(
 ///     max_substep_s: longest prediction substep (s).
 ///     validate: decode the result back and raise if it is malformed.
 ///     mekf_mean_propagation: "rk4" or "first_order" (the UKF ignores it).
-///     rmekf_dof, rmekf_max_iterations, rmekf_tolerance: the robust MEKF's settings (as
+///     rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance: the robust
+///     MEKF's settings (as
 ///         relnav.run_filter's); sent whichever filters run.
 ///
 /// Returns:
@@ -193,8 +194,8 @@ pub fn wire_encode_camera_poses<'py>(
 ///     ValueError: a bad shape, name or value; with `validate`, a message the decoder refuses.
 #[pyfunction]
 #[pyo3(
-    signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
-    text_signature = "(target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init='given', filters=['mekf', 'ukf'], gate_probability=None, max_substep_s=0.01, validate=True, mekf_mean_propagation='rk4', rmekf_dof=15.0, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
+    signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
+    text_signature = "(target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init='given', filters=['mekf', 'ukf'], gate_probability=None, max_substep_s=0.01, validate=True, mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
 )]
 #[allow(clippy::too_many_arguments)]
 pub fn wire_encode_configure<'py>(
@@ -215,10 +216,11 @@ pub fn wire_encode_configure<'py>(
     validate: bool,
     mekf_mean_propagation: &str,
     rmekf_dof: f64,
+    rmekf_r_is_covariance: bool,
     rmekf_max_iterations: i64,
     rmekf_tolerance: f64,
 ) -> BindingResult<Bound<'py, PyBytes>> {
-    let t = student_t(rmekf_dof, rmekf_max_iterations, rmekf_tolerance)?;
+    let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
     t.validate()?;
     let mean_propagation = match mean_propagation(mekf_mean_propagation)? {
         CoreMean::Rk4 => MeanPropagation::Rk4,
@@ -249,6 +251,7 @@ pub fn wire_encode_configure<'py>(
         x0: array::<13>("x0", &x0)?,
         p0_12x12: row_major::<144>("p0", 12, &p0)?,
         rmekf_dof: t.dof,
+        rmekf_r_is_covariance: t.r_is_covariance,
         rmekf_max_iterations: t.max_iterations as u8,
         rmekf_tolerance: t.tolerance,
     };
@@ -405,6 +408,7 @@ pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyD
             set("x0", v1(&c.x0))?;
             set("p0", m2(&c.p0_12x12, 12))?;
             set("rmekf_dof", c.rmekf_dof.into_pyobject(py)?.into_any())?;
+            set("rmekf_r_is_covariance", pyo3::types::PyBool::new(py, c.rmekf_r_is_covariance).to_owned().into_any())?;
             set("rmekf_max_iterations", c.rmekf_max_iterations.into_pyobject(py)?.into_any())?;
             set("rmekf_tolerance", c.rmekf_tolerance.into_pyobject(py)?.into_any())?;
         }

@@ -182,8 +182,11 @@ pub struct Configure {
     pub x0: [f64; 13],
     /// Initial error covariance, row-major 12×12.
     pub p0_12x12: [f64; 144],
-    /// The robust MEKF's Student-t degrees of freedom (> 2).
+    /// The robust MEKF's Student-t degrees of freedom (> 0; > 2 with `rmekf_r_is_covariance`,
+    /// which relnav-core checks).
     pub rmekf_dof: f64,
+    /// Whether the robust MEKF takes R as the covariance of the Student-t noise (else as its scale).
+    pub rmekf_r_is_covariance: bool,
     /// The robust MEKF's iteration cap per update (1–100).
     pub rmekf_max_iterations: u8,
     /// The robust MEKF's tolerance on the relative change of `E[λ]`, in (0, 1).
@@ -354,7 +357,8 @@ const CONFIGURE_FIELDS: &[(&str, usize, usize)] = &[
     ("init", 49, 1),
     ("mean_propagation", 50, 1),
     ("rmekf_max_iterations", 51, 1),
-    ("reserved", 52, 4),
+    ("rmekf_r_is_covariance", 52, 1),
+    ("reserved", 53, 3),
     ("mass_kg", 56, 8),
     ("inertia_kg_m2", 64, 72),
     ("force_psd_n2_s", 136, 72),
@@ -548,7 +552,8 @@ impl Configure {
             MeanPropagation::FirstOrder => 1,
         });
         w.u8(self.rmekf_max_iterations);
-        w.zeros(4);
+        w.u8(u8::from(self.rmekf_r_is_covariance));
+        w.zeros(3);
         w.f64(self.mass_kg);
         w.f64s(&self.inertia_kg_m2);
         w.f64s(&self.force_psd_n2_s);
@@ -594,7 +599,12 @@ impl Configure {
             v => return Err(WireError::BadEnum { field: "mean_propagation", value: u64::from(v) }),
         };
         let rmekf_max_iterations = r.u8()?;
-        r.reserved(4)?;
+        let rmekf_r_is_covariance = match r.u8()? {
+            0 => false,
+            1 => true,
+            v => return Err(WireError::BadEnum { field: "rmekf_r_is_covariance", value: u64::from(v) }),
+        };
+        r.reserved(3)?;
         let mass_kg = r.f64("mass_kg")?;
         let inertia_kg_m2 = r.f64s::<9>("inertia_kg_m2")?;
         let force_psd_n2_s = r.f64s::<9>("force_psd_n2_s")?;
@@ -623,8 +633,8 @@ impl Configure {
         if !(1..=100).contains(&rmekf_max_iterations) {
             return Err(WireError::BadEnum { field: "rmekf_max_iterations", value: u64::from(rmekf_max_iterations) });
         }
-        if rmekf_dof <= 2.0 {
-            return Err(WireError::OutOfRange { field: "rmekf_dof", allowed: "> 2", value: rmekf_dof });
+        if rmekf_dof <= 0.0 {
+            return Err(WireError::OutOfRange { field: "rmekf_dof", allowed: "> 0", value: rmekf_dof });
         }
         if !(rmekf_tolerance > 0.0 && rmekf_tolerance < 1.0) {
             return Err(WireError::OutOfRange { field: "rmekf_tolerance", allowed: "in (0, 1)", value: rmekf_tolerance });
@@ -645,6 +655,7 @@ impl Configure {
             x0,
             p0_12x12,
             rmekf_dof,
+            rmekf_r_is_covariance,
             rmekf_max_iterations,
             rmekf_tolerance,
         })

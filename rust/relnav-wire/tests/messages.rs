@@ -231,14 +231,24 @@ fn configuration_ranges_and_enums() {
         b[offset_of(Kind::Configure, "rmekf_max_iterations")] = n;
         assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "rmekf_max_iterations", .. })), "{n}");
     }
-    for (dof, tol) in [(2.0, 1e-3), (-1.0, 1e-3), (4.0, 0.0), (4.0, 1.0)] {
-        let field = if dof <= 2.0 { "rmekf_dof" } else { "rmekf_tolerance" };
+    let mut b = base.encode();
+    b[offset_of(Kind::Configure, "rmekf_r_is_covariance")] = 2;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "rmekf_r_is_covariance", value: 2 })));
+    for (dof, tol) in [(0.0, 1e-3), (-1.0, 1e-3), (4.0, 0.0), (4.0, 1.0)] {
+        let field = if dof <= 0.0 { "rmekf_dof" } else { "rmekf_tolerance" };
         match decode(&Configure { rmekf_dof: dof, rmekf_tolerance: tol, ..base }.encode()) {
             Err(WireError::OutOfRange { field: f, .. }) => assert_eq!(f, field),
             other => panic!("{dof}, {tol}: {other:?}"),
         }
     }
-    let c = Configure { filters: 4, rmekf_dof: 2.5, rmekf_max_iterations: 100, rmekf_tolerance: 0.5, ..base };
+    let c = Configure {
+        filters: 4,
+        rmekf_dof: 2.5,
+        rmekf_r_is_covariance: true,
+        rmekf_max_iterations: 100,
+        rmekf_tolerance: 0.5,
+        ..base
+    };
     assert_eq!(Configure::decode(&c.encode()).unwrap(), c);
     assert!(c.runs(FilterKind::Rmekf) && !c.runs(FilterKind::Mekf));
     let mut b = estimate().encode();

@@ -39,7 +39,8 @@ class FilterSetup:
     #: ``"rk4"`` or ``"first_order"`` (``relnav.run_filter(mekf_mean_propagation=...)``)
     mekf_mean_propagation: str = "rk4"
     #: the robust MEKF's settings (``relnav.run_filter(rmekf_dof=...)`` etc.)
-    rmekf_dof: float = 15.0
+    rmekf_dof: float = 20.0
+    rmekf_r_is_covariance: bool = False
     rmekf_max_iterations: int = 10
     rmekf_tolerance: float = 1e-3
 
@@ -65,6 +66,7 @@ class FilterSetup:
             max_substep_s=float(self.max_substep_s),
             mekf_mean_propagation=self.mekf_mean_propagation,
             rmekf_dof=float(self.rmekf_dof),
+            rmekf_r_is_covariance=bool(self.rmekf_r_is_covariance),
             rmekf_max_iterations=int(self.rmekf_max_iterations),
             rmekf_tolerance=float(self.rmekf_tolerance),
         )

@@ -52,7 +52,7 @@ impl std::str::FromStr for MeanPropagation {
 }
 
 /// Default degrees of freedom `ν` of the robust MEKF's Student-t noise model.
-pub const DEFAULT_STUDENT_T_DOF: f64 = 15.0;
+pub const DEFAULT_STUDENT_T_DOF: f64 = 20.0;
 
 /// Default cap on the robust MEKF's variational iterations per update.
 pub const DEFAULT_STUDENT_T_MAX_ITERATIONS: u32 = 10;
@@ -65,13 +65,17 @@ pub const MAX_STUDENT_T_ITERATIONS: u32 = 100;
 
 /// The robust MEKF's measurement-noise model and its iterations (`filter::rmekf`): the
 /// noise is Student-t, `v | λ ~ N(0, Σ/λ)`, `λ ~ Gamma(ν/2, ν/2)`, one `λ` per image, with
-/// the scale `Σ = (ν − 2)/ν · R` so that its covariance is the measurement's `R`. The other
-/// filters ignore it.
+/// the scale `Σ = R` (the measurement's `R` is the covariance of an ordinary image; heavier
+/// images come on top), or, with `r_is_covariance`, `Σ = (ν − 2)/ν · R` (`R` is the
+/// covariance of the whole Student-t noise). The other filters ignore it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StudentT {
-    /// Degrees of freedom `ν > 2` (a finite covariance, which `R` is); large `ν` tends to
-    /// the Gaussian (the MEKF's update).
+    /// Degrees of freedom `ν > 0` (`> 2` with `r_is_covariance`: a finite covariance);
+    /// large `ν` tends to the Gaussian (the MEKF's update).
     pub dof: f64,
+    /// Whether `R` is the covariance of the Student-t noise (`Σ = (ν − 2)/ν R`) rather than
+    /// its scale matrix (`Σ = R`, the default).
+    pub r_is_covariance: bool,
     /// Most variational iterations per update, 1 to [`MAX_STUDENT_T_ITERATIONS`].
     pub max_iterations: u32,
     /// Stop when `|E[λ]ₖ − E[λ]ₖ₋₁| ≤ tolerance · E[λ]ₖ`; in (0, 1).
@@ -82,6 +86,7 @@ impl Default for StudentT {
     fn default() -> Self {
         Self {
             dof: DEFAULT_STUDENT_T_DOF,
+            r_is_covariance: false,
             max_iterations: DEFAULT_STUDENT_T_MAX_ITERATIONS,
             tolerance: DEFAULT_STUDENT_T_TOLERANCE,
         }
@@ -89,13 +94,16 @@ impl Default for StudentT {
 }
 
 impl StudentT {
-    /// `dof` finite and > 2, `max_iterations` in 1..=[`MAX_STUDENT_T_ITERATIONS`],
-    /// `tolerance` in (0, 1).
+    /// `dof` finite and > 0 (> 2 with `r_is_covariance`), `max_iterations` in
+    /// 1..=[`MAX_STUDENT_T_ITERATIONS`], `tolerance` in (0, 1).
     pub fn validate(&self) -> Result<(), FilterError> {
-        if !(self.dof.is_finite() && self.dof > 2.0) {
+        if !(self.dof.is_finite() && self.dof > 0.0) {
+            return Err(FilterError::BadSetting { what: "rmekf_dof", allowed: "finite and > 0", value: self.dof });
+        }
+        if self.r_is_covariance && self.dof <= 2.0 {
             return Err(FilterError::BadSetting {
                 what: "rmekf_dof",
-                allowed: "finite and > 2 (the noise must have the covariance R)",
+                allowed: "> 2 with rmekf_r_is_covariance (the noise must have the covariance R)",
                 value: self.dof,
             });
         }
@@ -230,7 +238,7 @@ mod tests {
     fn student_t_settings_are_validated() {
         let c = FilterConfig::new(spheres(), Matrix3::zeros(), Matrix3::zeros()).unwrap();
         assert_eq!(c.student_t, StudentT::default());
-        let ok = StudentT { dof: 2.5, max_iterations: 100, tolerance: 1e-9 };
+        let ok = StudentT { dof: 2.5, r_is_covariance: true, max_iterations: 100, tolerance: 1e-9 };
         assert_eq!(c.with_student_t(ok).unwrap().student_t, ok);
         let bad = |s: StudentT, what: &str| match c.with_student_t(s) {
             Err(FilterError::BadSetting { what: w, .. }) => assert_eq!(w, what),
@@ -238,6 +246,11 @@ mod tests {
         };
         for dof in [2.0, 1.0, 0.0, -3.0, f64::NAN, f64::INFINITY] {
             bad(StudentT { dof, ..ok }, "rmekf_dof");
+        }
+        // as a scale matrix R needs no finite covariance: any ν > 0
+        assert!(c.with_student_t(StudentT { dof: 1.0, r_is_covariance: false, ..ok }).is_ok());
+        for dof in [0.0, -1.0, f64::NAN] {
+            bad(StudentT { dof, r_is_covariance: false, ..ok }, "rmekf_dof");
         }
         for max_iterations in [0, 101] {
             bad(StudentT { max_iterations, ..ok }, "rmekf_max_iterations");

@@ -8,13 +8,16 @@
 //! precision multiplier `λ` drawn once per image,
 //!
 //! ```text
-//! v | λ ~ N(0, Σ/λ),   λ ~ Gamma(ν/2, rate ν/2),   Σ = (ν − 2)/ν · R
+//! v | λ ~ N(0, Σ/λ),   λ ~ Gamma(ν/2, rate ν/2),   Σ = R  or  Σ = (ν − 2)/ν · R
 //! ```
 //!
-//! so that `v` is multivariate Student-t with `ν` degrees of freedom and covariance `R`, the
-//! covariance the camera reports (and the linear filters use). One `λ` for all six
-//! components models a bad image degrading the whole pose. `ν > 2` (a finite covariance) is
-//! required for that reading of `R`; `ν → ∞` is the MEKF's Gaussian.
+//! so that `v` is multivariate Student-t with `ν` degrees of freedom and scale matrix `Σ`.
+//! One `λ` for all six components models a bad image degrading the whole pose. What `R` is
+//! decides `Σ` ([`StudentT::r_is_covariance`]): by default the covariance of an *ordinary*
+//! image (a camera's nominal R, with outliers and heavier images on top, as in Type I
+//! errors), taken as the scale, `Σ = R`; or the covariance of the whole heavy-tailed noise
+//! (`Σ = (ν − 2)/ν · R`, `ν > 2`), as a camera that knows its noise is Student-t reports it.
+//! `ν → ∞` is the MEKF's Gaussian either way.
 //!
 //! # Update (variational Bayes)
 //!
@@ -40,12 +43,12 @@
 //! ```
 //!
 //! with `S = L Lᵀ` factorised once per iteration, `tr(S⁻¹ Σ) = ‖L⁻¹ L_Σ‖²_F` and
-//! `L_Σ = √((ν−2)/ν) chol(R)` computed once per update. Then the state and its covariance
+//! `L_Σ = chol(Σ)` computed once per update. Then the state and its covariance
 //! take the shared update with `R_eff = Σ / w` — gain `K = P⁻ Hᵀ S⁻¹` (eq. 42),
 //! `δx = K ν` (eq. 43), Joseph form of eq. 44, reset (eq. 19) — and the health check.
-//! `R_eff / R = (ν − 2)/(ν w)` is reported as [`UpdateReport::r_scale`]: large for an
-//! image the update takes to be an outlier (`w` small), below 1 for a typical one (the
-//! core of a Student-t density is narrower than a Gaussian of the same covariance).
+//! `R_eff / R` (`1/w`, or `(ν − 2)/(ν w)` with `r_is_covariance`) is reported as
+//! [`UpdateReport::r_scale`]: large for an image the update takes to be an outlier (`w`
+//! small), about 1 or below for a typical one.
 //!
 //! # Gating, lock-out, health, restarts
 //!
@@ -87,12 +90,22 @@ impl Rmekf {
     }
 }
 
+/// `Σ / R`: 1, or `(ν − 2)/ν` when `R` is the covariance (module doc).
+#[inline(always)]
+fn sigma_scale(t: &StudentT) -> f64 {
+    if t.r_is_covariance {
+        (t.dof - 2.0) / t.dof
+    } else {
+        1.0
+    }
+}
+
 /// The variational fixed point of `E[λ]` (module doc) for the pose block `a = H P⁻ Hᵀ`, the
 /// innovation `nu` and the measurement covariance `r`: returns `(E[λ], iterations)`.
 /// `Err` if `r` is not positive definite or an `S(w)` loses definiteness.
 pub fn expected_precision(a: &Matrix6, nu: &Vector6, r: &Matrix6, t: &StudentT) -> Result<(f64, u32), FilterError> {
     let m = MEAS_DIM as f64;
-    let scale = (t.dof - 2.0) / t.dof;
+    let scale = sigma_scale(t);
     let sigma = r * scale;
     let l_r = cholesky(r)
         .ok_or(FilterError::NotPositiveDefinite { what: "measurement covariance R", min_diagonal: r.diagonal().min() })?;
@@ -124,7 +137,7 @@ pub fn expected_precision(a: &Matrix6, nu: &Vector6, r: &Matrix6, t: &StudentT) 
 
 /// The robust update in the shape of `filter::update::linear_update` (`update(P⁻, ν, R,
 /// gate)`): the NIS with the nominal `R` and the gate on it; then `E[λ]`
-/// ([`expected_precision`]) and the Joseph-form update with `R_eff = (ν−2)/(ν E[λ]) · R`.
+/// ([`expected_precision`]) and the Joseph-form update with `R_eff = Σ / E[λ]`.
 #[inline(always)]
 pub fn student_t_update(
     p: &ErrorMatrix,
@@ -142,7 +155,7 @@ pub fn student_t_update(
     // A = H P⁻ Hᵀ: the pose rows of B = P⁻ Hᵀ
     let a = Matrix6::from_fn(|i, j| nominal.b[(POSE_ROWS[i], j)]);
     let (w, _) = expected_precision(&a, nu, r, t)?;
-    let r_scale = (t.dof - 2.0) / (t.dof * w);
+    let r_scale = sigma_scale(t) / w;
     let st = innovation_statistics(p, nu, &(r * r_scale))?;
     Ok(apply_update(p, nu, &st, nominal.nis, r_scale))
 }
@@ -208,7 +221,7 @@ mod tests {
         for (i, &c) in POSE_ROWS.iter().enumerate() {
             h[(i, c)] = 1.0;
         }
-        let sigma = r * ((t.dof - 2.0) / t.dof);
+        let sigma = if t.r_is_covariance { r * ((t.dof - 2.0) / t.dof) } else { *r };
         let sigma_inv = sigma.try_inverse().unwrap();
         let mut w = 1.0;
         for _ in 0..iterations {
@@ -229,11 +242,11 @@ mod tests {
         let mut r = pose_cov(0.003, 0.01);
         r[(0, 4)] = 1e-6;
         r[(4, 0)] = 1e-6;
-        for (seed, dof) in [(0, 3.0), (1, 5.0), (2, 15.0), (3, 2.2)] {
+        for (seed, dof, r_is_covariance) in [(0, 3.0, true), (1, 5.0, false), (2, 15.0, true), (3, 2.2, true), (4, 0.5, false)] {
             let p = sample_p(seed);
             for scale in [0.1, 1.0, 30.0] {
                 let nu = Vector6::new(0.004, -0.002, 0.001, 0.01, -0.02, 0.005) * scale;
-                let t = StudentT { dof, max_iterations: 7, tolerance: f64::MIN_POSITIVE };
+                let t = StudentT { dof, r_is_covariance, max_iterations: 7, tolerance: f64::MIN_POSITIVE };
                 let a = Matrix6::from_fn(|i, j| p[(POSE_ROWS[i], POSE_ROWS[j])]);
                 let (w, k) = expected_precision(&a, &nu, &r, &t).unwrap();
                 assert_eq!(k, 7, "the tolerance is never met");
@@ -251,7 +264,7 @@ mod tests {
         let r = pose_cov(0.003, 0.01);
         let p = p0(0.001, 0.01, 0.003, 0.01);
         let a = Matrix6::from_fn(|i, j| p[(POSE_ROWS[i], POSE_ROWS[j])]);
-        let t = StudentT { dof: 4.0, max_iterations: 100, tolerance: 1e-12 };
+        let t = StudentT { dof: 4.0, r_is_covariance: true, max_iterations: 100, tolerance: 1e-12 };
         let typical = Vector6::new(0.003, -0.003, 0.003, 0.01, -0.01, 0.01);
         let (w1, k1) = expected_precision(&a, &typical, &r, &t).unwrap();
         let (w2, k2) = expected_precision(&a, &(typical * 20.0), &r, &t).unwrap();

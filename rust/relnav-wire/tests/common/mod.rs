@@ -102,6 +102,7 @@ pub fn configure() -> Configure {
         x0,
         p0_12x12: p0,
         rmekf_dof: 3.5,
+        rmekf_r_is_covariance: true,
         rmekf_max_iterations: 12,
         rmekf_tolerance: 1e-4,
     }
