@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import relnav
-from relnav.scenario import ConfigError, scenario_from_dict
+from relnav.scenario import ConfigError, FilterSettings, scenario_from_dict
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def load(filter_table: dict | None = None, **extra) -> relnav.scenario.Scenario:
@@ -73,3 +78,33 @@ def test_override_from_command_line_form() -> None:
 def test_bad_values_name_the_key(table: dict, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         load(table)
+
+
+def test_rmekf_settings_and_the_student_t_camera():
+    """issue 19's keys: ``filter.kinds`` takes "rmekf", its ``[filter]`` settings are read
+    and validated, ``camera.model = "student_t"`` with ``camera.student_t_dof``."""
+    sc = relnav.load_scenario(CONFIGS / "student_t.toml")
+    f = sc.filter
+    assert f.kinds == ("mekf", "ukf", "rmekf") and f.rmekf_dof == 3.0 and f.rmekf_r_is_covariance
+    assert (f.rmekf_max_iterations, f.rmekf_tolerance) == (10, 1e-3)
+    assert sc.camera.model == "student_t" and sc.camera.student_t_dof == 3.0
+    d = FilterSettings.default()
+    assert (d.rmekf_dof, d.rmekf_r_is_covariance) == (20.0, False)
+    for key, value, words in [
+        ("filter.rmekf_dof", "0", "filter.rmekf_dof = 0: expected a positive number"),
+        ("filter.rmekf_max_iterations", "0", "filter.rmekf_max_iterations = 0"),
+        ("filter.rmekf_max_iterations", "101", "an integer from 1 to 100"),
+        ("filter.rmekf_tolerance", "1.0", "strictly between 0 and 1"),
+        ("filter.rmekf_r_is_covariance", "1", "true or false"),
+        ("camera.student_t_dof", "2.0", "degrees of freedom > 2"),
+    ]:
+        with pytest.raises(relnav.ConfigError, match=re.escape(words)):
+            relnav.load_scenario(CONFIGS / "student_t.toml", overrides={key: value})
+    with pytest.raises(relnav.ConfigError, match=r"filter.rmekf_dof = 2.0: expected degrees of freedom > 2"):
+        relnav.load_scenario(CONFIGS / "student_t.toml", overrides={"filter.rmekf_dof": "2.0"})
+    # ν = 2 is fine when R is the scale
+    ok = relnav.load_scenario(CONFIGS / "student_t.toml",
+                              overrides={"filter.rmekf_dof": "2.0", "filter.rmekf_r_is_covariance": "false"})
+    assert ok.filter.rmekf_dof == 2.0
+    with pytest.raises(relnav.ConfigError, match=r"camera.student_t_dof = 4.*no value unless model = 'student_t'"):
+        relnav.load_scenario(CONFIGS / "white_noise.toml", overrides={"camera.student_t_dof": "4.0"})

@@ -8,8 +8,10 @@
 * ``"simulated"``: the PCRB of the noise actually simulated, where it is finite: the Type I
   scale mixture on a Gaussian base has information ``c Hᵀ R⁻¹ H`` with ``c < 1``
   (:mod:`relnav.fisher`; ``white``: n = 6, ``fiducial``: n = 2N pixel coordinates, at first
-  order). For the ``euler`` pixel law it is not finite (the tilt density has unbounded
-  Fisher information) and none is returned.
+  order); the ``student_t`` camera's multivariate t (ν, one scale per image) has
+  ``(ν+6)/(ν+8) · ν/(ν−2) Hᵀ R⁻¹ H`` (``c > 1``: more information than the Gaussian of the
+  same covariance; with Type I on top, numerically). For the ``euler`` pixel law it is not
+  finite (the tilt density has unbounded Fisher information) and none is returned.
 
 Each trajectory's information ``J_k`` comes from the covariance-form recursion along it.
 Over the campaign's trajectories the bound is reported two ways: ``inv(mean J)`` (the
@@ -33,7 +35,7 @@ from typing import Sequence
 
 import numpy as np
 
-from relnav.fisher import type1_fisher_factor
+from relnav.fisher import student_t_fisher_factor, student_t_mixture_fisher_factor, type1_fisher_factor
 from relnav.scenario import Scenario, scenario_from_dict
 
 #: 1-σ of the diffuse prior, every error state (m, m/s, rad, rad/s): information 1e-6.
@@ -49,8 +51,12 @@ def bound_names(scenario: Scenario) -> dict[str, str]:
     out = {"nominal": "linear-Gaussian PCRB for the nominal R"}
     if simulated_is_finite(scenario):
         cam = scenario.camera
-        out["simulated"] = (f"PCRB of the simulated noise (Type I mixture, rate {cam.type1_rate:g}, "
-                            f"x{cam.type1_variance_factor:g})")
+        if cam.model == "student_t":
+            out["simulated"] = (f"PCRB of the simulated noise (Student-t, nu {cam.student_t_dof:g}; Type I rate "
+                                f"{cam.type1_rate:g}, x{cam.type1_variance_factor:g})")
+        else:
+            out["simulated"] = (f"PCRB of the simulated noise (Type I mixture, rate {cam.type1_rate:g}, "
+                                f"x{cam.type1_variance_factor:g})")
     return out
 
 
@@ -58,7 +64,7 @@ def simulated_is_finite(scenario: Scenario) -> bool:
     """The simulated noise has finite Fisher information: not the ``euler`` pixel law, and
     a Type I mode that is a scale mixture (``variance``)."""
     cam = scenario.camera
-    return cam.model in ("white", "fiducial") and cam.type1_mode == "variance"
+    return cam.model in ("white", "fiducial", "student_t") and cam.type1_mode == "variance"
 
 
 def knowable_scenario(scenario: Scenario) -> Scenario:
@@ -85,11 +91,25 @@ def information_factors(scenario: Scenario, n_markers: np.ndarray) -> np.ndarray
     cam = scenario.camera
     if cam.model == "white":
         return np.full(n_markers.shape, type1_fisher_factor(cam.type1_rate, cam.type1_variance_factor, 6))
+    if cam.model == "student_t":
+        return np.full(n_markers.shape, student_t_information_factor(cam.student_t_dof, cam.type1_rate,
+                                                                     cam.type1_variance_factor, 6))
     dims = 2 * np.asarray(n_markers, int)
     out = np.ones(dims.shape)
     for d in np.unique(dims[dims > 0]):
         out[dims == d] = type1_fisher_factor(cam.type1_rate, cam.type1_variance_factor, int(d))
     return out
+
+
+def student_t_information_factor(dof: float, rate: float, factor: float, dim: int) -> float:
+    """The information factor against the inverse *covariance* ``R⁻¹`` of the ``student_t``
+    camera's noise: the t's ``c`` against its scale matrix times ``ν/(ν−2)`` (the covariance
+    is ``ν/(ν−2)`` times the scale); closed form without Type I, numerical with it."""
+    if rate == 0.0 or factor == 1.0:
+        c = student_t_fisher_factor(dof, dim)
+    else:
+        c = student_t_mixture_fisher_factor(dof, [1.0 - rate, rate], [1.0, factor], dim)
+    return c * dof / (dof - 2.0)
 
 
 def pcrb_sigma(scenario: Scenario, seeds: Sequence[int], kind: str = "nominal", *,

@@ -10,7 +10,7 @@ frame a real camera knows, so the covariance does not depend on the noise draw, 
 filters rotate it into their body-axes error with their own predicted attitude. The old
 ``covariance_frame = "measured_body"`` (``q_true = q_meas ⊗ exp(dtheta_b)``, rotated into
 body axes with the *noisy measured* attitude) is kept as a labelled artefact for the
-decomposition in the README. Three noise models (``[camera] model``):
+decomposition in the README. Four noise models (``[camera] model``):
 
 ``fiducial`` (default)
     The hardware chain: project the visible markers (:mod:`relnav.fiducials`), add
@@ -25,6 +25,10 @@ decomposition in the README. Three noise models (``[camera] model``):
 ``white``
     The paper's simplified case (section 8.3): additive Gaussian noise on the position
     and on the attitude (a rotation vector).
+``student_t``
+    Beyond the paper (issue 19): the ``white`` model's 6-vector error made multivariate
+    Student-t with ``student_t_dof`` = ν > 2 degrees of freedom and one shared scale per
+    image (a bad image degrades the whole pose), ``white_sigma_*`` its standard deviations.
 
 Type I errors (``type1_rate``): the paper's emulation multiplies the variance of the pose
 noise by ``type1_variance_factor`` (5) about 5 % of the time (``euler``, ``white``: the
@@ -75,9 +79,12 @@ REFINE_MAX_ITER = 100
 #: OpenCV's LM refinement when ``refine = "opencv"``: as tight as doubles allow.
 OPENCV_LM_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-15)
 #: Spawn key of the camera's random streams, ``SeedSequence(seed, spawn_key=(CAMERA_STREAM, i))``
-#: for i = Type I, Type II, pixel noise, spurious blobs: independent of the truth's air drafts
+#: for i = Type I, Type II, pixel noise, spurious blobs, and (``student_t``) the per-image
+#: precision ``STUDENT_T_STREAM``: independent of the truth's air drafts
 #: (``relnav.truth.DRAFT_STREAM``) drawn from the same seed.
 CAMERA_STREAM = 0xCA3E7A
+#: The ``student_t`` model's stream of per-image precisions (``spawn_key=(CAMERA_STREAM, 4)``).
+STUDENT_T_STREAM = 4
 #: Image times must land on a truth sample to within this fraction of the image period.
 TIME_MATCH_TOL = 1e-9
 #: The reported covariance's floor, per block: every eigenvalue of the position block is at
@@ -369,8 +376,11 @@ def simulate_measurements(scenario: "Scenario", truth: Truth, seed: int = 0) -> 
     elif cam.model == "white":
         d = _draws(seed, m, (6,))
         out = _white(cam, xs, d)
+    elif cam.model == "student_t":
+        d = _draws(seed, m, (6,))
+        out = _white(cam, xs, d, _student_t_scales(seed, m, cam.student_t_dof))
     else:  # guarded by the config loader
-        raise ValueError(f"camera.model = {cam.model!r}: expected 'fiducial', 'euler' or 'white'")
+        raise ValueError(f"camera.model = {cam.model!r}: expected 'fiducial', 'euler', 'white' or 'student_t'")
     r, q, valid, outlier, dropout, eta2, cov, n_used, used, pixels = out
     cov = floor_covariance(cov)
     if cam.flip_180_window_s is not None:
@@ -749,15 +759,29 @@ def _no_image(
             np.full((m, k, 2), np.nan))
 
 
-def _white(cam: "Camera", xs: np.ndarray, d: _Draws) -> _ModelOutput:
+def _student_t_scales(seed: int, m: int, dof: float) -> np.ndarray:
+    """(M,) per-image standard-deviation factors ``sqrt((ν − 2) / (ν λ))`` with
+    ``λ ~ Gamma(ν/2, rate ν/2)`` from the camera's own ``STUDENT_T_STREAM``: a Gaussian times
+    this is multivariate Student-t with ν degrees of freedom and unit covariance."""
+    g = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(CAMERA_STREAM, STUDENT_T_STREAM)))
+    lam = g.gamma(dof / 2.0, 2.0 / dof, m)
+    return np.sqrt((dof - 2.0) / (dof * lam))
+
+
+def _white(cam: "Camera", xs: np.ndarray, d: _Draws, t_scale: np.ndarray | None = None) -> _ModelOutput:
     """Additive Gaussian noise (section 8.3): ``r_meas = r_true - dr``,
     ``q_meas = q_true ⊗ exp(-dtheta)`` (so ``q_true = q_meas ⊗ exp(dtheta)``), with
     ``dr ~ N(0, sigma_r^2 I)``, ``dtheta ~ N(0, sigma_theta^2 I)`` in body axes; the
     covariance is exactly ``diag(sigma_r^2 I, sigma_theta^2 I)``, in either frame: the
-    observer-axes error ``R_meas dtheta = R_true dtheta`` is the same isotropic Gaussian."""
+    observer-axes error ``R_meas dtheta = R_true dtheta`` is the same isotropic Gaussian.
+
+    With ``t_scale`` (M,) (``student_t``, :func:`_student_t_scales`) the whole 6-vector of
+    image k is multiplied by ``t_scale[k]``: multivariate Student-t, the same covariance."""
     m = xs.shape[0]
     dropout = d.type2 < cam.type2_rate
     is_type1, scale = _type1_scale(cam, d)
+    if t_scale is not None:
+        scale = scale * t_scale
     dr = (cam.white_sigma_position_m * scale)[:, None] * d.noise[:, 0:3]
     dth = (cam.white_sigma_attitude_rad * scale)[:, None] * d.noise[:, 3:6]
     r = xs[:, 0:3] - dr

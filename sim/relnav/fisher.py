@@ -19,6 +19,14 @@ is the discrete mixture, :func:`type1_fisher_factor` the Type I case: with proba
 ``rate`` the whole n-vector of one image has ``factor`` times the variance (one shared scale
 per image, so ``c`` depends on n).
 
+The multivariate **Student-t** with ν degrees of freedom and scale matrix Σ,
+``f(ρ) ∝ (1 + ρ/ν)^(−(ν+n)/2)``, has ``d log f / dρ = −(ν+n) / (2 (ν+ρ))`` and the closed
+form ``c = (ν+n)/(ν+n+2)`` (:func:`student_t_fisher_factor`), i.e. ``(ν+n)/(ν+n+2) Σ⁻¹``;
+its covariance is ``ν/(ν−2) Σ``, so against the inverse covariance the factor is
+``(ν+n)/(ν+n+2) · ν/(ν−2)`` (2.45 for ν = 3, n = 6). :func:`student_t_mixture_fisher_factor`
+is the numerical form for a discrete mixture of scales of it (the ``student_t`` camera with
+Type I errors on top), checked against the closed form in ``tests/test_fisher.py``.
+
 Not every density has finite information: the ``euler`` pixel law's tilt density
 ``p(t) ∝ |t| exp(-d² t⁴ / 8 s²)`` vanishes at ``t = 0`` like ``|t|``, its score ``1/t - d² t³
 / 2 s²`` and ``E[1/t²] = ∫ |t|⁻¹ exp(...) dt`` diverge logarithmically at 0
@@ -35,7 +43,7 @@ import numpy as np
 from scipy import integrate, special, stats
 
 __all__ = ["spherical_fisher_factor", "scale_mixture_fisher_factor", "type1_fisher_factor",
-           "euler_tilt_fisher_truncated"]
+           "euler_tilt_fisher_truncated", "student_t_fisher_factor", "student_t_mixture_fisher_factor"]
 
 
 def spherical_fisher_factor(
@@ -95,6 +103,43 @@ def type1_fisher_factor(rate: float, factor: float, dim: int) -> float:
     if rate == 1.0:
         return 1.0 / factor
     return scale_mixture_fisher_factor([1.0 - rate, rate], [1.0, factor], dim)
+
+
+def student_t_fisher_factor(dof: float, dim: int) -> float:
+    """``c = (ν+n)/(ν+n+2)`` of the multivariate Student-t, against its scale matrix Σ⁻¹
+    (module doc; multiply by ``ν/(ν−2)`` for the factor against the inverse covariance)."""
+    if not dof > 0.0 or dim < 1:
+        raise ValueError(f"dof = {dof}, dim = {dim}: expected dof > 0 and a positive dimension")
+    return (dof + dim) / (dof + dim + 2.0)
+
+
+def student_t_mixture_fisher_factor(dof: float, weights: Sequence[float], scales: Sequence[float], dim: int) -> float:
+    """``c`` of ``Σ_j w_j t_ν(0, s_j Σ)`` on an n-vector, against Σ⁻¹, by
+    :func:`spherical_fisher_factor` (``ρ/(s_j n)`` is F(n, ν) under component j)."""
+    w = np.asarray(weights, float)
+    s = np.asarray(scales, float)
+    if not dof > 0.0 or w.shape != s.shape or w.ndim != 1 or w.size == 0 or np.any(s <= 0) or np.any(w < 0):
+        raise ValueError(f"dof = {dof}, weights {w.tolist()}, scales {s.tolist()}: expected dof > 0 and "
+                         "non-negative weights and positive scales of one length")
+    if not math.isclose(float(w.sum()), 1.0, rel_tol=1e-12):
+        raise ValueError(f"weights {w.tolist()}: expected weights summing to 1")
+    a = 0.5 * (dof + dim)
+    log_norm = np.log(w, where=w > 0, out=np.full_like(w, -np.inf)) - 0.5 * dim * np.log(s)
+
+    def dlogf(rho: np.ndarray) -> np.ndarray:
+        # f = Σ w_j s_j^(-n/2) (1 + ρ/(ν s_j))^(-a); the score is the posterior mean of each
+        # component's -a / (ν s_j + ρ)
+        u = rho[..., None] / (dof * s)
+        lg = log_norm - a * np.log1p(u)
+        post = np.exp(lg - special.logsumexp(lg, axis=-1, keepdims=True))
+        return np.sum(post * (-a / (dof * s + rho[..., None])), axis=-1)
+
+    comps = []
+    for wj, sj in zip(w, s):
+        law = stats.f(dim, dof, scale=sj * dim)
+        # the whole half-line: the tail is polynomial (quantiles far out overflow for small ν)
+        comps.append((float(wj), law.pdf, (0.0, math.inf)))
+    return spherical_fisher_factor(dlogf, comps, dim)
 
 
 def euler_tilt_fisher_truncated(eps: float, s_px: float = 1.0, d_px: float = 1.0) -> float:

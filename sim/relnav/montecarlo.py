@@ -238,7 +238,8 @@ def _rms_rows(z: dict[str, np.ndarray], kinds: list[str], suffix: str) -> tuple[
     mean13, low13, high13 = {}, {}, {}
     for k in kinds:
         mean13[k], low13[k], high13[k] = mean_confidence(z[f"{k}_rms13{suffix}"])
-    diff = paired_difference(z[f"mekf_rms13{suffix}"], z[f"ukf_rms13{suffix}"]) if len(kinds) == 2 else None
+    both = "mekf" in kinds and "ukf" in kinds
+    diff = paired_difference(z[f"mekf_rms13{suffix}"], z[f"ukf_rms13{suffix}"]) if both else None
     for i, s in enumerate(STATE_NAMES):
         row: dict[str, Any] = {"state": f"{i + 1} {s}"}
         for k in kinds:
@@ -274,7 +275,7 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
 
     z = load_trials(out, seeds)
     n = len(seeds)
-    kinds = [k for k in ("mekf", "ukf") if f"{k}_rms13" in z]
+    kinds = [k for k in ("mekf", "ukf", "rmekf") if f"{k}_rms13" in z]
     t = z["t_s"][0]
     t_conv = convergence_time_s(scenario)
     windows = [(f"t >= {t_conv:g} s", "", t >= t_conv), ("whole run", "_all", np.ones(t.shape, bool))]

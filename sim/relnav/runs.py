@@ -152,6 +152,10 @@ def _filter_kwargs(scenario: Scenario) -> dict[str, Any]:
         max_dt_s=fs.max_dt_s,
         attitude_cov_frame=_cov_frame(scenario),
         mekf_mean_propagation=fs.mekf_mean_propagation,
+        rmekf_dof=fs.rmekf_dof,
+        rmekf_r_is_covariance=fs.rmekf_r_is_covariance,
+        rmekf_max_iterations=fs.rmekf_max_iterations,
+        rmekf_tolerance=fs.rmekf_tolerance,
     )
 
 
@@ -231,6 +235,10 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str)
         max_substep_s=kw["max_dt_s"],
         filters=tuple(fs.kinds),
         mekf_mean_propagation=kw["mekf_mean_propagation"],
+        rmekf_dof=kw["rmekf_dof"],
+        rmekf_r_is_covariance=kw["rmekf_r_is_covariance"],
+        rmekf_max_iterations=kw["rmekf_max_iterations"],
+        rmekf_tolerance=kw["rmekf_tolerance"],
     )
     stream = PoseStream(
         t_s=np.ascontiguousarray(fi.t_s[v]),

@@ -430,6 +430,8 @@ class Camera:
     #: the attitude turned by 180 degrees about the optical axis (the pattern's markers
     #: taken for each other); None: no such fault
     flip_180_window_s: tuple[float, float] | None = None
+    #: ``model = "student_t"``: the degrees of freedom ν > 2 of the pose error (issue 19)
+    student_t_dof: float = 3.0
 
     @property
     def camera_matrix(self) -> np.ndarray:
@@ -466,7 +468,7 @@ class Camera:
 
     @staticmethod
     def read(t: Table) -> "Camera":
-        model = t.string("model", "fiducial", choices=("fiducial", "euler", "white"))
+        model = t.string("model", "fiducial", choices=("fiducial", "euler", "white", "student_t"))
         rate = t.number("rate_hz", 100.0, unit="Hz", positive=True)
         latency = t.number("latency_s", 0.0, unit="s", min=0.0)
         width = t.integer("width_px", 640, min=2)
@@ -499,6 +501,11 @@ class Camera:
         white_r = t.number("white_sigma_position_m", 0.002, unit="m", min=0.0)
         white_th = t.number("white_sigma_attitude_rad", 0.02, unit="rad", min=0.0)
         baseline = t.number("euler_baseline_m", 2 * _fid.SPHERES_MARKER_OFFSET_M, unit="m", positive=True)
+        if "student_t_dof" in t._data and model != "student_t":
+            raise t.fail("student_t_dof", t._data["student_t_dof"], "no value unless model = 'student_t'")
+        dof = t.number("student_t_dof", 3.0)
+        if not dof > 2.0:
+            raise t.fail("student_t_dof", dof, "degrees of freedom > 2 (a finite covariance, which white_sigma_* give)")
         flip = None
         if "flip_180_window_s" in t._data:
             w = t.array("flip_180_window_s", (2,), unit="s")
@@ -528,10 +535,12 @@ class Camera:
                 raise t.fail("type1_mode", type1_mode, f"'variance' with model = {model!r} (no markers to spoof)")
         return Camera(model, rate, latency, width, height, fx, fy, cx, cy, pos, q_oc / n, sigma, view,
                       min_markers, refine, covariance, cov_frame, type1_rate, type1_mode, type1_factor, type2_rate,
-                      white_r, white_th, baseline, layout, flip)
+                      white_r, white_th, baseline, layout, flip, dof)
 
 
-FILTER_KINDS = ("mekf", "ukf")
+FILTER_KINDS = ("mekf", "ukf", "rmekf")
+#: what ``[filter] kinds`` is when not given (the paper's two)
+DEFAULT_FILTER_KINDS = ("mekf", "ukf")
 
 
 @dataclass(frozen=True)
@@ -592,6 +601,14 @@ class FilterSettings:
     #: the MEKF's mean prediction: ``"rk4"`` (the nonlinear dynamics, eqs. 6-9, by RK4) or
     #: ``"first_order"`` (the paper's eq. 30, ``x_k = A_d x_{k-1}``: a replication choice)
     mekf_mean_propagation: str = "rk4"
+    #: the robust MEKF's Student-t degrees of freedom ν > 0 (> 2 with
+    #: ``rmekf_r_is_covariance``: R is the noise's covariance, not its scale), iteration cap
+    #: (1-100) and tolerance on the relative change of E[λ] (docs/filters.md); the other
+    #: filters ignore them
+    rmekf_dof: float = 20.0
+    rmekf_r_is_covariance: bool = False
+    rmekf_max_iterations: int = 10
+    rmekf_tolerance: float = 1e-3
 
     @staticmethod
     def default() -> "FilterSettings":
@@ -599,10 +616,10 @@ class FilterSettings:
 
     @staticmethod
     def read(t: Table) -> "FilterSettings":
-        kinds_raw = t._take("kinds", list(FILTER_KINDS))
+        kinds_raw = t._take("kinds", list(DEFAULT_FILTER_KINDS))
         if (not isinstance(kinds_raw, list) or not kinds_raw
                 or any(k not in FILTER_KINDS for k in kinds_raw) or len(set(kinds_raw)) != len(kinds_raw)):
-            raise t.fail("kinds", kinds_raw, "a non-empty list of distinct filter names from 'mekf', 'ukf'")
+            raise t.fail("kinds", kinds_raw, "a non-empty list of distinct filter names from 'mekf', 'ukf', 'rmekf'")
         init = t.string("init", "measurement", choices=("measurement", "truth"))
         w0 = t.array("init_omega_b_rad_s", (3,), [0.0, 0.0, 0.0], unit="rad/s")
         sig = {}
@@ -624,10 +641,20 @@ class FilterSettings:
         meas_scale = t.number("meas_cov_scale", 1.0, positive=True)
         max_dt = t.number("max_dt_s", 0.01, unit="s", positive=True)
         mean_prop = t.string("mekf_mean_propagation", "rk4", choices=("rk4", "first_order"))
+        r_is_cov = t.boolean("rmekf_r_is_covariance", False)
+        dof = t.number("rmekf_dof", 20.0, positive=True)
+        if r_is_cov and not dof > 2.0:
+            raise t.fail("rmekf_dof", dof, "degrees of freedom > 2 with rmekf_r_is_covariance = true (a finite covariance)")
+        iters = t.integer("rmekf_max_iterations", 10, min=1)
+        if iters > 100:
+            raise t.fail("rmekf_max_iterations", iters, "an integer from 1 to 100")
+        tol = t.number("rmekf_tolerance", 1e-3)
+        if not 0.0 < tol < 1.0:
+            raise t.fail("rmekf_tolerance", tol, "a number strictly between 0 and 1")
         t.finish()
         return FilterSettings(tuple(kinds_raw), init, w0, sig["p0_sigma_r_m"], sig["p0_sigma_v_m_s"],
                               sig["p0_sigma_theta_rad"], sig["p0_sigma_omega_rad_s"], f_psd, tau_psd,
-                              f_scale, tau_scale, gate, meas_scale, max_dt, mean_prop)
+                              f_scale, tau_scale, gate, meas_scale, max_dt, mean_prop, dof, r_is_cov, iters, tol)
 
     def p0(self) -> np.ndarray:
         """P0 (12, 12), diagonal, on ``[dr, dv, dtheta, domega]``."""
