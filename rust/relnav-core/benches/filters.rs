@@ -1,17 +1,20 @@
 //! Criterion benchmarks of the filters: one 100 Hz step (predict 10 ms + update) of the
-//! MEKF and the UKF, and the UKF's irreducible work, 25 bare RK4 steps, side by side; and
+//! MEKF, the UKF and the robust MEKF (issue 19; also on Student-t measurements, where its
+//! iterations work hardest), and the UKF's irreducible work, 25 bare RK4 steps, side by side; and
 //! the options of issue 14: the update with an observer-frame R (rotated with the predicted
 //! attitude) and the MEKF's first-order mean propagation.
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use relnav_core::propagate::rk4_step;
-use relnav_core::{CovFrame, Filter, FilterConfig, FilterError, Inputs, MeanPropagation, Measurement, Mekf, StateVector, Ukf};
+use relnav_core::{
+    CovFrame, Filter, FilterConfig, FilterError, Inputs, MeanPropagation, Measurement, Mekf, Rmekf, StateVector, StudentT, Ukf,
+};
 
 /// The shared test kit (the benchmark fixture).
 #[path = "../tests/common/mod.rs"]
 mod common;
-use common::{bench_config, bench_measurements, bench_p0, coast, paper_x0, spheres, thrust};
+use common::{bench_config, bench_measurements, bench_p0, coast, paper_x0, spheres, thrust, Rng};
 
 /// A filter's constructor (`Mekf::new`, `Ukf::new`).
 type NewFilter<F> =
@@ -28,6 +31,11 @@ fn bench_step<F: Filter>(c: &mut Criterion, name: &str, u: Inputs, new: NewFilte
 fn bench_step_with<F: Filter>(c: &mut Criterion, name: &str, u: Inputs, new: NewFilter<F>, cfg: &FilterConfig, frame: CovFrame) {
     let ms: Vec<Measurement> =
         bench_measurements(&u).into_iter().map(|m| Measurement { attitude_cov_frame: frame, ..m }).collect();
+    bench_cycle(c, name, u, new, cfg, ms);
+}
+
+/// One `process` per iteration over the fixed cycle `ms`, restarting at its end.
+fn bench_cycle<F: Filter>(c: &mut Criterion, name: &str, u: Inputs, new: NewFilter<F>, cfg: &FilterConfig, ms: Vec<Measurement>) {
     let start = new(cfg, &paper_x0(), &bench_p0(), 0.0).unwrap();
     let mut f = start.clone();
     let mut k = 0usize;
@@ -44,11 +52,36 @@ fn bench_step_with<F: Filter>(c: &mut Criterion, name: &str, u: Inputs, new: New
     });
 }
 
+/// [`bench_measurements`] with a Student-t (ν = 3) position error of the measurements'
+/// covariance added, seeded.
+fn student_t_measurements(u: &Inputs) -> Vec<Measurement> {
+    let mut rng = Rng::new(19);
+    bench_measurements(u)
+        .into_iter()
+        .map(|m| {
+            // λ ~ Gamma(3/2, 3/2) as a χ²₃ / 3; the draw scaled to unit variance: √((ν−2)/(ν λ))
+            let lambda = (0..3).map(|_| rng.normal().powi(2)).sum::<f64>() / 3.0;
+            let s = (1.0 / (3.0 * lambda)).sqrt();
+            Measurement { r_m: m.r_m + rng.normal3() * (m.cov[(0, 0)].sqrt() * s), ..m }
+        })
+        .collect()
+}
+
 fn bench(c: &mut Criterion) {
     bench_step(c, "mekf_step_100hz_coast", coast(), Mekf::new);
     bench_step(c, "ukf_step_100hz_coast", coast(), Ukf::new);
     bench_step(c, "mekf_step_100hz_thrust", thrust(), Mekf::new);
     bench_step(c, "ukf_step_100hz_thrust", thrust(), Ukf::new);
+    bench_step(c, "rmekf_step_100hz_coast", coast(), Rmekf::new);
+    bench_step(c, "rmekf_step_100hz_thrust", thrust(), Rmekf::new);
+    // the same cycle with heavy-tailed position noise added (Student-t, ν = 3, one scale per
+    // image, σ = 5 mm: the measurements' own R), for the MEKF and the matched robust MEKF
+    let heavy = student_t_measurements(&coast());
+    let matched = bench_config()
+        .with_student_t(StudentT { dof: 3.0, r_is_covariance: true, ..StudentT::default() })
+        .expect("valid settings");
+    bench_cycle(c, "mekf_step_100hz_coast_student_t", coast(), Mekf::new, &bench_config(), heavy.clone());
+    bench_cycle(c, "rmekf_step_100hz_coast_student_t", coast(), Rmekf::new, &matched, heavy);
     let first_order = bench_config().with_mean_propagation(MeanPropagation::FirstOrder);
     bench_step_with(c, "mekf_step_100hz_coast_observer_r", coast(), Mekf::new, &bench_config(), CovFrame::Observer);
     bench_step_with(c, "ukf_step_100hz_coast_observer_r", coast(), Ukf::new, &bench_config(), CovFrame::Observer);

@@ -1,0 +1,248 @@
+"""The campaigns of issue 19: the robust MEKF (``rmekf``) against the MEKF (gated and
+ungated) and the UKF, paired on the same truth and measurements, and against both bounds.
+
+For each case (``student_t``: Student-t pose noise, ν = 3; ``robust``; ``spin_x``;
+``white_noise``; and ``robust_white``, the ``robust`` outliers on the ``white`` camera, the
+on/off run behind the reading of ``robust``) two ``relnav montecarlo`` campaigns with the
+same seeds, so the same truth and measurements (both are seeded per trial):
+
+* ``<case>``: ``[filter] kinds = ["mekf", "ukf", "rmekf"]`` with no gate;
+* ``<case>_gated``: the MEKF alone with ``gate_probability = 0.999`` (the gate is one
+  ``[filter]`` setting for all kinds).
+
+Their trial files are then combined: per-state RMS of the four (``t >= from_s`` and the
+whole run), the per-trial position and attitude RMS of the robust MEKF against the better
+MEKF (the one of lower mean RMS, per group) as a paired difference with its 95 % interval,
+the mean NEES of the trial average, and the RMS against both bounds of the campaign (the
+linear-Gaussian PCRB for the nominal R, and the PCRB of the noise simulated where finite).
+Each case's combined summary goes to ``docs/results/issue19/<case>.json``, the README-ready
+tables to ``docs/results/issue19/tables.md``; the trial directories to ``runs/issue19/``.
+
+    .venv/bin/python benchmarks/campaigns_issue19.py [--trials 500] [--only CASE ...] [--tables]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "sim"))
+
+from relnav.metrics import ERROR_NAMES, STATE_NAMES, chi2_band, mean_confidence, paired_difference  # noqa: E402
+from relnav.montecarlo import load_trials  # noqa: E402
+from relnav.results import json_default, machine_description  # noqa: E402
+
+RESULTS = ROOT / "docs" / "results" / "issue19"
+RUNS = ROOT / "runs" / "issue19"
+GATE = 0.999
+
+#: case -> (base config, the camera model to put in its place, if any)
+CASES: dict[str, tuple[str, str | None]] = {
+    "student_t": ("configs/student_t.toml", None),
+    "robust": ("configs/robust.toml", None),
+    "spin_x": ("configs/spin_x.toml", None),
+    "white_noise": ("configs/white_noise.toml", None),
+    "robust_white": ("configs/robust.toml", "white"),
+}
+FILTERS = ("mekf", "mekf_gated", "ukf", "rmekf")
+GROUPS = {"position": slice(0, 3), "velocity": slice(3, 6), "attitude": slice(6, 9), "rate": slice(9, 12)}
+
+
+def derived_config(case: str, gated: bool) -> Path:
+    """The case's scenario file with its [filter] kinds and gate set (text edits of the base
+    file, so that everything else, comments included, stays as it is)."""
+    base, camera_model = CASES[case]
+    text = (ROOT / base).read_text(encoding="utf-8")
+    text = re.sub(r"(?m)^gate_probability\s*=.*\n", "", text)
+    if camera_model:  # (the only `model` key of these files is the camera's)
+        text = re.sub(r"(?m)^model\s*=.*$", f'model = "{camera_model}"', text)
+    kinds = '["mekf"]' if gated else '["mekf", "ukf", "rmekf"]'
+    text = re.sub(r"(?m)^kinds\s*=.*$", f"kinds = {kinds}", text)
+    if gated:
+        text = text.replace("[filter]\n", f"[filter]\ngate_probability = {GATE}\n", 1)
+    name = f"{case}_gated" if gated else case
+    text = re.sub(r'(?m)^name\s*=\s*".*"', f'name = "{name}"', text, count=1)
+    out = RUNS / "configs" / f"{name}.toml"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text, encoding="utf-8")
+    return out
+
+
+def montecarlo(config: Path, out: Path, trials: int, workers: int) -> dict[str, Any]:
+    cmd = [str(ROOT / ".venv" / "bin" / "relnav"), "montecarlo", str(config), "--trials", str(trials), "--out", str(out),
+           "--workers", str(workers), "--quiet", "--no-figures"]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    if p.returncode != 0:
+        sys.exit(f"{config.name}: relnav montecarlo failed ({p.returncode}):\n{p.stderr[-3000:]}")
+    print(f"{config.stem}: {trials} trials in {time.perf_counter() - t0:.0f} s", flush=True)
+    return json.loads((out / "summary.json").read_text())
+
+
+def group_rms(z: dict[str, np.ndarray], key: str) -> dict[str, np.ndarray]:
+    """Per-trial RMS of each error group (the root of the mean of its three axes' squares)."""
+    r = z[key]
+    return {g: np.sqrt(np.mean(r[:, sl] ** 2, axis=1)) for g, sl in GROUPS.items()}
+
+
+def combine(case: str, trials: int) -> dict[str, Any]:
+    seeds = list(range(trials))
+    a_dir, g_dir = RUNS / case, RUNS / f"{case}_gated"
+    za, zg = load_trials(a_dir, seeds), load_trials(g_dir, seeds)
+    summary_a = json.loads((a_dir / "summary.json").read_text())
+    src = {"mekf": (za, "mekf"), "mekf_gated": (zg, "mekf"), "ukf": (za, "ukf"), "rmekf": (za, "rmekf")}
+    # the same truth and measurements: the trials' valid-image and outlier counts agree
+    assert np.array_equal(za["valid_images"], zg["valid_images"]) and np.array_equal(za["outliers"], zg["outliers"])
+    t = za["t_s"][0]
+    from_s = float(summary_a["statistics_from_s"])
+    out: dict[str, Any] = {
+        "case": case, "trials": trials, "seeds": [0, trials - 1], "statistics_from_s": from_s,
+        "camera_model": summary_a["camera_model"], "gate_probability_of_mekf_gated": GATE,
+        "campaigns": [str(a_dir.relative_to(ROOT)), str(g_dir.relative_to(ROOT))],
+        "configs": [str((RUNS / "configs" / f"{case}.toml").relative_to(ROOT)),
+                    str((RUNS / "configs" / f"{case}_gated.toml").relative_to(ROOT))],
+        "machine": machine_description(), "tables": {},
+    }
+    tables = out["tables"]
+    for window, suffix in ((f"t >= {from_s:g} s", ""), ("whole run", "_all")):
+        rows = []
+        for i, s in enumerate(STATE_NAMES):
+            row: dict[str, Any] = {"state": f"{i + 1} {s}"}
+            for f, (z, k) in src.items():
+                row[f"{f}_rms"] = float(np.mean(z[f"{k}_rms13{suffix}"][:, i]))
+            rows.append(row)
+        tables[f"RMS per state, {window}, mean over trials"] = rows
+        groups = {f: group_rms(z, f"{k}_rms12{suffix}") for f, (z, k) in src.items()}
+        rows = []
+        for g in GROUPS:
+            best = min(("mekf", "mekf_gated"), key=lambda f: float(np.mean(groups[f][g])))
+            d = paired_difference(groups["rmekf"][g], groups[best][g])
+            ref = float(np.mean(groups[best][g]))
+            row = {"group": g, **{f"{f}_rms": float(np.mean(groups[f][g])) for f in FILTERS},
+                   "better MEKF": best, "rmekf / better MEKF": float(np.mean(groups["rmekf"][g])) / ref,
+                   "rmekf - better MEKF": float(d.mean), "95% CI low": float(d.low), "95% CI high": float(d.high),
+                   "relative (%)": 100 * float(d.mean) / ref, "95% CI relative (%)": [100 * float(d.low) / ref,
+                                                                                   100 * float(d.high) / ref]}
+            ratio = groups["rmekf"][g] / groups[best][g]
+            m, lo, hi = mean_confidence(ratio)
+            row["mean per-trial ratio"] = [float(m), float(lo), float(hi)]
+            rows.append(row)
+        tables[f"RMS per error group, {window}: the robust MEKF against the better MEKF, paired"] = rows
+        # per state, against the better MEKF of the state's group
+        rows = []
+        best_of = {r["group"]: r["better MEKF"] for r in tables[f"RMS per error group, {window}: the robust MEKF against the better MEKF, paired"]}
+        for i, e in enumerate(ERROR_NAMES):
+            g = next(g for g, sl in GROUPS.items() if sl.start <= i < sl.stop)
+            zb, kb = src[best_of[g]]
+            d = paired_difference(za[f"rmekf_rms12{suffix}"][:, i], zb[f"{kb}_rms12{suffix}"][:, i])
+            ref = float(np.mean(zb[f"{kb}_rms12{suffix}"][:, i]))
+            rows.append({"error state": e, "better MEKF": best_of[g], "rmekf - better MEKF": float(d.mean),
+                         "95% CI low": float(d.low), "95% CI high": float(d.high), "relative (%)": 100 * float(d.mean) / ref})
+        tables[f"error-state paired differences, {window}: rmekf - better MEKF"] = rows
+    # consistency: the NEES of the trial average
+    band = chi2_band(12, trials)
+    sel_steady = t >= from_s
+    cons = []
+    for f, (z, k) in src.items():
+        with np.errstate(all="ignore"):
+            avg = np.nanmean(z[f"{k}_nees"].astype(float), axis=0)
+        row = {"filter": f}
+        for window, sel in ((f"t >= {from_s:g} s", sel_steady), ("whole run", np.ones(t.shape, bool))):
+            a = avg[sel]
+            a = a[np.isfinite(a)]
+            row[f"mean NEES, {window}"] = float(np.mean(a))
+            row[f"steps in band (%), {window}"] = float(100 * np.mean((a >= band[0]) & (a <= band[1])))
+        row["re-initialisations"] = int(np.sum(z[f"{k}_reinit"]))
+        cons.append(row)
+    tables[f"consistency: NEES of the trial average (band {band[0]:.2f}..{band[1]:.2f})"] = cons
+    # RMS against the bounds (the bounds of campaign A; the same truth as the gated one)
+    with np.load(a_dir / "campaign.npz") as c:
+        bounds = {b: c[f"pcrb_sigma_{b}"] for b in ("nominal", "simulated") if f"pcrb_sigma_{b}" in c.files}
+    rms_t = {f: np.sqrt(np.nanmean(z[f"{k}_sq12"].astype(float), axis=0)) for f, (z, k) in src.items()}
+    names = {"nominal": "linear-Gaussian PCRB for the nominal R", "simulated": "PCRB of the noise simulated"}
+    rows = []
+    for b, sig in bounds.items():
+        for g, sl in GROUPS.items():
+            row = {"bound": names[b], "group": g}
+            ok = sel_steady & np.all(np.isfinite(sig[:, sl]), axis=1)
+            bound_g = np.sqrt(np.mean(sig[ok, sl] ** 2, axis=1))
+            row["sqrt bound (median)"] = float(np.median(bound_g))
+            for f in FILTERS:
+                row[f"{f} RMS / sqrt bound"] = float(np.median(np.sqrt(np.mean(rms_t[f][ok, sl] ** 2, axis=1)) / bound_g))
+            rows.append(row)
+    tables[f"RMS against the bounds, t >= {from_s:g} s (medians over the window; bounds inv(mean J) over "
+           f"{min(50, trials)} truth trajectories)"] = rows
+    if "simulated" not in bounds:
+        out["note"] = f"camera.model = {summary_a['camera_model']!r}: the simulated noise has no finite Fisher information"
+    return out
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.3g}"
+
+
+def markdown(results: dict[str, dict[str, Any]]) -> str:
+    lines: list[str] = []
+    for case, r in results.items():
+        n = r["trials"]
+        w = f"t >= {r['statistics_from_s']:g} s"
+        g = r["tables"][f"RMS per error group, {w}: the robust MEKF against the better MEKF, paired"]
+        lines += [f"### {case} ({r['camera_model']} camera, {n} paired trials, {w})", "",
+                  "| group | MEKF | MEKF gated | UKF | rmekf | rmekf / better MEKF | rmekf − better MEKF (95 % CI) |",
+                  "| --- | --- | --- | --- | --- | --- | --- |"]
+        for row in g:
+            lo, hi = row["95% CI relative (%)"]
+            lines.append(f"| {row['group']} | {_fmt(row['mekf_rms'])} | {_fmt(row['mekf_gated_rms'])} | {_fmt(row['ukf_rms'])} | "
+                         f"{_fmt(row['rmekf_rms'])} | {row['rmekf / better MEKF']:.3f} ({row['better MEKF']}) | "
+                         f"{row['relative (%)']:+.1f} % [{lo:+.1f}, {hi:+.1f}] |")
+        cons = next(v for k, v in r["tables"].items() if k.startswith("consistency"))
+        band = next(k for k in r["tables"] if k.startswith("consistency")).split("(band ")[1].rstrip(")")
+        lines += ["", f"Mean NEES ({w}; band {band}): " + ", ".join(
+            f"{c['filter']} {c[f'mean NEES, {w}']:.2f}" for c in cons) + "."]
+        bt = next((v for k, v in r["tables"].items() if k.startswith("RMS against the bounds")), [])
+        if bt:
+            lines += ["", "| bound | group | √bound | MEKF | MEKF gated | UKF | rmekf |", "| --- | --- | --- | --- | --- | --- | --- |"]
+            for row in bt:
+                if row["group"] not in ("position", "attitude"):
+                    continue
+                lines.append(f"| {row['bound']} | {row['group']} | {_fmt(row['sqrt bound (median)'])} | "
+                             + " | ".join(f"{row[f'{f} RMS / sqrt bound']:.3f}" for f in FILTERS) + " |")
+        if "note" in r:
+            lines += ["", r["note"] + "."]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=500)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--only", nargs="*", help="cases to run (default: all)")
+    ap.add_argument("--tables", action="store_true", help="only rebuild the tables from the kept summaries")
+    args = ap.parse_args()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    cases = [c for c in CASES if not args.only or c in args.only]
+    if not args.tables:
+        for case in cases:
+            for gated in (False, True):
+                cfg = derived_config(case, gated)
+                montecarlo(cfg, RUNS / cfg.stem, args.trials, args.workers)
+            res = combine(case, args.trials)
+            (RESULTS / f"{case}.json").write_text(json.dumps(res, indent=1, default=json_default), encoding="utf-8")
+    results = {c: json.loads((RESULTS / f"{c}.json").read_text()) for c in CASES if (RESULTS / f"{c}.json").exists()}
+    text = markdown(results)
+    (RESULTS / "tables.md").write_text(text, encoding="utf-8")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
