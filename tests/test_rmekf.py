@@ -30,7 +30,8 @@ def quat_from_grp(g: np.ndarray) -> np.ndarray:
 
 def dense_vb_update(x: np.ndarray, p: np.ndarray, r_m, q, R, dof: float, iterations: int, tol: float, r_is_cov: bool):
     """The VB Student-t update written the textbook way in 12 dimensions: H formed, S, K and
-    P+ by numpy inverses, beta = e' Sigma^-1 e + tr(Sigma^-1 H P+ H'), then the reset."""
+    P+ by numpy inverses, beta = e' Sigma^-1 e + tr(Sigma^-1 H P+ H'), the Joseph form at
+    the posterior-mean noise, then the reset."""
     h = np.zeros((6, 12))
     h[np.arange(6), POSE] = 1.0
     qe = x[6:10]
@@ -53,7 +54,8 @@ def dense_vb_update(x: np.ndarray, p: np.ndarray, r_m, q, R, dof: float, iterati
     s = h @ p @ h.T + r_eff
     k = p @ h.T @ np.linalg.inv(s)
     a = np.eye(12) - k @ h
-    p_new = a @ p @ a.T + k @ r_eff @ k.T
+    # the covariance: the Joseph form at the posterior-mean noise E[Sigma/lambda] = r_eff (nu+6)/(nu+4)
+    p_new = a @ p @ a.T + k @ (r_eff * (dof + 6.0) / (dof + 4.0)) @ k.T
     dx = k @ nu
     qn = quat_mul(qe, quat_from_grp(dx[6:9]))
     x_new = np.concatenate([x[:3] + dx[:3], x[3:6] + dx[3:6], qn / np.linalg.norm(qn), x[10:13] + dx[9:12]])

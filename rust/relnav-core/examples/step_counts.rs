@@ -1,7 +1,8 @@
 //! A fixed amount of filter work, for instruction counting with callgrind (noise-free on a
 //! shared machine, unlike wall time): `cargo build --release -p relnav-core --example
 //! step_counts` then `valgrind --tool=callgrind target/release/examples/step_counts mekf 2000`.
-//! Runs `steps` 100 Hz steps (predict 10 ms + update) of the chosen filter (`mekf`, `ukf`), or
+//! Runs `steps` 100 Hz steps (predict 10 ms + update) of the chosen filter (`mekf`, `ukf`,
+//! `rmekf`), or
 //! as many 25-point batches of bare RK4 steps (`rk4x25`), on the criterion benchmark's
 //! fixture, coasting or with `thrust` as the third argument, and prints the mean wall time per
 //! step and the fastest 200-step cycle's (for quick A/B checks on a noisy machine; criterion
@@ -9,7 +10,7 @@
 use std::hint::black_box;
 
 use relnav_core::propagate::rk4_step;
-use relnav_core::{Filter, Inputs, Mekf, StateVector, Ukf};
+use relnav_core::{Filter, Inputs, Mekf, Rmekf, StateVector, Ukf};
 
 /// The shared test kit (the benchmark fixture).
 #[path = "../tests/common/mod.rs"]
@@ -42,6 +43,7 @@ fn main() {
     let best = match what {
         "mekf" => run(Mekf::new(&bench_config(), &paper_x0(), &bench_p0(), 0.0).unwrap(), u, steps),
         "ukf" => run(Ukf::new(&bench_config(), &paper_x0(), &bench_p0(), 0.0).unwrap(), u, steps),
+        "rmekf" => run(Rmekf::new(&bench_config(), &paper_x0(), &bench_p0(), 0.0).unwrap(), u, steps),
         "rk4x25" => {
             let b = spheres();
             let xs: [StateVector; 25] = [paper_x0().to_vector(); 25];
@@ -60,7 +62,7 @@ fn main() {
             best
         }
         other => {
-            eprintln!("unknown workload {other:?}: use mekf, ukf or rk4x25");
+            eprintln!("unknown workload {other:?}: use mekf, ukf, rmekf or rk4x25");
             std::process::exit(2);
         }
     };

@@ -113,6 +113,11 @@ fn process_noise_zero_collapses_p_and_the_track_survives() {
         let run = run_track(kind, &cfg, &ms, &p0);
         match bare_failure(kind, &cfg, &ms, &p0) {
             Some(k) => check_survives(kind, &run, k, &truth, "Q = 0"),
+            // the robust MEKF's covariance (its noise at the posterior mean, never below
+            // R/E[λ]) stays definite here: its run must then simply complete without a loss
+            None if kind == FilterKind::Rmekf => {
+                assert!(run.steps.iter().all(|s| !matches!(s, TrackStep::Lost(_))), "{kind}: lost without a bare failure")
+            }
             None => panic!("{kind}: Q = 0 no longer breaks the bare filter; pick a harder case"),
         }
     }

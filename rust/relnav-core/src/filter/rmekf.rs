@@ -43,9 +43,21 @@
 //! ```
 //!
 //! with `S = L Lᵀ` factorised once per iteration, `tr(S⁻¹ Σ) = ‖L⁻¹ L_Σ‖²_F` and
-//! `L_Σ = chol(Σ)` computed once per update. Then the state and its covariance
-//! take the shared update with `R_eff = Σ / w` — gain `K = P⁻ Hᵀ S⁻¹` (eq. 42),
-//! `δx = K ν` (eq. 43), Joseph form of eq. 44, reset (eq. 19) — and the health check.
+//! `L_Σ = chol(Σ)` computed once per update. Then the state takes the shared update with
+//! `R_eff = Σ / w` — gain `K = P⁻ Hᵀ S(w)⁻¹` (eq. 42), `δx = K ν` (eq. 43), reset (eq. 19).
+//!
+//! The covariance is the Joseph form of eq. 44 for that gain with the noise covariance at
+//! its posterior mean, `E[Σ/λ] = Σ E[1/λ] = R_eff (ν+m)/(ν+m−2)` (`q(λ)` is
+//! `Gamma(a, b)`, `a = (ν+m)/2`: `E[1/λ] = b/(a−1)` against `1/E[λ] = b/a`),
+//!
+//! ```text
+//! P⁺ = (I − K H) P⁻ (I − K H)ᵀ + K R_eff (ν+m)/(ν+m−2) Kᵀ
+//! ```
+//!
+//! rather than the mean-field posterior's own `P(E[λ])`. Mean-field VB drops the coupling
+//! of `δx` and `λ` and so understates the posterior spread; measured (docs/filters.md), the
+//! mean-field covariance left the NEES of the Student-t (ν = 3) campaign at 13.7 where this
+//! one gives ~11.5–12, with the same RMS (within 0.3 %). Then the health check.
 //! `R_eff / R` (`1/w`, or `(ν − 2)/(ν w)` with `r_is_covariance`) is reported as
 //! [`UpdateReport::r_scale`]: large for an image the update takes to be an outlier (`w`
 //! small), about 1 or below for a typical one.
@@ -137,7 +149,8 @@ pub fn expected_precision(a: &Matrix6, nu: &Vector6, r: &Matrix6, t: &StudentT) 
 
 /// The robust update in the shape of `filter::update::linear_update` (`update(P⁻, ν, R,
 /// gate)`): the NIS with the nominal `R` and the gate on it; then `E[λ]`
-/// ([`expected_precision`]) and the Joseph-form update with `R_eff = Σ / E[λ]`.
+/// ([`expected_precision`]) and the update with the gain at `R_eff = Σ / E[λ]` and the
+/// Joseph form at the posterior-mean noise `R_eff (ν+m)/(ν+m−2)` (module doc).
 #[inline(always)]
 pub fn student_t_update(
     p: &ErrorMatrix,
@@ -157,7 +170,9 @@ pub fn student_t_update(
     let (w, _) = expected_precision(&a, nu, r, t)?;
     let r_scale = sigma_scale(t) / w;
     let st = innovation_statistics(p, nu, &(r * r_scale))?;
-    Ok(apply_update(p, nu, &st, nominal.nis, r_scale))
+    // S with the posterior-mean noise R_eff (ν+m)/(ν+m−2) = S(w) + R_eff · 2/(ν+m−2)
+    let s_noise = st.s + r * (r_scale * 2.0 / (t.dof + MEAS_DIM as f64 - 2.0));
+    Ok(apply_update(p, nu, &st, &s_noise, nominal.nis, r_scale))
 }
 
 impl Filter for Rmekf {
@@ -276,9 +291,21 @@ mod tests {
         let nominal = linear_update(&p, &(typical * 20.0), &r, None).unwrap();
         assert_eq!(up.nis, nominal.nis, "the NIS is reported with the nominal R");
         assert!(up.dx.norm() < 0.2 * nominal.dx.norm(), "the outlier moves the estimate much less");
-        // the update is the linear one with R · r_scale, bit for bit
-        let same = linear_update(&p, &(typical * 20.0), &(r * up.r_scale), None).unwrap();
-        assert_eq!((same.dx, same.p), (up.dx, up.p));
+        // the correction is the linear update's with R · r_scale, bit for bit; the covariance
+        // the dense Joseph form for that gain with the noise R · r_scale · (ν+6)/(ν+4)
+        let nu20 = typical * 20.0;
+        let same = linear_update(&p, &nu20, &(r * up.r_scale), None).unwrap();
+        assert_eq!(same.dx, up.dx);
+        let mut h = SMatrix::<f64, 6, 12>::zeros();
+        for (i, &c) in POSE_ROWS.iter().enumerate() {
+            h[(i, c)] = 1.0;
+        }
+        let r_eff = r * up.r_scale;
+        let k = p * h.transpose() * (h * p * h.transpose() + r_eff).try_inverse().unwrap();
+        let i_kh = ErrorMatrix::identity() - k * h;
+        let want = i_kh * p * i_kh.transpose() + k * (r_eff * (10.0 / 8.0)) * k.transpose();
+        assert!((up.p - want).abs().max() < 1e-12 * want.abs().max(), "P⁺ off the dense Joseph form");
+        assert!((up.p - same.p).trace() > 0.0, "the posterior-mean noise makes P⁺ larger than P(E[λ])");
     }
 
     /// ν → ∞ is the MEKF: the same filter run with ν = 1e9 agrees with the MEKF to ~1e-8 σ.

@@ -184,17 +184,26 @@ pub fn linear_update(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, gate: Option<f6
             return Ok(LinearUpdate { dx: zero(), p: *p, nis: st.nis, accepted: false, r_scale: 1.0 });
         }
     }
-    Ok(apply_update(p, nu, &st, st.nis, 1.0))
+    Ok(apply_update(p, nu, &st, &st.s, st.nis, 1.0))
 }
 
-/// The gain, correction and Joseph form (eqs. 42–44) from the statistics `st` of the `R`
-/// to be applied; `nis` and `r_scale` are reported as given.
+/// The gain and correction (eqs. 42–43) from the statistics `st` of the `R` the gain is
+/// computed with, and the Joseph form (eq. 44) for the noise covariance `R_n` given as
+/// `s_noise = H P Hᵀ + R_n` (`st.s` itself, the optimal gain's own, in the linear update);
+/// `nis` and `r_scale` are reported as given.
 #[inline(always)]
-pub(crate) fn apply_update(p: &ErrorMatrix, nu: &Vector6, st: &InnovationStatistics, nis: f64, r_scale: f64) -> LinearUpdate {
+pub(crate) fn apply_update(
+    p: &ErrorMatrix,
+    nu: &Vector6,
+    st: &InnovationStatistics,
+    s_noise: &Matrix6,
+    nis: f64,
+    r_scale: f64,
+) -> LinearUpdate {
     // K = P Hᵀ S⁻¹ (eq. 42)
     let k = gain(&st.b, &st.l);
     let dx = k * nu;
-    LinearUpdate { dx, p: joseph_update(p, &k, &st.b, &st.s), nis, accepted: true, r_scale }
+    LinearUpdate { dx, p: joseph_update(p, &k, &st.b, s_noise), nis, accepted: true, r_scale }
 }
 
 /// The reset (the paper's eq. 19): add the correction `δx = [δr, δv, a, δω]` to `s`, the
