@@ -231,7 +231,7 @@ pub fn filter_config(c: &Configure) -> Result<FilterConfig, FilterError> {
         WireMean::Rk4 => MeanPropagation::Rk4,
         WireMean::FirstOrder => MeanPropagation::FirstOrder,
     };
-    Ok(FilterConfig::new(body, Matrix3::from_row_slice(&c.force_psd_n2_s), Matrix3::from_row_slice(&c.torque_psd_n2m2_s))?
+    FilterConfig::new(body, Matrix3::from_row_slice(&c.force_psd_n2_s), Matrix3::from_row_slice(&c.torque_psd_n2m2_s))?
         .with_gate(gate)?
         .with_max_dt(c.max_substep_s)?
         .with_mean_propagation(mean)
@@ -240,7 +240,7 @@ pub fn filter_config(c: &Configure) -> Result<FilterConfig, FilterError> {
             r_is_covariance: c.rmekf_r_is_covariance,
             max_iterations: u32::from(c.rmekf_max_iterations),
             tolerance: c.rmekf_tolerance,
-        })?)
+        })
 }
 
 /// The measurement and inputs a pose carries, as relnav-core takes them.

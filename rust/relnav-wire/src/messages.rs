@@ -253,6 +253,7 @@ pub struct Status {
 
 /// Any message.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(clippy::large_enum_variant)] // fixed-size messages decoded by value: no allocation
 pub enum Message {
     /// See [`CameraPose`].
     CameraPose(CameraPose),
