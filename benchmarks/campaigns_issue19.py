@@ -146,7 +146,8 @@ def combine(case: str, trials: int) -> dict[str, Any]:
             d = paired_difference(za[f"rmekf_rms12{suffix}"][:, i], zb[f"{kb}_rms12{suffix}"][:, i])
             ref = float(np.mean(zb[f"{kb}_rms12{suffix}"][:, i]))
             rows.append({"error state": e, "better MEKF": best_of[g], "rmekf - better MEKF": float(d.mean),
-                         "95% CI low": float(d.low), "95% CI high": float(d.high), "relative (%)": 100 * float(d.mean) / ref})
+                         "95% CI low": float(d.low), "95% CI high": float(d.high), "relative (%)": 100 * float(d.mean) / ref,
+                         "95% CI relative (%)": [100 * float(d.low) / ref, 100 * float(d.high) / ref]})
         tables[f"error-state paired differences, {window}: rmekf - better MEKF"] = rows
     # consistency: the NEES of the trial average
     band = chi2_band(12, trials)
@@ -190,8 +191,33 @@ def _fmt(x: float) -> str:
     return f"{x:.3g}"
 
 
+def summary_table(results: dict[str, dict[str, Any]]) -> list[str]:
+    """One row per case and group (position, attitude): the four RMS, the robust MEKF against
+    the better MEKF, its RMS over both bounds, and the NEES."""
+    lines = ["| case | group | MEKF | MEKF gated | UKF | rmekf | rmekf vs better MEKF (95 % CI) | rmekf / √bound: nominal, simulated | NEES: MEKF, gated, UKF, rmekf |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for case, r in results.items():
+        w = f"t >= {r['statistics_from_s']:g} s"
+        g = {row["group"]: row for row in r["tables"][f"RMS per error group, {w}: the robust MEKF against the better MEKF, paired"]}
+        cons = {c["filter"]: c[f"mean NEES, {w}"] for c in next(v for k, v in r["tables"].items() if k.startswith("consistency"))}
+        bt = next((v for k, v in r["tables"].items() if k.startswith("RMS against the bounds")), [])
+        for grp in ("position", "attitude"):
+            row = g[grp]
+            lo, hi = row["95% CI relative (%)"]
+            b = {x["bound"].split()[0]: x["rmekf RMS / sqrt bound"] for x in bt if x["group"] == grp}
+            bounds = f"{b.get('linear-Gaussian', float('nan')):.2f}, " + (f"{b['PCRB']:.2f}" if "PCRB" in b else "not finite")
+            nees = ", ".join(f"{cons[f]:.2f}" for f in FILTERS) if grp == "position" else ""
+            lines.append(f"| {case if grp == 'position' else ''} | {grp} | {_fmt(row['mekf_rms'])} | {_fmt(row['mekf_gated_rms'])} | "
+                         f"{_fmt(row['ukf_rms'])} | {_fmt(row['rmekf_rms'])} | {row['rmekf / better MEKF']:.3f}× "
+                         f"{'gated' if row['better MEKF'] == 'mekf_gated' else 'ungated'} ({row['relative (%)']:+.1f} % "
+                         f"[{lo:+.1f}, {hi:+.1f}]) | {bounds} | {nees} |")
+    return lines
+
+
 def markdown(results: dict[str, dict[str, Any]]) -> str:
-    lines: list[str] = []
+    n = next(iter(results.values()))["trials"] if results else 0
+    lines: list[str] = [f"## Summary ({n} paired trials per case, t >= 5 s; RMS in m and rad, per-trial RMS of the "
+                        "group's three axes, mean over trials)", "", *summary_table(results), "", "## Per case", ""]
     for case, r in results.items():
         n = r["trials"]
         w = f"t >= {r['statistics_from_s']:g} s"
@@ -204,6 +230,21 @@ def markdown(results: dict[str, dict[str, Any]]) -> str:
             lines.append(f"| {row['group']} | {_fmt(row['mekf_rms'])} | {_fmt(row['mekf_gated_rms'])} | {_fmt(row['ukf_rms'])} | "
                          f"{_fmt(row['rmekf_rms'])} | {row['rmekf / better MEKF']:.3f} ({row['better MEKF']}) | "
                          f"{row['relative (%)']:+.1f} % [{lo:+.1f}, {hi:+.1f}] |")
+        per_state = r["tables"][f"RMS per state, {w}, mean over trials"]
+        diffs = {d["error state"]: d for d in r["tables"][f"error-state paired differences, {w}: rmekf - better MEKF"]}
+        lines += ["", "| state | MEKF | MEKF gated | UKF | rmekf | error state: rmekf − better MEKF (95 % CI) |",
+                  "| --- | --- | --- | --- | --- | --- |"]
+        errs = list(diffs)
+        for i, row in enumerate(per_state):
+            # states 1–13 (the quaternion's four), error states 1–12 beside the matching ones
+            e = errs[i if i < 6 else i - 1] if i != 6 else None
+            d = diffs[e] if e is not None else None
+            dtxt = ""
+            if d is not None:
+                lo, hi = d["95% CI relative (%)"]
+                dtxt = f"{e}: {d['relative (%)']:+.1f} % [{lo:+.1f}, {hi:+.1f}]"
+            lines.append(f"| {row['state']} | {_fmt(row['mekf_rms'])} | {_fmt(row['mekf_gated_rms'])} | {_fmt(row['ukf_rms'])} | "
+                         f"{_fmt(row['rmekf_rms'])} | {dtxt} |")
         cons = next(v for k, v in r["tables"].items() if k.startswith("consistency"))
         band = next(k for k in r["tables"] if k.startswith("consistency")).split("(band ")[1].rstrip(")")
         lines += ["", f"Mean NEES ({w}; band {band}): " + ", ".join(
@@ -228,6 +269,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--only", nargs="*", help="cases to run (default: all)")
     ap.add_argument("--tables", action="store_true", help="only rebuild the tables from the kept summaries")
+    ap.add_argument("--combine", action="store_true", help="only combine the existing campaigns' trial files again")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     cases = [c for c in CASES if not args.only or c in args.only]
@@ -235,7 +277,8 @@ def main() -> None:
         for case in cases:
             for gated in (False, True):
                 cfg = derived_config(case, gated)
-                montecarlo(cfg, RUNS / cfg.stem, args.trials, args.workers)
+                if not args.combine:
+                    montecarlo(cfg, RUNS / cfg.stem, args.trials, args.workers)
             res = combine(case, args.trials)
             (RESULTS / f"{case}.json").write_text(json.dumps(res, indent=1, default=json_default), encoding="utf-8")
     results = {c: json.loads((RESULTS / f"{c}.json").read_text()) for c in CASES if (RESULTS / f"{c}.json").exists()}
