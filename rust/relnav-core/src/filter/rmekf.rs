@@ -4,7 +4,7 @@
 //! # Noise model
 //!
 //! The pose measurement is the MEKF's, `y = H δx + v` with `H` the row selection of `δr`
-//! and `δθ` ([`POSE_ROWS`]), but its noise is heavy-tailed: conditionally Gaussian with a
+//! and `δθ` ([`POSE_ROWS`](crate::filter::measurement::POSE_ROWS)), but its noise is heavy-tailed: conditionally Gaussian with a
 //! precision multiplier `λ` drawn once per image,
 //!
 //! ```text
@@ -13,7 +13,7 @@
 //!
 //! so that `v` is multivariate Student-t with `ν` degrees of freedom and scale matrix `Σ`.
 //! One `λ` for all six components models a bad image degrading the whole pose. What `R` is
-//! decides `Σ` ([`StudentT::r_is_covariance`]): by default the covariance of an *ordinary*
+//! decides `Σ` ([`StudentT::r_is_covariance`](crate::filter::config::StudentT::r_is_covariance)): by default the covariance of an *ordinary*
 //! image (a camera's nominal R, with outliers and heavier images on top, as in Type I
 //! errors), taken as the scale, `Σ = R`; or the covariance of the whole heavy-tailed noise
 //! (`Σ = (ν − 2)/ν · R`, `ν > 2`), as a camera that knows its noise is Student-t reports it.
@@ -59,7 +59,7 @@
 //! mean-field covariance left the NEES of the Student-t (ν = 3) campaign at 13.7 where this
 //! one gives ~11.5–12, with the same RMS (within 0.3 %). Then the health check.
 //! `R_eff / R` (`1/w`, or `(ν − 2)/(ν w)` with `r_is_covariance`) is reported as
-//! [`UpdateReport::r_scale`]: large for an image the update takes to be an outlier (`w`
+//! [`UpdateReport::r_scale`](crate::filter::UpdateReport::r_scale): large for an image the update takes to be an outlier (`w`
 //! small), about 1 or below for a typical one.
 //!
 //! # Gating, lock-out, health, restarts
