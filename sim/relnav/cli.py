@@ -178,7 +178,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """Recorded poses (CSV) through both filters, without truth; streamed (bounded memory)."""
+    """A recorded log (CSV or Parquet, docs/data-format.md) through the filters; streamed (bounded memory)."""
     from relnav.preflight import preflight_replay
     from relnav.replay import scan_log
     from relnav.replay_run import replay_to
@@ -205,6 +205,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     print("what the filters did")
     for h in res.health:
         print(f"  {h.line()}")
+    for name, rows in res.truth_tables.items():
+        print(name)
+        for row in rows:
+            print("  " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
     for h in res.health:
         for w in h.warnings():
             log.warning(w)
@@ -376,8 +380,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     sp.set_defaults(func=cmd_montecarlo)
 
-    sp = sub.add_parser("replay", help="recorded camera poses (CSV, docs/data-format.md) through both filters")
-    sp.add_argument("log", help="CSV log: t_s,rx,ry,rz,qw,qx,qy,qz[,eta2]")
+    sp = sub.add_parser("replay", help="a recorded log (CSV or Parquet, docs/data-format.md) through the filters")
+    sp.add_argument("log", help="CSV or Parquet log: t_s (or t_ns), rx..qz [, eta2, sigma_* or cov_ij, "
+                                "*_body_n/_nm, truth_*]; frame in LOG.json (docs/data-format.md)")
     sp.add_argument("--out", required=True, help="directory for run.parquet, summary.json and figures")
     sp.add_argument("--config", help="scenario TOML with the filter, body and camera settings (default: built-in)")
     sp.add_argument("--force", action="store_true", help="replace the results of an earlier replay in --out")

@@ -420,13 +420,13 @@ def preflight_replay(sc: "Scenario", info: "LogInfo", *, figures: bool = True,
     gap, line = info.longest_gap_s, info.longest_gap_line
     n = _substeps(gap, sc.filter.max_dt_s) if gap > 0 else 0
     if n > MAX_SUBSTEPS:
-        raise PreflightError(f"{info.path}: line {line}, column t_s: a gap of {_n(gap)} s (after "
+        raise PreflightError(f"{info.path}: {info.unit} {line}, column {info.layout.time}: a gap of {_n(gap)} s (after "
                              f"{info.longest_gap_after_s:.9g} s) would take {_n(n)} prediction substeps of "
                              f"filter.max_dt_s = {_n(sc.filter.max_dt_s)} s; the filters refuse more than {MAX_SUBSTEPS} "
                              "(a broken time stamp? otherwise split the log at the gap or raise filter.max_dt_s)")
     typical = info.typical_interval_s
     if math.isfinite(typical) and typical > 0 and gap > GAP_WARN_FACTOR * typical:
-        warnings.append(f"{info.path}: line {line}: a gap of {_n(gap)} s, {_n(gap / typical)} times the usual "
+        warnings.append(f"{info.path}: {info.unit} {line}: a gap of {_n(gap)} s, {_n(gap / typical)} times the usual "
                         f"{_n(typical)} s between rows: the filters predict across it without measurements")
     est = estimate_replay(sc, info.rows, info.t_last_s - info.t_first_s, figures=figures)
     warnings += check_budget(est, time_limit_h=time_limit_h, mem_available=mem_available, source=str(info.path))

@@ -155,6 +155,48 @@ class _Carry:
     t_s: float = math.nan
 
 
+@dataclass
+class _Sums:
+    """Sums for an RMS or a mean over the chunks."""
+
+    sq: np.ndarray
+    count: np.ndarray
+
+    @staticmethod
+    def of(n: int) -> "_Sums":
+        return _Sums(np.zeros(n), np.zeros(n))
+
+    def add(self, values: np.ndarray) -> None:
+        ok = np.isfinite(values)
+        self.sq += np.sum(np.where(ok, values, 0.0) ** 2, axis=0)
+        self.count += np.sum(ok, axis=0)
+
+    def rms(self) -> np.ndarray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(self.count > 0, np.sqrt(self.sq / np.maximum(self.count, 1)), np.nan)
+
+
+@dataclass
+class ReplayState:
+    """What survives a chunk (module doc)."""
+
+    carry: dict[str, _Carry]
+    health: dict[str, FilterHealth]
+    diff: _Sums
+    #: with truth: per filter, the errors' sums (12) and the NEES' (sum, count)
+    err: dict[str, _Sums]
+    nees: dict[str, list[float]]
+    reinit: dict[str, int]
+    lost: dict[str, int]
+
+
+def new_state(scenario: "Scenario") -> ReplayState:
+    kinds = scenario.filter.kinds
+    return ReplayState({k: _Carry() for k in kinds}, {k: FilterHealth(k, scenario.filter.gate_probability) for k in kinds},
+                       _Sums.of(13), {k: _Sums.of(12) for k in kinds}, {k: [0.0, 0.0] for k in kinds},
+                       {k: 0 for k in kinds}, {k: 0 for k in kinds})
+
+
 def filter_kwargs(scenario: "Scenario") -> dict[str, Any]:
     """The settings ``relnav.run_filter`` takes from a scenario: those of ``relnav.runs``'
     in-process runs (``tests/test_cli_replay.py`` checks they are the same). Not imported
@@ -162,7 +204,19 @@ def filter_kwargs(scenario: "Scenario") -> dict[str, Any]:
     fs = scenario.filter
     f_psd, tau_psd = fs.psds(scenario.disturbance)
     return dict(mass_kg=scenario.body.mass_kg, inertia_kg_m2=scenario.body.inertia_kg_m2, force_psd_n2_s=f_psd,
-                torque_psd_n2m2_s=tau_psd, P0=fs.p0(), gate_probability=fs.gate_probability, max_dt_s=fs.max_dt_s)
+                torque_psd_n2m2_s=tau_psd, P0=fs.p0(), gate_probability=fs.gate_probability, max_dt_s=fs.max_dt_s,
+                attitude_cov_frame="observer" if scenario.camera.covariance_frame == "observer" else "body",
+                mekf_mean_propagation=fs.mekf_mean_propagation, rmekf_dof=fs.rmekf_dof,
+                rmekf_r_is_covariance=fs.rmekf_r_is_covariance, rmekf_max_iterations=fs.rmekf_max_iterations,
+                rmekf_tolerance=fs.rmekf_tolerance)
+
+
+def log_filter_kwargs(scenario: "Scenario", log: PoseLog) -> dict[str, Any]:
+    """:func:`filter_kwargs` with the frame of the log's own covariances (when it has them)."""
+    kw = filter_kwargs(scenario)
+    if log.cov is not None:
+        kw["attitude_cov_frame"] = log.attitude_cov_frame
+    return kw
 
 
 def _filter_chunk(scenario: "Scenario", kind: str, log: PoseLog, cov: np.ndarray, carry: _Carry) -> dict[str, np.ndarray] | None:
@@ -170,7 +224,7 @@ def _filter_chunk(scenario: "Scenario", kind: str, log: PoseLog, cov: np.ndarray
     from relnav import _relnav
 
     n = len(log.t_s)
-    kw = filter_kwargs(scenario)
+    kw = log_filter_kwargs(scenario, log)
     start = 0
     extra: dict[str, Any]
     if carry.x is None:
@@ -185,11 +239,13 @@ def _filter_chunk(scenario: "Scenario", kind: str, log: PoseLog, cov: np.ndarray
     sl = slice(start, None)
     r = np.where(log.valid[:, None], log.r_m, 0.0)[sl]
     q = np.where(log.valid[:, None], log.q, np.array([1.0, 0.0, 0.0, 0.0]))[sl]
-    zeros = np.zeros((n - start, 3))
+    zeros = np.zeros((n, 3))
+    force = log.force_body_n if log.force_body_n is not None else zeros
+    torque = log.torque_body_nm if log.torque_body_nm is not None else zeros
+    c = np.ascontiguousarray
     try:
-        out = _relnav.run_filter(kind, np.ascontiguousarray(log.t_s[sl]), np.ascontiguousarray(r), np.ascontiguousarray(q),
-                                 np.ascontiguousarray(cov[sl]), force_body_n=zeros, torque_body_nm=zeros,
-                                 valid=np.ascontiguousarray(log.valid[sl]), **kw, **extra)
+        out = _relnav.run_filter(kind, c(log.t_s[sl]), c(r), c(q), c(cov[sl]), force_body_n=c(force[sl]),
+                                 torque_body_nm=c(torque[sl]), valid=c(log.valid[sl]), **kw, **extra)
     except ValueError as e:
         raise LogError(f"{kind.upper()} failed on the log: {e}") from None
     last = int(np.flatnonzero(log.valid[sl])[-1]) if np.any(log.valid[sl]) else -1
@@ -197,36 +253,56 @@ def _filter_chunk(scenario: "Scenario", kind: str, log: PoseLog, cov: np.ndarray
         carry.x = out["states"][last].copy()
         carry.p = out["covariances"][last].copy()
         carry.t_s = float(log.t_s[sl][last])
-    res = {
-        "states": np.full((n, 13), np.nan),
-        "sigma": np.full((n, 12), np.nan),
-        "nis": np.full(n, np.nan),
-        "accepted": np.zeros(n, dtype=bool),
-        "updated": np.zeros(n, dtype=bool),
-    }
+    res = _empty(n)
     res["states"][sl] = out["states"]
     res["sigma"][sl] = np.sqrt(np.diagonal(out["covariances"], axis1=1, axis2=2))
     res["nis"][sl] = out["nis"]
     updated = np.asarray(out["updated"], dtype=bool)
     res["updated"][sl] = updated
     res["accepted"][sl] = np.asarray(out["accepted"], dtype=bool) & updated
+    res["reinit"][sl] = np.asarray(out["reinit"], dtype=bool)
+    res["lost"][sl] = np.asarray(out["lost"], dtype=bool)
+    if log.truth is not None:
+        ok = np.all(np.isfinite(out["states"]), axis=1) & np.all(np.isfinite(log.truth[sl]), axis=1)
+        nees = np.full(n - start, np.nan)
+        if np.any(ok):
+            nees[ok] = _relnav.nees(c(out["states"][ok]), c(out["covariances"][ok]), c(log.truth[sl][ok]))
+        res["nees"][sl] = nees
     return res
 
 
-def _chunk_columns(scenario: "Scenario", log: PoseLog, carry: dict[str, _Carry],
-                   health: dict[str, FilterHealth]) -> dict[str, np.ndarray]:
-    """The ``run.parquet`` columns of one chunk (those of :func:`relnav.replay.replay`)."""
+def _empty(n: int) -> dict[str, np.ndarray]:
+    return {"states": np.full((n, 13), np.nan), "sigma": np.full((n, 12), np.nan), "nis": np.full(n, np.nan),
+            "accepted": np.zeros(n, dtype=bool), "updated": np.zeros(n, dtype=bool), "reinit": np.zeros(n, dtype=bool),
+            "lost": np.zeros(n, dtype=bool), "nees": np.full(n, np.nan)}
+
+
+def chunk_columns(scenario: "Scenario", log: PoseLog, state: ReplayState) -> dict[str, np.ndarray]:
+    """The ``run.parquet`` columns of one chunk; the sums and counts go into ``state``."""
+    from relnav.metrics import error_state
+
     n = len(log.t_s)
     cov = measurement_covariances(scenario, log)
     cols = measurement_columns(log)
     for kind in scenario.filter.kinds:
-        res = _filter_chunk(scenario, kind, log, cov, carry[kind])
+        res = _filter_chunk(scenario, kind, log, cov, state.carry[kind])
         if res is None:
-            res = {"states": np.full((n, 13), np.nan), "sigma": np.full((n, 12), np.nan), "nis": np.full(n, np.nan),
-                   "accepted": np.zeros(n, dtype=bool), "updated": np.zeros(n, dtype=bool)}
+            res = _empty(n)
         acceptance = np.where(res["updated"], res["accepted"].astype(float), np.nan)
-        cols |= filter_columns(kind, res["states"], res["sigma"], res["nis"], acceptance)
-        health[kind].add(log.t_s, res["nis"], res["accepted"], res["updated"])
+        err = nees = None
+        if log.truth is not None:
+            err = error_state(res["states"], log.truth)
+            nees = res["nees"]
+            state.err[kind].add(err)
+            ok = np.isfinite(nees)
+            state.nees[kind][0] += float(np.sum(nees[ok]))
+            state.nees[kind][1] += int(np.sum(ok))
+        cols |= filter_columns(kind, res["states"], res["sigma"], res["nis"], acceptance, err, nees)
+        state.health[kind].add(log.t_s, res["nis"], res["accepted"], res["updated"])
+        state.reinit[kind] += int(np.sum(res["reinit"]))
+        state.lost[kind] += int(np.sum(res["lost"]))
+    if all(f"{f}_rx" in cols for f in ("mekf", "ukf")):
+        state.diff.add(np.column_stack([cols[f"mekf_{s}"] - cols[f"ukf_{s}"] for s in STATE_NAMES]))
     return cols
 
 
@@ -265,6 +341,7 @@ class ReplayResult:
     summary: dict[str, Any]
     health: list[FilterHealth]
     rms_diff: dict[str, float]
+    truth_tables: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
 
 
 def replay_to(scenario: "Scenario", info: LogInfo, out_dir: Path, *, figures: bool = True,
@@ -281,21 +358,13 @@ def replay_to(scenario: "Scenario", info: LogInfo, out_dir: Path, *, figures: bo
         raise LogError("replay has no truth to start from: use filter.init = 'measurement'")
     _prefer_mmap()
     kinds = scenario.filter.kinds
-    carry = {k: _Carry() for k in kinds}
-    health = {k: FilterHealth(k, scenario.filter.gate_probability) for k in kinds}
-    sq = np.zeros(13)
-    cnt = np.zeros(13)
+    state = new_state(scenario)
     envelopes = _envelopes(info.rows) if figures else []
     writer = None
     try:
-        for start, log in info.chunks(CHUNK_ROWS):
-            cols = _chunk_columns(scenario, log, carry, health)
-            if len(kinds) == 2:
-                for i, s in enumerate(STATE_NAMES):
-                    d = cols[f"mekf_{s}"] - cols[f"ukf_{s}"]
-                    ok = np.isfinite(d)
-                    sq[i] += float(np.sum(d[ok] ** 2))
-                    cnt[i] += int(np.sum(ok))
+        for start, block in info.chunks(CHUNK_ROWS):
+            log = PoseLog.from_spool(block, info)
+            cols = chunk_columns(scenario, log, state)
             table = pa.table({k: np.asarray(v) for k, v in cols.items()})
             if writer is None:
                 writer = pq.ParquetWriter(out_dir / "run.parquet", table.schema)
@@ -306,19 +375,26 @@ def replay_to(scenario: "Scenario", info: LogInfo, out_dir: Path, *, figures: bo
     finally:
         if writer is not None:
             writer.close()
-    diff = {s: (math.sqrt(sq[i] / cnt[i]) if cnt[i] else math.nan) for i, s in enumerate(STATE_NAMES)} if len(kinds) == 2 else {}
+    health = state.health
+    diff = {s: float(v) for s, v in zip(STATE_NAMES, state.diff.rms())} if len(kinds) == 2 else {}
     warnings = [w for h in health.values() for w in h.warnings()]
     summary: dict[str, Any] = {
         "title": f"replay of {info.path.name}",
         "command": command,
         "tables": {
-            "what the filters did": [h.row() for h in health.values()],
+            "what the filters did": [h.row() | {"reinitialisations": state.reinit[k], "lost_steps": state.lost[k]}
+                                     for k, h in health.items()],
         },
         "frames": info.rows,
         "valid": info.valid,
         "log_span_s": info.t_last_s - info.t_first_s,
         "longest_gap_s": info.longest_gap_s,
+        "log": {"pose_frame": info.frame.pose_frame, "frame_from": info.frame.source,
+                "covariance": info.layout.cov or "scenario white noise", "inputs": info.layout.has_inputs,
+                "truth": info.layout.has_truth, "t0_ns": info.t0_ns},
     }
+    truth_tables = _truth_tables(state) if info.layout.has_truth else {}
+    summary["tables"] |= truth_tables
     if diff:
         summary["tables"]["RMS of MEKF - UKF per state"] = [{"state": k, "rms_mekf_minus_ukf": v} for k, v in diff.items()]
     if warnings:
@@ -328,4 +404,20 @@ def replay_to(scenario: "Scenario", info: LogInfo, out_dir: Path, *, figures: bo
         _release_memory()
         _draw(envelopes, out_dir)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1, default=json_default), encoding="utf-8")
-    return ReplayResult(summary, list(health.values()), diff)
+    return ReplayResult(summary, list(health.values()), diff, truth_tables)
+
+
+def _truth_tables(state: ReplayState) -> dict[str, list[dict[str, Any]]]:
+    """RMS errors and consistency against the log's truth columns (as ``relnav run``'s)."""
+    from relnav.metrics import ERROR_NAMES
+
+    rms_rows = []
+    for i, e in enumerate(ERROR_NAMES):
+        rms_rows.append({"state": e} | {k: float(v.rms()[i]) for k, v in state.err.items()})
+    cons = []
+    for k, h in state.health.items():
+        s, n = state.nees[k]
+        cons.append({"filter": k, "mean_nees": s / n if n else math.nan, "nees_rows": int(n), "mean_nis": h.mean_nis,
+                     "updates": h.updates, "rejected_by_gate": h.gated})
+    return {"RMS error against the log's truth": rms_rows,
+            "consistency against the log's truth (NEES: 12 dof, NIS: 6 dof when consistent)": cons}
