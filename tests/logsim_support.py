@@ -5,6 +5,7 @@ with numpy, written as CSV or Parquet in the replay log format (docs/data-format
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -140,3 +141,61 @@ def tumbling_x0() -> np.ndarray:
     """1.5 m away, drifting, tumbling (a paper-like relative state)."""
     q0 = _wxyz(Rotation.from_rotvec([0.3, -0.2, 0.5]))[0]
     return np.concatenate([[1.5, 0.1, -0.05], [0.002, -0.001, 0.0005], q0, [0.05, -0.08, 0.12]])
+
+
+def _quat_mul_n(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def random_walks(trials: int, seconds: float, dt_s: float, force_psd_n2_s: float, torque_psd_n2m2_s: float,
+                 rng: np.random.Generator, substeps: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """``trials`` rigid bodies driven by white force (observer axes) and torque (body axes)
+    of the given PSDs: the noise is held over ``dt_s / substeps`` with variance PSD / h, and
+    the equations integrated by a fixed-step RK4 of that step (numpy, all trials at once;
+    not relnav's propagator). Returns ``(t_s (N,), x (trials, N, 13))`` at the row times."""
+    n = int(round(seconds / dt_s)) + 1
+    h = dt_s / substeps
+    jinv = np.linalg.inv(INERTIA_KG_M2)
+    y = np.tile(tumbling_x0(), (trials, 1))
+    out = np.empty((trials, n, 13))
+    out[:, 0] = y
+
+    def f(y: np.ndarray, fo: np.ndarray, tb: np.ndarray) -> np.ndarray:
+        q = y[:, 6:10] / np.linalg.norm(y[:, 6:10], axis=1, keepdims=True)
+        w = y[:, 10:13]
+        dq = 0.5 * _quat_mul_n(q, np.concatenate([np.zeros((len(y), 1)), w], axis=1))
+        jw = w @ INERTIA_KG_M2.T
+        dw = (tb - np.cross(w, jw)) @ jinv.T
+        return np.concatenate([y[:, 3:6], fo / MASS_KG, dq, dw], axis=1)
+
+    sf, st = math.sqrt(force_psd_n2_s / h), math.sqrt(torque_psd_n2m2_s / h)
+    for k in range(1, n):
+        for _ in range(substeps):
+            fo = sf * rng.standard_normal((trials, 3))
+            tb = st * rng.standard_normal((trials, 3))
+            k1 = f(y, fo, tb)
+            k2 = f(y + 0.5 * h * k1, fo, tb)
+            k3 = f(y + 0.5 * h * k2, fo, tb)
+            k4 = f(y + h * k3, fo, tb)
+            y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            y[:, 6:10] /= np.linalg.norm(y[:, 6:10], axis=1, keepdims=True)
+        out[:, k] = y
+    return np.arange(n) * dt_s, out
+
+
+def with_outliers(r: np.ndarray, q: np.ndarray, fraction: float, rng: np.random.Generator) -> np.ndarray:
+    """Replace ``fraction`` of the poses (in place) by wild ones (5-30 cm off, attitude
+    turned by 20-90 degrees); returns the mask."""
+    n = len(r)
+    bad = rng.random(n) < fraction
+    k = int(np.sum(bad))
+    d = rng.standard_normal((k, 3))
+    r[bad] += d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.05, 0.3, (k, 1))
+    axis = rng.standard_normal((k, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    turn = Rotation.from_rotvec(axis * np.radians(rng.uniform(20, 90, (k, 1))))
+    q[bad] = _wxyz(_rot(q[bad]) * turn)
+    return bad

@@ -219,6 +219,32 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    """The filters' noise intensities from a log (relnav.tune); writes tune.toml and summary.json."""
+    import json
+
+    from relnav.replay import read_log
+    from relnav.results import json_default
+    from relnav.scenario import scenario_from_dict
+    from relnav.tune import fragment, summary, tune
+
+    overrides = parse_set(args.set)
+    sc = load_scenario(args.config, overrides) if args.config else scenario_from_dict({}, source="<defaults>", overrides=overrides)
+    log_path = Path(args.log)
+    with output_dir(Path(args.out), "tune", force=args.force, command=_command_line()) as st:
+        pl = read_log(log_path)
+        res = tune(sc, pl, burn_in_s=args.burn_in_s)
+        text = fragment(res, log_path.name)
+        (st.path / "tune.toml").write_text(text, encoding="utf-8")
+        (st.path / "summary.json").write_text(json.dumps(summary(res, log_path, _command_line()), indent=1,
+                                                         default=json_default), encoding="utf-8")
+    print(text, end="")
+    print(f"{res.evaluations} likelihood evaluations in {res.runtime_s:.1f} s; wrote tune.toml and summary.json in {args.out}")
+    for n in res.notes:
+        log.warning(n)
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from relnav.report import build_report
 
@@ -312,6 +338,16 @@ def _hours(text: str) -> float:
     return v
 
 
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not 0 <= v < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text}: expected seconds >= 0")
+    return v
+
+
 def _common(p: argparse.ArgumentParser, *, top: bool = False) -> None:
     """``-v`` and ``--log-level``, accepted before and after the subcommand."""
     d: dict[str, Any] = {} if top else {"default": argparse.SUPPRESS}
@@ -391,6 +427,16 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     sp.set_defaults(func=cmd_replay)
 
+    sp = sub.add_parser("tune", help="estimate the filters' noise intensities from a log (maximum innovation likelihood)")
+    sp.add_argument("log", help="CSV or Parquet log (the replay format, docs/data-format.md)")
+    sp.add_argument("--config", help="scenario TOML: body, filter and camera settings to start from (default: built-in)")
+    sp.add_argument("--out", required=True, help="directory for tune.toml (a fragment to paste) and summary.json")
+    sp.add_argument("--burn-in-s", type=_seconds, default=2.0, metavar="S",
+                    help="seconds at the start of the log left out of the likelihood (default 2)")
+    sp.add_argument("--force", action="store_true", help="replace an earlier tuning in --out")
+    sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    sp.set_defaults(func=cmd_tune)
+
     sp = sub.add_parser("report", help="an HTML page of a run or campaign directory")
     sp.add_argument("dir", help="directory written by run, montecarlo or replay")
     sp.set_defaults(func=cmd_report)
@@ -437,7 +483,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     modules (MuJoCo, OpenCV, Dask) are imported only by the commands that use them, so
     their error types are looked up only if they were."""
     types: list[type[BaseException]] = [ConfigError, FileExistsError, LogError, OutputError, ReportError, RunFailure]
-    for module, name in (("relnav.runs", "RunError"), ("relnav.montecarlo", "CampaignError")):
+    for module, name in (("relnav.runs", "RunError"), ("relnav.montecarlo", "CampaignError"), ("relnav.tune", "TuneError")):
         m = sys.modules.get(module)
         if m is not None:
             types.append(getattr(m, name))

@@ -126,7 +126,8 @@ def _owner_kind(d: Path) -> tuple[str | None, dict[str, Any] | None]:
     return None, None
 
 
-_KIND_WORDS = {"run": "a single run", "replay": "a replay", "propagation": "a propagation", "campaign": "a Monte Carlo campaign"}
+_KIND_WORDS = {"run": "a single run", "replay": "a replay", "propagation": "a propagation", "campaign": "a Monte Carlo campaign",
+               "tune": "a noise tuning"}
 
 
 def _refuse_foreign(dest: Path, kind: str, force: bool, label: str) -> None:
@@ -143,7 +144,7 @@ def _refuse_foreign(dest: Path, kind: str, force: bool, label: str) -> None:
     if owner is None:
         raise OutputError(f"{label} {dest}: is not empty and was not written by relnav (no {MARKER} file); "
                           "choose a new or empty directory")
-    swap_kinds = ("run", "replay", "propagation")
+    swap_kinds = ("run", "replay", "propagation", "tune")
     if kind == "campaign":
         if owner != "campaign":
             raise OutputError(f"{label} {dest}: holds {_KIND_WORDS.get(owner, owner)}; choose another directory")
