@@ -40,6 +40,7 @@ __all__ = [
     "Ukf",
     "Rmekf",
     "run_filter",
+    "run_filter_late",
     "nees",
     "chi2_quantile",
     "init_from_measurement",
@@ -427,6 +428,39 @@ def run_filter(
     ``rmekf_dof`` (> 0; > 2 with ``rmekf_r_is_covariance``: R is the Student-t noise's
     covariance, not its scale), ``rmekf_max_iterations`` (1..100), ``rmekf_tolerance`` (in
     (0, 1)): the robust MEKF's Student-t settings; the other filters ignore them."""
+
+def run_filter_late(
+    kind: str,
+    t_s: npt.ArrayLike,
+    r_m: npt.ArrayLike,
+    q: npt.ArrayLike,
+    R: npt.ArrayLike,
+    mass_kg: float,
+    inertia_kg_m2: npt.ArrayLike,
+    force_psd_n2_s: npt.ArrayLike,
+    torque_psd_n2m2_s: npt.ArrayLike,
+    P0: npt.ArrayLike,
+    arrival: npt.ArrayLike,
+    history_len: int,
+    omega0_b_rad_s: npt.ArrayLike | None = None,
+    force_body_n: npt.ArrayLike | None = None,
+    torque_body_nm: npt.ArrayLike | None = None,
+    gate_probability: float | None = None,
+    max_dt_s: float = 0.01,
+    attitude_cov_frame: str = "body",
+    mekf_mean_propagation: str = "rk4",
+    rmekf_dof: float = 20.0,
+    rmekf_r_is_covariance: bool = False,
+    rmekf_max_iterations: int = 10,
+    rmekf_tolerance: float = 0.001,
+) -> dict[str, Any]:
+    """Run ``kind`` over N measurements (rows in image-time order) that arrive in the order
+    ``arrival`` (a permutation of 0..N), GIL released: a late row is inserted at its image
+    time and the rows after it are filtered again, within ``history_len`` rows; an older one
+    is refused. Returns per row the final estimate at its image time (``states``,
+    ``covariances``, ``nis``, ``accepted``, ``updated``, ``refused``), per arrival the
+    published estimate at the newest image time (``current_t_s``, ``current_states``) and
+    ``refiltered``, and ``refusals`` [(row, reason)]."""
 
 def nees(
     states: npt.ArrayLike, covariances: npt.ArrayLike, truth: npt.ArrayLike

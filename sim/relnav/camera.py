@@ -111,7 +111,8 @@ class Measurements:
 
     #: (M,) image times (s): the truth sample the image shows
     t_s: np.ndarray
-    #: (M,) times the measurement is published, ``t_s + latency_s`` (s)
+    #: (M,) times the measurement is published, ``t_s + latency_s + U(0, latency_jitter_s)``
+    #: (s); with jitter, images may be delivered out of image-time order
     t_pub_s: np.ndarray
     #: (M, 3) measured position of the target's centre of mass, observer axes (m)
     r_m: np.ndarray
@@ -352,6 +353,12 @@ def _draws(seed: int, m: int, noise_shape: tuple[int, ...]) -> _Draws:
     return _Draws(g1.random(m), g2.random(m), gn.standard_normal((m,) + noise_shape), gs.random((m, 3)))
 
 
+def _jitter(seed: int, m: int) -> np.ndarray:
+    """(m,) uniform draws in [0, 1) for the delivery jitter, from a stream of their own (the
+    other draws do not change with ``latency_jitter_s``)."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(CAMERA_STREAM, 4))).random(m)
+
+
 def simulate_measurements(scenario: "Scenario", truth: Truth, seed: int = 0) -> Measurements:
     """Camera measurements of ``truth`` (``t`` (N,), ``x`` (N, 13)) with ``scenario.camera``.
 
@@ -397,7 +404,7 @@ def simulate_measurements(scenario: "Scenario", truth: Truth, seed: int = 0) -> 
     cov[nan] = np.nan
     return Measurements(
         t_s=ts,
-        t_pub_s=ts + cam.latency_s,
+        t_pub_s=ts + cam.latency_s + cam.latency_jitter_s * _jitter(seed, m),
         r_m=r,
         q=q,
         valid=valid,

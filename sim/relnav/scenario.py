@@ -316,6 +316,9 @@ class Camera:
     flip_180_window_s: tuple[float, float] | None = None
     #: ``model = "student_t"``: the degrees of freedom ν > 2 of the pose error (issue 19)
     student_t_dof: float = 3.0
+    #: a delivery delay uniform in ``[0, latency_jitter_s)`` on top of ``latency_s`` (s): a
+    #: camera computer that is not real-time; images may arrive out of order (issue 18)
+    latency_jitter_s: float = 0.0
 
     @property
     def camera_matrix(self) -> np.ndarray:
@@ -355,6 +358,7 @@ class Camera:
         model = t.string("model", "fiducial", choices=("fiducial", "euler", "white", "student_t"))
         rate = t.number("rate_hz", 100.0, unit="Hz", positive=True)
         latency = t.number("latency_s", 0.0, unit="s", min=0.0)
+        jitter = t.number("latency_jitter_s", 0.0, unit="s", min=0.0)
         width = t.integer("width_px", 640, min=2)
         height = t.integer("height_px", 480, min=2)
         fx = t.number("fx_px", 500.0, unit="px", positive=True)
@@ -419,7 +423,7 @@ class Camera:
                 raise t.fail("type1_mode", type1_mode, f"'variance' with model = {model!r} (no markers to spoof)")
         return Camera(model, rate, latency, width, height, fx, fy, cx, cy, pos, q_oc / n, sigma, view,
                       min_markers, refine, covariance, cov_frame, type1_rate, type1_mode, type1_factor, type2_rate,
-                      white_r, white_th, baseline, layout, flip, dof)
+                      white_r, white_th, baseline, layout, flip, dof, jitter)
 
 
 FILTER_KINDS = ("mekf", "ukf", "rmekf")

@@ -18,6 +18,8 @@ mod convert;
 mod error;
 /// `Mekf`, `Ukf`, `Rmekf`, and the argument conversions the filter bindings share.
 mod filters;
+/// `run_filter_late` (late, out-of-order measurements).
+mod late;
 /// Size checks before allocating (`MemoryError`, not an abort).
 mod memory;
 /// `pcrb_information`.
@@ -43,6 +45,7 @@ fn _relnav(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<filters::Ukf>()?;
     m.add_class::<filters::Rmekf>()?;
     m.add_function(wrap_pyfunction!(run::run_filter, m)?)?;
+    m.add_function(wrap_pyfunction!(late::run_filter_late, m)?)?;
     m.add_function(wrap_pyfunction!(stats::nees, m)?)?;
     m.add_function(wrap_pyfunction!(stats::chi2_quantile, m)?)?;
     m.add_function(wrap_pyfunction!(stats::init_from_measurement, m)?)?;

@@ -114,18 +114,6 @@ pub fn run_filter<'py>(
     memory::check_size("run_filter's result", n as u128, ((STATE_DIM + ERROR_DIM * ERROR_DIM + 36 + 8) * 8) as u128, 1)?;
     let ra = view2("r_m", &r_m, Some(n), 3)?;
     let qa = view2("q", &q, Some(n), 4)?;
-    let rc = R.as_array();
-    let cov_at: Box<dyn Fn(usize) -> Matrix6> = match rc.shape() {
-        [6, 6] => {
-            let c = Matrix6::from_fn(|i, j| rc[[i, j]]);
-            Box::new(move |_| c)
-        }
-        [m, 6, 6] if *m == n => {
-            let all: Vec<Matrix6> = (0..n).map(|k| Matrix6::from_fn(|i, j| rc[[k, i, j]])).collect();
-            Box::new(move |k| all[k])
-        }
-        other => return Err(BindingError::Argument(format!("R must have shape (6, 6) or ({n}, 6, 6), got {other:?}")).into()),
-    };
     let valid = mask("valid", valid.as_ref(), n)?;
     let fb = rows3("force_body_n", force_body_n.as_ref(), n)?;
     let tb = rows3("torque_body_nm", torque_body_nm.as_ref(), n)?;
@@ -141,20 +129,8 @@ pub fn run_filter<'py>(
     }
     // the rate of a (re)start from a measurement
     let omega0 = omega0.or(start.map(|s| s.omega_b_rad_s)).unwrap_or_else(Vector3::zeros);
-    // Measurements of the valid rows (invalid rows may hold anything, e.g. NaN).
-    let meas: Vec<Option<Measurement>> = (0..n)
-        .map(|k| {
-            valid[k].then(|| Measurement {
-                t_s: times[k],
-                r_m: Vector3::new(ra[[k, 0]], ra[[k, 1]], ra[[k, 2]]),
-                q_obs_from_body: Quaternion::new(qa[[k, 0]], qa[[k, 1]], qa[[k, 2]], qa[[k, 3]]),
-                cov: cov_at(k),
-                attitude_cov_frame: frame,
-            })
-        })
-        .collect();
+    let meas = measurements(&times, &ra, &qa, &R, &valid, frame)?;
     let times: Vec<f64> = times.to_vec();
-    drop(cov_at);
 
     let mut o = Out {
         states: memory::with_capacity("run_filter's states", n * STATE_DIM)?,
@@ -209,6 +185,39 @@ pub fn run_filter<'py>(
     d.set_item("lost", Array1::from_vec(out.lost).into_pyarray(py))?;
     d.set_item("reinit_count", reinit_count)?;
     Ok(d)
+}
+
+/// The measurements of the valid rows (invalid rows may hold anything, e.g. NaN), with
+/// `R` (6, 6) for all or (N, 6, 6) per row.
+pub(crate) fn measurements(
+    times: &numpy::ndarray::ArrayView1<'_, f64>,
+    ra: &numpy::ndarray::ArrayView2<'_, f64>,
+    qa: &numpy::ndarray::ArrayView2<'_, f64>,
+    r: &F64Like<'_>,
+    valid: &[bool],
+    frame: relnav_core::CovFrame,
+) -> BindingResult<Vec<Option<Measurement>>> {
+    let n = times.len();
+    let rc = r.as_array();
+    let cov_at: Box<dyn Fn(usize) -> Matrix6> = match rc.shape() {
+        [6, 6] => {
+            let c = Matrix6::from_fn(|i, j| rc[[i, j]]);
+            Box::new(move |_| c)
+        }
+        [m, 6, 6] if *m == n => Box::new(|k| Matrix6::from_fn(|i, j| rc[[k, i, j]])),
+        other => return Err(BindingError::Argument(format!("R must have shape (6, 6) or ({n}, 6, 6), got {other:?}"))),
+    };
+    Ok((0..n)
+        .map(|k| {
+            valid[k].then(|| Measurement {
+                t_s: times[k],
+                r_m: Vector3::new(ra[[k, 0]], ra[[k, 1]], ra[[k, 2]]),
+                q_obs_from_body: Quaternion::new(qa[[k, 0]], qa[[k, 1]], qa[[k, 2]], qa[[k, 3]]),
+                cov: cov_at(k),
+                attitude_cov_frame: frame,
+            })
+        })
+        .collect())
 }
 
 /// What `run_filter` returns, row by row.

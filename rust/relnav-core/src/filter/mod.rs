@@ -58,6 +58,8 @@ pub mod gate;
 pub mod health;
 /// Per-image inputs from a piecewise-constant input history (interval means).
 pub mod inputs;
+/// Late measurements: a track with a bounded history, re-filtered from a late image's time.
+pub mod late;
 /// The pose measurement, its validation, `H`, and the initial estimate from it.
 pub mod measurement;
 /// The multiplicative extended Kalman filter (MRP-type attitude error).
