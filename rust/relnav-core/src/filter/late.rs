@@ -96,13 +96,23 @@ pub struct Settled {
 }
 
 /// A [`Track`] that accepts late measurements (module doc).
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct LateTrack {
     track: Track,
     history: VecDeque<Entry>,
     capacity: usize,
     /// Image time of the last entry dropped from the history (`−∞` before any).
     dropped_s: f64,
+}
+
+impl Clone for LateTrack {
+    /// A copy whose history has room for the next insertion (a derived clone would hold
+    /// exactly its entries, and the next insertion would move them all to a new buffer).
+    fn clone(&self) -> Self {
+        let mut history = VecDeque::with_capacity(self.capacity + 1);
+        history.extend(self.history.iter().cloned());
+        Self { track: self.track.clone(), history, capacity: self.capacity, dropped_s: self.dropped_s }
+    }
 }
 
 impl LateTrack {
