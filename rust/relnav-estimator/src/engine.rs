@@ -800,7 +800,7 @@ mod tests {
     }
 
     /// Through failures: poses in observer axes, five of them with a roll variance of 1e-24
-    /// that breaks the filters' update. The engine's estimates are those of a relnav-core
+    /// that breaks the MEKF's and the UKF's update (and some of the robust MEKF's). The engine's estimates are those of a relnav-core
     /// `Track` driven directly (bit for bit), the failed pose is answered lost, the next one
     /// restarts the filter, and the status counts both.
     #[test]
@@ -843,7 +843,11 @@ mod tests {
                     );
                 }
                 let lost: Vec<usize> = (0..got.len()).filter(|&k| got[k].filter_lost).collect();
-                assert!(!lost.is_empty() && lost.iter().all(|k| (20..25).contains(k)), "{kind:?}: lost at {lost:?}");
+                // The MEKF and the UKF fail on every such pose; the robust MEKF's
+                // down-weighting survives some of them (which ones depends on the start).
+                let must_fail = kind != FilterKind::Rmekf;
+                assert!(lost.iter().all(|k| (20..25).contains(k)), "{kind:?}: lost at {lost:?}");
+                assert!(!must_fail || !lost.is_empty(), "{kind:?}: never lost");
                 for &k in &lost {
                     assert!(got[k].failed && got[k + 1].reinitialised, "{kind:?}: pose {k} lost, the next restarts");
                 }
