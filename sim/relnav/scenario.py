@@ -25,7 +25,8 @@ from relnav import thrusters as _thr
 from relnav.psd import psd3
 
 
-from relnav.config_table import ConfigError, Table
+from relnav.config_table import ConfigError as ConfigError  # re-exported: the error users catch
+from relnav.config_table import Table
 
 
 # ---------------------------------------------------------------------------------------
