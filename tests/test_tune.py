@@ -108,3 +108,40 @@ def test_cli_tune_writes_a_fragment_that_loads(tmp_path: Path):
     bad = relnav("tune", str(tmp_path / "missing.csv"), "--out", str(tmp_path / "t2"))
     assert bad.returncode == 2 and "no such log file" in bad.stderr
     assert not (tmp_path / "t2").exists()
+
+
+def test_tune_scales_a_logs_own_covariance_per_block_and_the_replay_then_fits(tmp_path: Path):
+    """A log whose sigma columns understate the position noise by 1.3 and overstate the
+    attitude noise by 1/0.8: the scales come out about 1.69 and 0.64, and a replay with the
+    fragment has NIS in its band."""
+    import tomllib
+
+    from relnav.health import mean_nis_band
+    from relnav.replay import read_log, replay
+    from relnav.scenario import scenario_from_dict
+    from relnav.tune import fragment, tune
+
+    rng = np.random.default_rng(12)
+    t, xs = ls.random_walks(1, 20.0, 0.01, QF, QT, rng, substeps=2)
+    n = len(t)
+    k = 1.0 + 0.5 * np.sin(np.linspace(0, 9, n))[:, None] * np.ones((1, 3))
+    sig_r, sig_t = SR * k, ST * k
+    r, q = ls.noisy_poses(xs[0], 1.3 * sig_r, 0.8 * sig_t, rng)
+    cols = ls.pose_columns(t, r, q) | {f"sigma_r{a}": sig_r[:, i] for i, a in enumerate("xyz")} | \
+        {f"sigma_th{a}": sig_t[:, i] for i, a in enumerate("xyz")}
+    log = read_log(ls.write_log(tmp_path / "cov.csv", cols))
+    body = {"mass_kg": ls.MASS_KG, "inertia_kg_m2": ls.INERTIA_KG_M2.tolist()}
+    sc = scenario_from_dict({"body": body, "filter": {"force_psd_n2_s": [QF] * 3, "torque_psd_n2m2_s": [QT] * 3,
+                                                      "meas_cov_scale_attitude": 2.0}}, source="<test>")
+    res = tune(sc, log)
+    assert res.has_log_covariance and res.sigma() is None
+    # the attitude scale is estimated on top of the configured 2.0
+    assert abs(math.sqrt(res.estimate[2]) / 1.3 - 1) < 0.1, res.estimate
+    assert abs(math.sqrt(res.estimate[3] * 2.0) / 0.8 - 1) < 0.1, res.estimate
+    frag = tomllib.loads(fragment(res, "cov.csv"))
+    assert frag["filter"]["meas_cov_scale_attitude"] == pytest.approx(res.estimate[3] * 2.0, rel=1e-3)
+    tuned = scenario_from_dict({"body": body, "filter": frag["filter"] | {"gate_probability": 0.9999}}, source="tuned")
+    nis = replay(tuned, log)["mekf_nis"]
+    updates = int(np.sum(np.isfinite(nis)))
+    lo, hi = mean_nis_band(updates)
+    assert lo < np.nanmean(nis) < hi, np.nanmean(nis)

@@ -5,7 +5,8 @@ The log format (CSV or Parquet, an optional JSON sidecar naming the frame) is
 module turns a scanned log into what the filters take and what ``run.parquet`` holds.
 
 The measurement covariance is the log's own where it has covariance columns (``sigma_*``
-or ``cov_ij``), times ``filter.meas_cov_scale``; otherwise ``diag(σ_r², σ_θ²)`` from the
+or ``cov_ij``), times ``filter.meas_cov_scale`` (and the per-block
+``meas_cov_scale_position``, ``meas_cov_scale_attitude``); otherwise ``diag(σ_r², σ_θ²)`` from the
 scenario's ``camera.white_sigma_position_m`` and ``camera.white_sigma_attitude_rad``,
 scaled per row by ``max(1, eta2 / pixel_sigma_px²)`` where ``eta2`` is given (the paper:
 "R is a function of η²"), times ``filter.meas_cov_scale``. Mass properties, noise
@@ -95,11 +96,12 @@ def log_covariances(log: PoseLog, sigma_r_m: float, sigma_theta_rad: float, pixe
 
 def measurement_covariances(scenario: "Scenario", log: PoseLog) -> np.ndarray:
     """(M, 6, 6) covariances the filters are given (module doc)."""
+    factors = scenario.filter.meas_cov_factors()[None]
     if log.cov is not None:
-        return log.cov * scenario.filter.meas_cov_scale
+        return log.cov * factors
     cam = scenario.camera
     cov = log_covariances(log, cam.white_sigma_position_m, cam.white_sigma_attitude_rad, cam.pixel_sigma_px)
-    return cov * scenario.filter.meas_cov_scale
+    return cov * factors
 
 
 def measurement_columns(log: PoseLog) -> dict[str, np.ndarray]:

@@ -126,7 +126,7 @@ def filter_inputs(scenario: Scenario, truth: TruthRun, meas: Measurements, steps
     v = np.asarray(meas.valid, dtype=bool)
     r[steps[v]] = meas.r_m[v]
     q[steps[v]] = meas.q[v]
-    cov[steps[v]] = meas.cov[v] * scenario.filter.meas_cov_scale
+    cov[steps[v]] = meas.cov[v] * scenario.filter.meas_cov_factors()[None]
     valid[steps[v]] = True
     # one input per inter-measurement interval: the mean over it (relnav-core's
     # interval_mean_inputs), which keeps every thruster pulse across missed frames

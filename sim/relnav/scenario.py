@@ -498,6 +498,10 @@ class FilterSettings:
     rmekf_r_is_covariance: bool = False
     rmekf_max_iterations: int = 10
     rmekf_tolerance: float = 1e-3
+    #: further scales of R's position and attitude blocks (``R -> D R D``, ``D = diag(√s_r
+    #: I3, √s_θ I3)``, on top of ``meas_cov_scale``): what ``relnav tune`` estimates
+    meas_cov_scale_position: float = 1.0
+    meas_cov_scale_attitude: float = 1.0
 
     @staticmethod
     def default() -> "FilterSettings":
@@ -540,10 +544,19 @@ class FilterSettings:
         tol = t.number("rmekf_tolerance", 1e-3)
         if not 0.0 < tol < 1.0:
             raise t.fail("rmekf_tolerance", tol, "a number strictly between 0 and 1")
+        s_pos = t.number("meas_cov_scale_position", 1.0, positive=True)
+        s_att = t.number("meas_cov_scale_attitude", 1.0, positive=True)
         t.finish()
         return FilterSettings(tuple(kinds_raw), init, w0, sig["p0_sigma_r_m"], sig["p0_sigma_v_m_s"],
                               sig["p0_sigma_theta_rad"], sig["p0_sigma_omega_rad_s"], f_psd, tau_psd,
-                              f_scale, tau_scale, gate, meas_scale, max_dt, mean_prop, dof, r_is_cov, iters, tol)
+                              f_scale, tau_scale, gate, meas_scale, max_dt, mean_prop, dof, r_is_cov, iters, tol,
+                              s_pos, s_att)
+
+    def meas_cov_factors(self) -> np.ndarray:
+        """(6, 6) elementwise factors of the camera's R: ``meas_cov_scale · d dᵀ``, ``d = [√s_r
+        (3), √s_θ (3)]`` (the per-block scales)."""
+        d = np.sqrt(np.array([self.meas_cov_scale_position] * 3 + [self.meas_cov_scale_attitude] * 3))
+        return self.meas_cov_scale * np.outer(d, d)
 
     def p0(self) -> np.ndarray:
         """P0 (12, 12), diagonal, on ``[dr, dv, dtheta, domega]``."""

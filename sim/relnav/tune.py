@@ -88,6 +88,8 @@ class TuneResult:
     base_sigma_theta_rad: float | None
     has_log_covariance: bool
     notes: list[str] = field(default_factory=list)
+    #: the scenario's meas_cov_scale_position, _attitude the scales were estimated on top of
+    base_scales: tuple[float, float] = (1.0, 1.0)
 
     def sigma(self) -> tuple[float, float] | None:
         """``(σ_r, σ_θ)`` the scales give on the scenario's white noise (no covariance columns)."""
@@ -283,15 +285,17 @@ def tune(scenario: "Scenario", log: PoseLog, *, burn_in_s: float = 2.0) -> TuneR
                      "log (no interval given)")
     est = np.exp(theta)
     cam = scenario.camera
+    fs0 = scenario.filter
     base_r = base_th = None
     if log.cov is None:
-        base_r = cam.white_sigma_position_m * math.sqrt(scenario.filter.meas_cov_scale)
-        base_th = cam.white_sigma_attitude_rad * math.sqrt(scenario.filter.meas_cov_scale)
+        fs = scenario.filter
+        base_r = cam.white_sigma_position_m * math.sqrt(fs.meas_cov_scale * fs.meas_cov_scale_position)
+        base_th = cam.white_sigma_attitude_rad * math.sqrt(fs.meas_cov_scale * fs.meas_cov_scale_attitude)
         if log.eta2 is not None:
             notes.append("the log has eta2: the sigmas are those at eta2 <= pixel_sigma_px^2 (R is scaled above it)")
     return TuneResult(est, np.exp(theta - 1.96 * std), np.exp(theta + 1.96 * std), std, float(nll), int(np.sum(trimmed)),
                       int(np.sum(prob.counted & mask)), passes, prob.evaluations, time.perf_counter() - t0, base_r, base_th,
-                      log.cov is not None, notes)
+                      log.cov is not None, notes, (fs0.meas_cov_scale_position, fs0.meas_cov_scale_attitude))
 
 
 def _g(v: float) -> str:
@@ -312,14 +316,16 @@ def fragment(res: TuneResult, log_name: str) -> str:
         s_r, s_t = sig
         f = lambda i, b: (b * math.sqrt(lo[i]), b * math.sqrt(hi[i]))  # noqa: E731
         (rl, rh), (tl, th) = f(2, res.base_sigma_r_m or 0.0), f(3, res.base_sigma_theta_rad or 0.0)
-        lines.append("meas_cov_scale = 1.0  # the sigmas below are the measurement covariance")
+        lines += ["meas_cov_scale = 1.0  # the sigmas below are the measurement covariance",
+                  "meas_cov_scale_position = 1.0", "meas_cov_scale_attitude = 1.0"]
         lines += ["[camera]", f"white_sigma_position_m = {_g(s_r)}  # m [{_g(rl)}, {_g(rh)}]",
                   f"white_sigma_attitude_rad = {_g(s_t)}  # rad [{_g(tl)}, {_g(th)}]"]
     else:
-        lines.append(f"# the log's covariance columns fit with a scale of {_g(res.estimate[2])} on the position block "
-                     f"[{_g(lo[2])}, {_g(hi[2])}] and {_g(res.estimate[3])} on the attitude block [{_g(lo[3])}, {_g(hi[3])}]")
-        gm = math.sqrt(res.estimate[2] * res.estimate[3])
-        lines.append(f"meas_cov_scale = {_g(gm)}  # one scale for both blocks (their geometric mean)")
+        cur = res.base_scales
+        lines.append(f"meas_cov_scale_position = {_g(res.estimate[2] * cur[0])}  # on the log's position covariance "
+                     f"[{_g(lo[2] * cur[0])}, {_g(hi[2] * cur[0])}]")
+        lines.append(f"meas_cov_scale_attitude = {_g(res.estimate[3] * cur[1])}  # on the log's attitude covariance "
+                     f"[{_g(lo[3] * cur[1])}, {_g(hi[3] * cur[1])}]")
     for n in res.notes:
         lines.append(f"# note: {n}")
     return "\n".join(lines) + "\n"
