@@ -51,6 +51,7 @@ def _motion(seconds: float = 10.0, manoeuvre: bool = False):
     return ls.integrate(t, ls.tumbling_x0(), f, tau)
 
 
+@pytest.mark.slow
 def test_covariance_columns_are_used_nis_in_its_band(tmp_path: Path):
     rng = np.random.default_rng(3)
     m = _motion(10.0)
@@ -169,6 +170,7 @@ def test_thrust_columns_are_used_a_manoeuvre_replays_like_coasting(tmp_path: Pat
     assert rms["coast_no_inputs"] == rms["coast"]
 
 
+@pytest.mark.slow
 def test_truth_columns_give_errors_and_nees(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     """The error and NEES columns against a dense numpy NEES of the filters' own P (the
     stream cut into chunks of 37 rows); over 8 seeds of noise on the same motion the mean
@@ -321,6 +323,7 @@ def test_the_old_npz_pose_files_are_refused_clearly(tmp_path: Path):
         scan_log(p)
 
 
+@pytest.mark.slow
 def test_cli_replay_with_truth_prints_errors_and_nees(tmp_path: Path):
     from cli_support import relnav
 

@@ -82,6 +82,7 @@ def test_tune_recovers_known_intensities_over_20_seeds(tmp_path: Path):
     (tmp_path / "recovery.json").write_text(json.dumps(rows))
 
 
+@pytest.mark.slow
 def test_cli_tune_writes_a_fragment_that_loads(tmp_path: Path):
     """relnav tune on a Parquet log: tune.toml parses as a scenario with the estimates in it."""
     import tomllib
@@ -110,6 +111,7 @@ def test_cli_tune_writes_a_fragment_that_loads(tmp_path: Path):
     assert not (tmp_path / "t2").exists()
 
 
+@pytest.mark.slow
 def test_tune_scales_a_logs_own_covariance_per_block_and_the_replay_then_fits(tmp_path: Path):
     """A log whose sigma columns understate the position noise by 1.3 and overstate the
     attitude noise by 1/0.8: the scales come out about 1.69 and 0.64, and a replay with the
