@@ -328,24 +328,23 @@ def _int_at_least(low: int) -> Any:
     return parse
 
 
-def _hours(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of hours") from None
-    if not v >= 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"{text}: expected hours >= 0 (0: no limit)")
-    return v
+def _nonnegative(unit: str, note: str = "") -> Any:
+    """An argparse type: a finite number >= 0 of ``unit``."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number of {unit}") from None
+        if not 0 <= v < float("inf"):
+            raise argparse.ArgumentTypeError(f"{text}: expected {unit} >= 0{note}")
+        return v
+
+    parse.__name__ = f"{unit} >= 0"
+    return parse
 
 
-def _seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not 0 <= v < float("inf"):
-        raise argparse.ArgumentTypeError(f"{text}: expected seconds >= 0")
-    return v
+_hours = _nonnegative("hours", " (0: no limit)")
+_seconds = _nonnegative("seconds")
 
 
 def _common(p: argparse.ArgumentParser, *, top: bool = False) -> None:

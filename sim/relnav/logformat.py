@@ -334,6 +334,16 @@ class _Scan:
         out[~valid] = np.nan
         return out
 
+    def _all_or_none(self, cols: dict[str, np.ndarray], names: tuple[str, ...], where: Where, what: str
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """The ``names`` columns and the rows where all are present; a row with some: refused."""
+        x = np.column_stack([cols[c] for c in names])
+        have = ~np.isnan(x)
+        partial = _first(have.any(axis=1) & ~have.all(axis=1))
+        if partial is not None:
+            raise self._fail(where, partial, None, what)
+        return x, have.all(axis=1)
+
     def chunk(self, cols: dict[str, np.ndarray], where: Where, gap_no: Callable[[int], int]) -> np.ndarray:
         """Check one parsed chunk (columns as float64 arrays, ``t_ns`` int64); return it in
         spool layout (:data:`SPOOL_COLUMNS`)."""
@@ -342,12 +352,8 @@ class _Scan:
         lay = self.layout
         t = self._time(cols, where, gap_no)
         n = len(t)
-        pose = np.column_stack([cols[c] for c in POSE])
-        present = ~np.isnan(pose)
-        partial = _first(present.any(axis=1) & ~present.all(axis=1))
-        if partial is not None:
-            raise self._fail(where, partial, None, "some pose cells are empty (leave all of rx..qz empty for a missed frame)")
-        valid = present.all(axis=1)
+        pose, valid = self._all_or_none(cols, POSE, where, "some pose cells are empty (leave all of rx..qz empty for a "
+                                        "missed frame)")
         q = self._unit_quaternions(pose[:, 3:7], valid, where, "the pose")
         r = pose[:, 0:3]
         if self.frame.pose_frame == "camera":
@@ -378,12 +384,7 @@ class _Scan:
         out[:, S_U] = np.vstack([self.u_prev[None, :], u[:-1]])
         self.u_prev = u[-1].copy()
         if lay.has_truth:
-            x = np.column_stack([cols[c] for c in TRUTH])
-            have = ~np.isnan(x)
-            partial = _first(have.any(axis=1) & ~have.all(axis=1))
-            if partial is not None:
-                raise self._fail(where, partial, None, "some truth cells are empty (all 13 or none)")
-            tv = have.all(axis=1)
+            x, tv = self._all_or_none(cols, TRUTH, where, "some truth cells are empty (all 13 or none)")
             x[:, 6:10] = self._unit_quaternions(x[:, 6:10], tv, where, "the truth")
             out[:, S_TRUTH] = x
         if self.first_valid < 0 and np.any(valid):
