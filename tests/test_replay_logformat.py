@@ -342,3 +342,41 @@ def test_cli_replay_with_truth_prints_errors_and_nees(tmp_path: Path):
     assert out.returncode == 2
     assert out.stderr.strip().count("\n") == 0 and "line 3, column qz: 'x' is not a number" in out.stderr
     assert not (tmp_path / "o2").exists()
+
+
+def test_thruster_command_columns_equal_their_body_wrench(tmp_path: Path):
+    """A burn logged as thruster open fractions replays as the same burn logged as body
+    force and torque (the wrench from the thrusters' positions and directions, computed
+    here with numpy); a fraction outside [0, 1] or a wrong count is refused."""
+    from relnav.replay import LogError, read_log, replay, scan_log
+
+    sc = _scenario()
+    geo = sc.thrusters.geometry
+    n_thr = geo.count
+    m0 = _motion(4.0)
+    n = len(m0.t_s)
+    duty = np.zeros((n, n_thr))
+    duty[100:250, 0] = 1.0
+    duty[150:300, 3] = 0.5
+    f = geo.directions * geo.force_n[:, None]
+    wrench = np.hstack([duty @ f, duty @ np.cross(geo.positions_m, f)])  # body force | torque
+    m = ls.integrate(m0.t_s, ls.tumbling_x0(), wrench[:, 0:3], wrench[:, 3:6])
+    rng = np.random.default_rng(31)
+    r, q = ls.noisy_poses(m.x, 0.002, 0.02, rng)
+    cols = ls.pose_columns(m.t_s, r, q)
+    thr = cols | {f"thruster_{k}": duty[:, k] for k in range(n_thr)}
+    body = cols | dict(zip(("fx_body_n", "fy_body_n", "fz_body_n", "tx_body_nm", "ty_body_nm", "tz_body_nm"), wrench.T))
+    a = replay(sc, read_log(ls.write_log(tmp_path / "thr.csv", thr), geo.wrench_matrix()))
+    b = replay(sc, read_log(ls.write_log(tmp_path / "body.csv", body)))
+    for k in ("mekf_vx", "mekf_wz", "ukf_vy", "ukf_qw"):
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-10, atol=1e-14, err_msg=k)
+    with pytest.raises(LogError, match="need the thrusters' geometry"):
+        scan_log(tmp_path / "thr.csv")
+    bad = dict(thr)
+    bad["thruster_2"] = bad["thruster_2"].copy()
+    bad["thruster_2"][5] = 1.5
+    with pytest.raises(LogError, match=r"line 7, column thruster_2: 1.5 is not an open fraction"):
+        scan_log(ls.write_log(tmp_path / "bad.csv", bad), thruster_wrench=geo.wrench_matrix())
+    few = {k: v for k, v in thr.items() if k != f"thruster_{n_thr - 1}"}
+    with pytest.raises(LogError, match=f"{n_thr - 1} thruster_<k> columns but the scenario has {n_thr}"):
+        scan_log(ls.write_log(tmp_path / "few.csv", few), thruster_wrench=geo.wrench_matrix())

@@ -194,7 +194,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     with output_dir(Path(args.out), "replay", force=args.force, command=_command_line()) as st:
         spool = st.path / ".log.relnav-tmp-spool"
         try:
-            info = scan_log(log_path, spool)
+            info = scan_log(log_path, spool, sc.thrusters.geometry.wrench_matrix())
             _show(preflight_replay(sc, info, figures=not args.no_figures, time_limit_h=args.time_limit_h))
             res = replay_to(sc, info, st.path, figures=not args.no_figures, command=_command_line())
         finally:
@@ -232,7 +232,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     sc = load_scenario(args.config, overrides) if args.config else scenario_from_dict({}, source="<defaults>", overrides=overrides)
     log_path = Path(args.log)
     with output_dir(Path(args.out), "tune", force=args.force, command=_command_line()) as st:
-        pl = read_log(log_path)
+        pl = read_log(log_path, sc.thrusters.geometry.wrench_matrix())
         res = tune(sc, pl, burn_in_s=args.burn_in_s)
         text = fragment(res, log_path.name)
         (st.path / "tune.toml").write_text(text, encoding="utf-8")

@@ -12,7 +12,9 @@ the poses. Columns (any order; unknown ones are refused):
   sigma_thy sigma_thz`` (1 σ; m, rad) or the 21 upper-triangle entries ``cov_ij``
   (``0 <= i <= j <= 5``, order ``rx ry rz thx thy thz``); body force and torque
   ``fx_body_n fy_body_n fz_body_n tx_body_nm ty_body_nm tz_body_nm`` held from the row's
-  time to the next row's; truth ``truth_rx ... truth_wz`` (the 13 states, observer axes).
+  time to the next row's, or thruster commands ``thruster_0 ...`` (open fractions, turned into
+  body force and torque with the scenario's thruster geometry); truth ``truth_rx ...
+  truth_wz`` (the 13 states, observer axes).
 
 :func:`scan_log` reads the log in chunks (memory bounded by a chunk), refuses it as a
 whole at the first problem (``line N`` of a CSV file or ``row N`` of a Parquet file, and
@@ -39,6 +41,15 @@ COV = tuple(f"cov_{i}{j}" for i in range(6) for j in range(i, 6))
 INPUTS = ("fx_body_n", "fy_body_n", "fz_body_n", "tx_body_nm", "ty_body_nm", "tz_body_nm")
 TRUTH = tuple(f"truth_{s}" for s in ("rx", "ry", "rz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz"))
 KNOWN = TIME + POSE + ("eta2",) + SIGMA + COV + INPUTS + TRUTH
+#: thruster commands: ``thruster_<k>``, the open fraction in [0, 1] of thruster k (0-based,
+#: the scenario's ``[thrusters]`` order), held to the next row
+THRUSTER_PREFIX = "thruster_"
+
+
+def thruster_index(name: str) -> int | None:
+    """``k`` of a ``thruster_<k>`` column, else None."""
+    tail = name[len(THRUSTER_PREFIX):] if name.startswith(THRUSTER_PREFIX) else ""
+    return int(tail) if tail.isdigit() else None
 #: Spool layout: t_s, r (3), q (4), eta2, the covariance's 21 upper-triangle entries
 #: (observer position axes; attitude in body or observer axes, :attr:`LogInfo.attitude_cov_frame`),
 #: force and torque over the interval ending at the row (6), truth (13); NaN where absent.
@@ -155,6 +166,8 @@ class Layout:
     cov: str | None  # "sigma" | "cov" | None
     has_inputs: bool
     has_truth: bool
+    #: number of thruster_<k> command columns (0: none)
+    thrusters: int = 0
 
 
 def check_header(p: Path, header: list[str]) -> Layout:
@@ -168,10 +181,14 @@ def check_header(p: Path, header: list[str]) -> Layout:
         raise LogError(f"{p}: header lacks column(s) {', '.join(missing)} (got {', '.join(header)})")
     if len(times) != 1:
         raise LogError(f"{p}: header needs exactly one of t_s, t_ns (got both)")
-    unknown = [c for c in header if c not in KNOWN]
+    unknown = [c for c in header if c not in KNOWN and thruster_index(c) is None]
     if unknown:
         raise LogError(f"{p}: unknown column(s) {', '.join(unknown)} (docs/data-format.md lists the columns: "
-                       f"t_s or t_ns, {' '.join(POSE)}, eta2, sigma_* or cov_ij, *_body_n/_nm, truth_*)")
+                       f"t_s or t_ns, {' '.join(POSE)}, eta2, sigma_* or cov_ij, *_body_n/_nm, thruster_<k>, truth_*)")
+    thr = sorted(k for k in (thruster_index(c) for c in header) if k is not None)
+    if thr and thr != list(range(len(thr))):
+        raise LogError(f"{p}: thruster columns {', '.join(f'thruster_{k}' for k in thr)}: expected thruster_0 .. "
+                       f"thruster_{len(thr) - 1}, one per thruster")
     groups = {}
     for name, cols in (("sigma", SIGMA), ("cov", COV), ("inputs", INPUTS), ("truth", TRUTH)):
         have = [c for c in cols if c in header]
@@ -183,7 +200,9 @@ def check_header(p: Path, header: list[str]) -> Layout:
     if groups["sigma"] and groups["cov"]:
         raise LogError(f"{p}: header has both sigma_* and cov_* columns: give one covariance")
     cov = "sigma" if groups["sigma"] else "cov" if groups["cov"] else None
-    return Layout(times[0], "eta2" in header, cov, groups["inputs"], groups["truth"])
+    if thr and groups["inputs"]:
+        raise LogError(f"{p}: header has both thruster_<k> and body force/torque columns: give one")
+    return Layout(times[0], "eta2" in header, cov, groups["inputs"], groups["truth"], len(thr))
 
 
 @dataclass(frozen=True)
@@ -245,8 +264,15 @@ def _first(mask: np.ndarray) -> int | None:
 class _Scan:
     """The checks, within a chunk and across chunks (time order, counts, the longest gap)."""
 
-    def __init__(self, p: Path, layout: Layout, frame: Frame) -> None:
+    def __init__(self, p: Path, layout: Layout, frame: Frame, wrench: np.ndarray | None) -> None:
         self.p, self.layout, self.frame = p, layout, frame
+        if layout.thrusters:
+            if wrench is None:
+                raise LogError(f"{p}: thruster_<k> columns need the thrusters' geometry (the scenario's [thrusters])")
+            if wrench.shape != (6, layout.thrusters):
+                raise LogError(f"{p}: {layout.thrusters} thruster_<k> columns but the scenario has {wrench.shape[1]} "
+                               "thrusters ([thrusters])")
+        self.wrench = wrench
         self.rot = frame.rotation()
         self.rows = self.valid = 0
         self.first_valid = -1
@@ -373,6 +399,16 @@ class _Scan:
         if lay.cov is not None:
             out[:, S_COV] = self._covariance(cols, valid, where)
         u = np.zeros((n, 6))
+        if lay.thrusters:
+            names = tuple(f"{THRUSTER_PREFIX}{k}" for k in range(lay.thrusters))
+            duty = np.column_stack([cols[c] for c in names])
+            bad = np.argwhere(~((duty >= 0) & (duty <= 1)))
+            if bad.size:
+                i, k = (int(v) for v in bad[0])
+                raise self._fail(where, i, names[k], f"{duty[i, k]:.6g} is not an open fraction in [0, 1] (required on "
+                                 "every row)")
+            assert self.wrench is not None
+            u = duty @ self.wrench.T  # body force (N) and torque (N m) of the open fractions
         if lay.has_inputs:
             u = np.column_stack([cols[c] for c in INPUTS])
             bad = np.argwhere(np.isnan(u))
@@ -471,7 +507,7 @@ def _parse_csv(rows: list[list[str]], lines: list[int], header: list[str], p: Pa
     return cols
 
 
-def _scan_csv(p: Path, out: IO[bytes] | None) -> tuple[_Scan, str]:
+def _scan_csv(p: Path, out: IO[bytes] | None, wrench: np.ndarray | None) -> tuple[_Scan, str]:
     try:
         f = p.open(encoding="utf-8", newline="")
     except OSError as e:
@@ -482,7 +518,7 @@ def _scan_csv(p: Path, out: IO[bytes] | None) -> tuple[_Scan, str]:
         if first is None:
             raise LogError(f"{p}: empty log (expected a header line {','.join(('t_s',) + POSE)}[,...])")
         header = [h.strip() for h in next(csv.reader([first[1]]))]
-        scan = _Scan(p, check_header(p, header), _read_frame(p, None))
+        scan = _Scan(p, check_header(p, header), _read_frame(p, None), wrench)
         done = False
         while not done:
             lines, texts = [], []
@@ -507,7 +543,7 @@ def _scan_csv(p: Path, out: IO[bytes] | None) -> tuple[_Scan, str]:
 # ---------------------------------------------------------------------------------------
 
 
-def _scan_parquet(p: Path, out: IO[bytes] | None) -> tuple[_Scan, str]:
+def _scan_parquet(p: Path, out: IO[bytes] | None, wrench: np.ndarray | None) -> tuple[_Scan, str]:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -526,7 +562,7 @@ def _scan_parquet(p: Path, out: IO[bytes] | None) -> tuple[_Scan, str]:
         elif not (pa.types.is_floating(ty) or pa.types.is_integer(ty)):
             raise LogError(f"{p}: column {name} is {ty}, expected numbers")
     meta = (schema.metadata or {}).get(b"relnav")
-    scan = _Scan(p, layout, _read_frame(p, meta))
+    scan = _Scan(p, layout, _read_frame(p, meta), wrench)
     start = 0
     try:
         batches = pf.iter_batches(batch_size=CHUNK_LINES)
@@ -569,9 +605,11 @@ def is_parquet(p: Path) -> bool:
         return False
 
 
-def scan_log(path: str | Path, spool: Path | None = None) -> LogInfo:
+def scan_log(path: str | Path, spool: Path | None = None, thruster_wrench: np.ndarray | None = None) -> LogInfo:
     """Read and check the whole log in chunks (module doc); with ``spool``, the checked rows
-    are written there for the replay to read. Refuses the old ``.npz`` pose files."""
+    are written there for the replay to read. ``thruster_wrench`` (6, n): the body force and
+    torque of each thruster fully open (``ThrusterGeometry.wrench_matrix``), for logs with
+    thruster commands. Refuses the old ``.npz`` pose files."""
     p = Path(path)
     if p.is_dir():
         raise LogError(f"{p}: is a directory, not a log file")
@@ -587,7 +625,7 @@ def scan_log(path: str | Path, spool: Path | None = None) -> LogInfo:
                        "read; write the poses as a CSV or Parquet log (docs/data-format.md, 'Replay logs')")
     out = spool.open("wb") if spool is not None else None
     try:
-        scan, unit = (_scan_parquet if magic == b"PAR1" else _scan_csv)(p, out)
+        scan, unit = (_scan_parquet if magic == b"PAR1" else _scan_csv)(p, out, thruster_wrench)
     except BaseException:
         if out is not None and spool is not None:
             out.close()

@@ -69,15 +69,16 @@ class PoseLog:
                        cov, u[:, 0:3], u[:, 3:6], block[:, S_TRUTH] if lay.has_truth else None, info.attitude_cov_frame)
 
 
-def read_log(path: str | Path) -> PoseLog:
-    """The whole log in memory (for small logs and the API; ``relnav replay`` streams it)."""
+def read_log(path: str | Path, thruster_wrench: np.ndarray | None = None) -> PoseLog:
+    """The whole log in memory (for small logs and the API; ``relnav replay`` streams it);
+    ``thruster_wrench`` as :func:`relnav.logformat.scan_log`'s."""
     import tempfile
 
     fd, name = tempfile.mkstemp(prefix=".relnav-log.", suffix=".f64")
     os.close(fd)
     spool = Path(name)
     try:
-        info = scan_log(path, spool)
+        info = scan_log(path, spool, thruster_wrench)
         block = np.fromfile(spool, dtype=np.float64).reshape(info.rows, SPOOL_COLUMNS)
     finally:
         spool.unlink(missing_ok=True)

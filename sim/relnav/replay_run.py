@@ -390,7 +390,8 @@ def replay_to(scenario: "Scenario", info: LogInfo, out_dir: Path, *, figures: bo
         "log_span_s": info.t_last_s - info.t_first_s,
         "longest_gap_s": info.longest_gap_s,
         "log": {"pose_frame": info.frame.pose_frame, "frame_from": info.frame.source,
-                "covariance": info.layout.cov or "scenario white noise", "inputs": info.layout.has_inputs,
+                "covariance": info.layout.cov or "scenario white noise",
+                "inputs": "thruster commands" if info.layout.thrusters else info.layout.has_inputs,
                 "truth": info.layout.has_truth, "t0_ns": info.t0_ns},
     }
     truth_tables = _truth_tables(state) if info.layout.has_truth else {}
