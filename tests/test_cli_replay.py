@@ -164,11 +164,14 @@ def test_replay_warns_when_the_gate_refuses_clean_measurements(tmp_path: Path):
     assert p.returncode == 0, p.stderr
     assert "refused by the gate" in p.stdout
     lines = p.stderr.strip().splitlines()
-    assert [ln.split(":")[2] for ln in lines] == [" MEKF", " UKF"], p.stderr
-    assert all(ln.startswith("relnav: warning:") and "the gate refused" in ln for ln in lines), p.stderr
+    assert [ln.split(":")[2] for ln in lines] == [" MEKF", " UKF", " MEKF", " UKF"], p.stderr
+    assert all(ln.startswith("relnav: warning:") and "the gate refused" in ln for ln in lines[:2]), p.stderr
+    # the median NIS stays above its limit: the windowed NIS test calls it a divergence too
+    assert all("windowed NIS test saw" in ln for ln in lines[2:]), p.stderr
     s = json.loads((out / "summary.json").read_text())
     rows = s["tables"]["what the filters did"]
-    assert all(r["refused_by_gate"] > 0.2 * r["updates"] for r in rows) and len(s["warnings"]) == 2
+    assert all(r["refused_by_gate"] > 0.2 * r["updates"] and r["divergences"] >= 1 for r in rows)
+    assert [w.split(":")[0] for w in s["warnings"]] == ["MEKF", "UKF", "MEKF", "UKF"]
     # the same log with the settings that fit it: nothing to say
     p = relnav("replay", str(log), "--out", str(tmp_path / "fit"), "--set", "filter.gate_probability=0.99", "--no-figures")
     assert p.returncode == 0 and p.stderr.strip() == "", p.stderr

@@ -380,3 +380,28 @@ def test_thruster_command_columns_equal_their_body_wrench(tmp_path: Path):
     few = {k: v for k, v in thr.items() if k != f"thruster_{n_thr - 1}"}
     with pytest.raises(LogError, match=f"{n_thr - 1} thruster_<k> columns but the scenario has {n_thr}"):
         scan_log(ls.write_log(tmp_path / "few.csv", few), thruster_wrench=geo.wrench_matrix())
+
+
+def test_the_streamed_nis_window_test_equals_the_whole_run_one(monkeypatch: pytest.MonkeyPatch):
+    """Divergence counts of the streamed replay: the windowed NIS test over chunks of 37
+    rows gives the alarm time and divergences of relnav.metrics.nis_window_test over the
+    whole series (a series with two divergences, one across a chunk boundary, and a short
+    alarm that is not one)."""
+    from relnav.metrics import nis_window_test
+    from relnav.replay_run import _NisWindow
+
+    rng = np.random.default_rng(8)
+    t = np.arange(1500) * 0.01
+    nis = rng.chisquare(6, len(t))
+    nis[200:500] *= 8  # 3 s
+    nis[700:760] *= 8  # 0.6 s: an alarm, not a divergence
+    nis[1000:1300] *= 6
+    nis[::7] = np.nan  # rows without an update
+    whole = nis_window_test(t, nis)
+    assert len(whole.divergences) == 2
+    w = _NisWindow()
+    for a in range(0, len(t), 37):
+        w.add(t[a:a + 37], nis[a:a + 37])
+    w.finish()
+    assert w.divergences == whole.divergences
+    assert w.alarm_s == pytest.approx(whole.alarm_s, abs=1e-12)

@@ -209,9 +209,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         print(name)
         for row in rows:
             print("  " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
-    for h in res.health:
-        for w in h.warnings():
-            log.warning(w)
+    for w in res.summary.get("warnings", []):
+        log.warning(w)
     if "figures" in res.summary:
         log.info(f"figures show {res.summary['figures']}")
     figs = "" if args.no_figures else " and figures"

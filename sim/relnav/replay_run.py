@@ -177,6 +177,51 @@ class _Sums:
 
 
 @dataclass
+class _NisWindow:
+    """:func:`relnav.metrics.nis_window_test` streamed: each chunk's updates are tested with
+    the last window of the previous chunk in front (so every window is whole), and alarm
+    runs are joined across chunks."""
+
+    tail_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tail_x: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: the open run of alarmed updates: (first, last) time, or None
+    run: tuple[float, float] | None = None
+    divergences: list[tuple[float, float]] = field(default_factory=list)
+    alarm_s: float = 0.0
+
+    def add(self, t_s: np.ndarray, nis: np.ndarray) -> None:
+        from relnav.metrics import NIS_DIVERGENCE_S, NIS_WINDOW_S, nis_window_test
+
+        ok = np.isfinite(nis)
+        t, x = t_s[ok], nis[ok]
+        if t.size == 0:
+            return
+        tt, xx = np.concatenate([self.tail_t, t]), np.concatenate([self.tail_x, x])
+        alarm = nis_window_test(tt, xx).alarm[len(self.tail_t):]
+        for ti, a in zip(t, alarm):
+            if a:
+                self.run = (self.run[0], float(ti)) if self.run else (float(ti), float(ti))
+            elif self.run:
+                self._close(NIS_DIVERGENCE_S)
+        keep = tt > tt[-1] - NIS_WINDOW_S
+        self.tail_t, self.tail_x = tt[keep], xx[keep]
+
+    def _close(self, divergence_s: float) -> None:
+        assert self.run is not None
+        t0, t1 = self.run
+        self.alarm_s += t1 - t0
+        if t1 - t0 >= divergence_s:
+            self.divergences.append((t0, t1))
+        self.run = None
+
+    def finish(self) -> None:
+        from relnav.metrics import NIS_DIVERGENCE_S
+
+        if self.run:
+            self._close(NIS_DIVERGENCE_S)
+
+
+@dataclass
 class ReplayState:
     """What survives a chunk (module doc)."""
 
@@ -188,13 +233,14 @@ class ReplayState:
     nees: dict[str, list[float]]
     reinit: dict[str, int]
     lost: dict[str, int]
+    nis_window: dict[str, _NisWindow] = field(default_factory=dict)
 
 
 def new_state(scenario: "Scenario") -> ReplayState:
     kinds = scenario.filter.kinds
     return ReplayState({k: _Carry() for k in kinds}, {k: FilterHealth(k, scenario.filter.gate_probability) for k in kinds},
                        _Sums.of(13), {k: _Sums.of(12) for k in kinds}, {k: [0.0, 0.0] for k in kinds},
-                       {k: 0 for k in kinds}, {k: 0 for k in kinds})
+                       {k: 0 for k in kinds}, {k: 0 for k in kinds}, {k: _NisWindow() for k in kinds})
 
 
 def filter_kwargs(scenario: "Scenario") -> dict[str, Any]:
@@ -299,6 +345,7 @@ def chunk_columns(scenario: "Scenario", log: PoseLog, state: ReplayState) -> dic
             state.nees[kind][1] += int(np.sum(ok))
         cols |= filter_columns(kind, res["states"], res["sigma"], res["nis"], acceptance, err, nees)
         state.health[kind].add(log.t_s, res["nis"], res["accepted"], res["updated"])
+        state.nis_window[kind].add(log.t_s, res["nis"])
         state.reinit[kind] += int(np.sum(res["reinit"]))
         state.lost[kind] += int(np.sum(res["lost"]))
     if all(f"{f}_rx" in cols for f in ("mekf", "ukf")):
@@ -376,19 +423,28 @@ def replay_to(scenario: "Scenario", info: LogInfo, out_dir: Path, *, figures: bo
         if writer is not None:
             writer.close()
     health = state.health
+    for w in state.nis_window.values():
+        w.finish()
     diff = {s: float(v) for s, v in zip(STATE_NAMES, state.diff.rms())} if len(kinds) == 2 else {}
     warnings = [w for h in health.values() for w in h.warnings()]
+    for k, w in state.nis_window.items():
+        if w.divergences:
+            warnings.append(f"{k.upper()}: the windowed NIS test saw {len(w.divergences)} divergence(s) (median NIS "
+                            f"over 1 s above its limit for 2 s or more), first at t = {w.divergences[0][0]:.6g} s")
     summary: dict[str, Any] = {
         "title": f"replay of {info.path.name}",
         "command": command,
         "tables": {
-            "what the filters did": [h.row() | {"reinitialisations": state.reinit[k], "lost_steps": state.lost[k]}
+            "what the filters did": [h.row() | {"reinitialisations": state.reinit[k], "lost_steps": state.lost[k],
+                                                 "nis_alarm_s": state.nis_window[k].alarm_s,
+                                                 "divergences": len(state.nis_window[k].divergences)}
                                      for k, h in health.items()],
         },
         "frames": info.rows,
         "valid": info.valid,
         "log_span_s": info.t_last_s - info.t_first_s,
         "longest_gap_s": info.longest_gap_s,
+        "divergences_s": {k: [list(d) for d in w.divergences] for k, w in state.nis_window.items()},
         "log": {"pose_frame": info.frame.pose_frame, "frame_from": info.frame.source,
                 "covariance": info.layout.cov or "scenario white noise",
                 "inputs": "thruster commands" if info.layout.thrusters else info.layout.has_inputs,
