@@ -39,7 +39,8 @@ def pose_log(path: Path, rows: int, *, seed: int = 0, missed: tuple[int, ...] = 
 
 def test_streamed_replay_equals_one_call_over_the_whole_log(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     from relnav import replay_run
-    from relnav.replay import read_log, replay, scan_log
+    from relnav.replay import read_log, scan_log
+    from relnav.replay_run import replay
     from relnav.runs import read_parquet
     from relnav.scenario import scenario_from_dict
 

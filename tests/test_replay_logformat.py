@@ -348,7 +348,8 @@ def test_thruster_command_columns_equal_their_body_wrench(tmp_path: Path):
     """A burn logged as thruster open fractions replays as the same burn logged as body
     force and torque (the wrench from the thrusters' positions and directions, computed
     here with numpy); a fraction outside [0, 1] or a wrong count is refused."""
-    from relnav.replay import LogError, read_log, replay, scan_log
+    from relnav.replay import LogError, read_log, scan_log
+    from relnav.replay_run import replay
 
     sc = _scenario()
     geo = sc.thrusters.geometry

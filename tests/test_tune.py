@@ -57,8 +57,9 @@ def test_log_det_s_from_the_posterior_equals_the_prior_form():
 @pytest.mark.slow
 def test_tune_recovers_known_intensities_over_20_seeds(tmp_path: Path):
     """Measurement sigma within 10 % and PSDs within a factor of 1.5 on every one of 20
-    seeds of a 30 s, 100 Hz log with 3 % wild poses; the 95 % intervals cover the truth in
-    most (a coverage check that can fail: at most 3 misses of 80)."""
+    seeds of a 30 s, 100 Hz log with 3 % wild poses; the 95 % intervals are not
+    overconfident: of the 80 intervals, misses are Binomial(80, 0.05) (mean 4) if the
+    intervals are right, and more than 10 happen with probability 0.2 %."""
     from relnav.replay import PoseLog
     from relnav.tune import tune
 
@@ -78,7 +79,7 @@ def test_tune_recovers_known_intensities_over_20_seeds(tmp_path: Path):
         assert abs(res.trimmed - int(bad.sum())) <= max(3, 0.1 * bad.sum()), (seed, res.trimmed, int(bad.sum()))
         truth = np.array([QF, QT, (SR / sc.camera.white_sigma_position_m) ** 2, (ST / sc.camera.white_sigma_attitude_rad) ** 2])
         misses += int(np.sum((truth < res.ci_low) | (truth > res.ci_high)))
-    assert misses <= 3, misses
+    assert misses <= 10, misses
     (tmp_path / "recovery.json").write_text(json.dumps(rows))
 
 
@@ -119,7 +120,8 @@ def test_tune_scales_a_logs_own_covariance_per_block_and_the_replay_then_fits(tm
     import tomllib
 
     from relnav.health import mean_nis_band
-    from relnav.replay import read_log, replay
+    from relnav.replay import read_log
+    from relnav.replay_run import replay
     from relnav.scenario import scenario_from_dict
     from relnav.tune import fragment, tune
 

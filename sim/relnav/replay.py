@@ -2,7 +2,8 @@
 
 The log format (CSV or Parquet, an optional JSON sidecar naming the frame) is
 :mod:`relnav.logformat`'s, documented in ``docs/data-format.md`` ("Replay logs"); this
-module turns a scanned log into what the filters take and what ``run.parquet`` holds.
+module turns a scanned log into what the filters take and what ``run.parquet`` holds
+(:mod:`relnav.replay_run` runs the filters over it).
 
 The measurement covariance is the log's own where it has covariance columns (``sigma_*``
 or ``cov_ij``), times ``filter.meas_cov_scale`` (and the per-block
@@ -33,7 +34,7 @@ from relnav.logformat import (S_COV, S_ETA2, S_Q, S_R, S_T, S_TRUTH, S_U, SPOOL_
 if TYPE_CHECKING:
     from relnav.scenario import Scenario
 
-__all__ = ["LogError", "LogInfo", "PoseLog", "scan_log", "read_log", "replay", "measurement_covariances"]
+__all__ = ["LogError", "LogInfo", "PoseLog", "scan_log", "read_log", "measurement_covariances"]
 
 
 @dataclass(frozen=True)
@@ -138,14 +139,3 @@ def filter_columns(kind: str, states: np.ndarray, sigma: np.ndarray, nis: np.nda
     cols[f"{kind}_nis"] = nis
     cols[f"{kind}_accepted"] = acceptance
     return cols
-
-
-def replay(scenario: "Scenario", log: PoseLog) -> dict[str, np.ndarray]:
-    """The filters over the whole log in one call each: the run-table columns (the
-    in-memory reference of ``relnav replay``'s streamed run)."""
-    from relnav.replay_run import chunk_columns, new_state
-
-    if scenario.filter.init == "truth":
-        raise LogError("replay has no truth to start from: use filter.init = 'measurement'")
-    state = new_state(scenario)
-    return chunk_columns(scenario, log, state)

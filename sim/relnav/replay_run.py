@@ -353,6 +353,14 @@ def chunk_columns(scenario: "Scenario", log: PoseLog, state: ReplayState) -> dic
     return cols
 
 
+def replay(scenario: "Scenario", log: PoseLog) -> dict[str, np.ndarray]:
+    """The filters over the whole log in one call each: the run-table columns (the
+    in-memory reference of :func:`replay_to`'s streamed run)."""
+    if scenario.filter.init == "truth":
+        raise LogError("replay has no truth to start from: use filter.init = 'measurement'")
+    return chunk_columns(scenario, log, new_state(scenario))
+
+
 def _prefer_mmap() -> None:
     """Serve every allocation above 256 kB by mmap (glibc ``mallopt(M_MMAP_THRESHOLD)``), so a
     chunk's buffers go back to the system when freed instead of staying in the heap (glibc
