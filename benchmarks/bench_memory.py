@@ -128,7 +128,7 @@ def bench_constants() -> None:
     print("\npreflight constants (measured here | used by relnav.preflight)")
     print(f"  truth per step: {best(lambda: relnav.simulate_truth(sc, 1)) / n * 1e6:.2f} us | "
           f"{preflight.TRUTH_S_PER_STEP * 1e6:.2f} us")
-    for model in ("fiducial", "euler", "white"):
+    for model in ("fiducial", "euler", "white", "student_t"):
         scm = scenario_from_dict({"scenario": {"duration_s": 20.0}, "camera": {"model": model}}, source="<bench>")
         s = best(lambda: simulate_measurements(scm, truth, 1)) / (n + 1)
         print(f"  camera {model} per image: {s * 1e6:.1f} us | {preflight.CAMERA_S_PER_IMAGE[model] * 1e6:.1f} us")
@@ -138,7 +138,7 @@ def bench_constants() -> None:
     r = np.tile([1.0, 0.0, 0.0], (m, 1))
     q = np.tile([1.0, 0.0, 0.0, 0.0], (m, 1))
     cov = np.diag([0.002**2] * 3 + [0.02**2] * 3)
-    for kind in ("mekf", "ukf"):
+    for kind in ("mekf", "ukf", "rmekf"):
         one = best(lambda: _relnav.run_filter(kind, t, r, q, cov, **kw)) / m
         ten = best(lambda: _relnav.run_filter(kind, t, r, q, cov, **{**kw, "max_dt_s": 0.001})) / m
         sub = (ten - one) / 9

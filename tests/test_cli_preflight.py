@@ -127,8 +127,9 @@ def test_what_else_mujoco_refuses_is_one_line_before_the_run():
 
 def test_rk4_loses_accuracy_as_the_rotation_per_step_grows():
     """What the |omega| dt limits rest on: relnav.propagate against the same run at 1/64 of
-    the step, a body turning 10 rad: the attitude error goes as (|omega| dt)^4, about 5e-4
-    rad per radian turned at 1 rad a step (refused) and 5e-8 at 0.1 (warned above)."""
+    the step, a body turning 10 rad: the attitude error goes as (|omega| dt)^4, ~5e-3 rad
+    over the 10 rad at 1 rad a step (refused), ~1e-5 at 0.2 (warned above: 1 % of the
+    smallest camera attitude sigma shipped, 1e-3 rad) and ~5e-7 at 0.1."""
     import relnav
 
     j = np.diag([0.0230, 0.0242, 0.0214])
@@ -140,18 +141,19 @@ def test_rk4_loses_accuracy_as_the_rotation_per_step_grows():
         return relnav.propagate(x0, 1.0 / n / refine, n * refine, 4.616, j)[-1, 6:10]
 
     err = {}
-    for theta in (1.0, 0.1):
+    for theta in (1.0, 0.2, 0.1):
         a, b = final(theta, 1), final(theta, 64)
         err[theta] = 2 * np.arccos(min(1.0, abs(float(np.dot(a, b))) / np.linalg.norm(a) / np.linalg.norm(b)))
-    assert err[1.0] > 1e-3 and err[0.1] < 1e-6
+    assert err[1.0] > 1e-3 and err[0.2] < 1e-5 and err[0.1] < 1e-6
     assert 3e3 < err[1.0] / err[0.1] < 3e4, err
+    assert 8 < err[0.2] / err[0.1] < 32, err  # (|omega| dt)^4: 16
 
 
 def test_rotation_limits_name_the_number():
     with pytest.raises(PreflightError, match=r"turns the body 2\d\.\d+ rad per truth step .* well under 1 rad per step"):
         preflight_run(_scenario(initial={"omega_b_rad_s": [2000.0, 0.0, 0.0]}), mem_available=10**12)
-    pf = preflight_run(_scenario(initial={"omega_b_rad_s": [20.0, 0.0, 0.0]}), mem_available=10**12)
-    assert len(pf.warnings) == 1 and "0.2" in pf.warnings[0] and "lose accuracy" in pf.warnings[0]
+    pf = preflight_run(_scenario(initial={"omega_b_rad_s": [40.0, 0.0, 0.0]}), mem_available=10**12)
+    assert len(pf.warnings) == 1 and "0.4" in pf.warnings[0] and "lose accuracy" in pf.warnings[0]
 
 
 def test_budget_refuses_and_warns_at_its_fractions():

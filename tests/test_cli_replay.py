@@ -150,6 +150,9 @@ def test_health_counts_and_warnings():
     assert spike.outliers_applied == 1 and spike.max_applied_t_s == pytest.approx(12.34)
     assert "1e+08 at t = 12.34 s" in spike.warnings()[-1] and "gate_probability" in spike.warnings()[-1]
     assert not any("outliers went in" in w for w in spike.warnings(expect_outliers=True))
+    robust = FilterHealth("rmekf", None)
+    robust.add(t, x, np.ones(n, bool), np.ones(n, bool))
+    assert robust.outliers_applied == 1 and not any("outliers went in" in w for w in robust.warnings())
     assert 40 < outlier_threshold() < 70
 
 

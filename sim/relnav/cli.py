@@ -143,7 +143,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     for h in health:
         print(f"  {h.line()}")
     for h in health:
-        for w in h.warnings(expect_outliers=sc.camera.type1_rate > 0):
+        for w in h.warnings(expect_outliers=sc.camera.type1_rate > 0 or sc.camera.model == "student_t"):
             log.warning(w)
     figs = "" if args.no_figures else " and figures"
     print(f"\nwrote {Path(args.out) / 'run.parquet'}, summary.json{figs} in {args.out}")

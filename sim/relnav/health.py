@@ -14,7 +14,9 @@ naming the filter and the numbers):
   :data:`GATED_MIN_FRACTION`) is reported;
 * **an outlier went in**: an update with NIS above the χ²(6) quantile ``1 -``
   :data:`OUTLIER_TAIL` was applied (no gate, or a gate that lets it through); a consistent
-  filter sees one such update in 1e9.
+  filter sees one such update in 1e9. Not for the robust MEKF (``rmekf``): its update
+  down-weights such a measurement by design (its NIS is taken against the nominal R), so the
+  count is kept in the table and not warned about.
 
 The counts accumulate chunk by chunk (:meth:`FilterHealth.add`), so a streamed replay
 needs no whole-log arrays.
@@ -112,7 +114,7 @@ class FilterHealth:
             if frac > max(GATED_FACTOR * expected, GATED_MIN_FRACTION):
                 out.append(f"{name}: the gate refused {self.gated} of {self.updates} updates ({frac * 100:.3g} %; a "
                            f"consistent filter on clean data refuses about {expected * 100:.3g} %)")
-        if self.outliers_applied and not expect_outliers:
+        if self.outliers_applied and not expect_outliers and self.kind != "rmekf":
             out.append(f"{name}: {self.outliers_applied} applied update(s) had NIS above {outlier_threshold():.3g} "
                        f"(largest {self.max_applied_nis:.3g} at t = {self.max_applied_t_s:.6g} s): outliers went in"
                        + ("; set filter.gate_probability to refuse them" if self.gate_probability is None else ""))

@@ -57,7 +57,7 @@ MAX_SUBSTEPS = 10_000_000
 TIME_MATCH_TOL = 1e-9
 #: Rotation per integration step (rad) above which a scenario is refused / warned about.
 ROTATION_REFUSE_RAD = 1.0
-ROTATION_WARN_RAD = 0.1
+ROTATION_WARN_RAD = 0.2
 
 #: Memory limits as fractions of MemAvailable.
 MEMORY_REFUSE_FRACTION = 0.70
@@ -88,9 +88,9 @@ REPLAY_BYTES_PER_ROW = 16.0
 #: substep and per update, per replay row (scan, chunks, writing), and the figures of a run
 #: (bench_memory.py --constants).
 TRUTH_S_PER_STEP = 11e-6
-CAMERA_S_PER_IMAGE = {"fiducial": 40e-6, "euler": 1.5e-6, "white": 0.5e-6}
-FILTER_S_PER_SUBSTEP = {"mekf": 0.75e-6, "ukf": 4.0e-6}
-FILTER_S_PER_UPDATE = {"mekf": 1.2e-6, "ukf": 0.6e-6}
+CAMERA_S_PER_IMAGE = {"fiducial": 40e-6, "euler": 1.5e-6, "white": 0.5e-6, "student_t": 0.5e-6}
+FILTER_S_PER_SUBSTEP = {"mekf": 0.75e-6, "ukf": 4.0e-6, "rmekf": 0.75e-6}
+FILTER_S_PER_UPDATE = {"mekf": 1.2e-6, "ukf": 0.6e-6, "rmekf": 4.8e-6}
 REPLAY_S_PER_ROW = 10e-6
 FIGURES_S = 4.0
 FIGURE_S_PER_ROW = 5e-5
