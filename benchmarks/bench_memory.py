@@ -111,7 +111,7 @@ def bench_constants() -> None:
     import relnav
     from relnav import _relnav, preflight
     from relnav.camera import simulate_measurements
-    from relnav.runs import _filter_kwargs
+    from relnav.filter_settings import filter_kwargs
     from relnav.scenario import scenario_from_dict
 
     def best(fn, repeat: int = 3) -> float:
@@ -132,7 +132,7 @@ def bench_constants() -> None:
         scm = scenario_from_dict({"scenario": {"duration_s": 20.0}, "camera": {"model": model}}, source="<bench>")
         s = best(lambda: simulate_measurements(scm, truth, 1)) / (n + 1)
         print(f"  camera {model} per image: {s * 1e6:.1f} us | {preflight.CAMERA_S_PER_IMAGE[model] * 1e6:.1f} us")
-    kw = _filter_kwargs(sc)
+    kw = filter_kwargs(sc)
     m = 20_000
     t = np.arange(m) * 0.01
     r = np.tile([1.0, 0.0, 0.0], (m, 1))

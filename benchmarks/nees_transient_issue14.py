@@ -15,7 +15,8 @@ import numpy as np
 from multiprocessing import Pool
 import relnav
 from relnav import _relnav
-from relnav.runs import filter_inputs, image_steps, _filter_kwargs
+from relnav.filter_settings import filter_kwargs
+from relnav.runs import filter_inputs, image_steps
 from relnav.quat import quat_mul, quat_from_rotvec
 
 def one(args):
@@ -34,7 +35,7 @@ def one(args):
         q[v] = quat_mul(quat_from_rotvec(-n), truth.x[steps[v], 6:10])
         meas = dataclasses.replace(meas, q=q)
     fi = filter_inputs(sc, truth, meas, steps)
-    kw = _filter_kwargs(sc)
+    kw = filter_kwargs(sc)
     out = _relnav.run_filter('mekf', fi.t_s, fi.r_m, fi.q, fi.cov, x0=sc.initial.x0, t0_s=0.0, valid=fi.valid,
                              force_body_n=fi.force_body_n, torque_body_nm=fi.torque_body_nm, **kw)
     return _relnav.nees(out['states'], out['covariances'], np.ascontiguousarray(truth.x))

@@ -56,14 +56,8 @@ def test_streamed_replay_equals_one_call_over_the_whole_log(tmp_path: Path, monk
     streamed = read_parquet(out / "run.parquet")
     whole = replay(sc, read_log(log))
     assert list(streamed) == list(whole), "the same columns in the same order"
-    for k, v in whole.items():
-        if k.startswith("mekf_"):
-            # a filter built from a state renormalises its quaternion (relnav-core's
-            # RigidState::validated), which moves the last bit of ~1 row in 20 at a chunk
-            # start; the MEKF carries that on (measured here: <= 3e-13 relative)
-            np.testing.assert_allclose(streamed[k], v, rtol=1e-12, atol=0, err_msg=k)
-        else:
-            np.testing.assert_array_equal(streamed[k], v, err_msg=k)
+    for k, v in whole.items():  # bit for bit, both filters, across chunk boundaries
+        np.testing.assert_array_equal(streamed[k], v, err_msg=k)
     diff = {s: float(np.sqrt(np.nanmean((whole[f"mekf_{s}"] - whole[f"ukf_{s}"]) ** 2))) for s in ("rx", "qw", "wz")}
     for s, v in diff.items():  # differences of near-equal numbers: the MEKF's last bits show
         assert res.rms_diff[s] == pytest.approx(v, rel=1e-8)
@@ -72,17 +66,24 @@ def test_streamed_replay_equals_one_call_over_the_whole_log(tmp_path: Path, monk
     assert mekf.gated == int(np.sum(whole["mekf_accepted"] == 0))
 
 
-def test_the_replay_settings_are_those_of_a_run():
-    from relnav.replay_run import filter_kwargs
-    from relnav.runs import _filter_kwargs
+def test_every_scenario_setting_of_run_filter_is_passed():
+    """Runs and the streamed replay take their settings from ``relnav.filter_settings``; it
+    must name every ``run_filter`` argument that is not per-call data (a setting added to
+    the binding but not there would silently keep its default in every run and replay)."""
+    import inspect
+
+    from relnav import _relnav
+    from relnav.filter_settings import filter_kwargs
     from relnav.scenario import scenario_from_dict
 
-    sc = scenario_from_dict({"filter": {"gate_probability": 0.99, "force_psd_scale": 2.0, "max_dt_s": 0.005},
-                             "body": {"mass_kg": 3.0}}, source="<test>")
-    a, b = filter_kwargs(sc), _filter_kwargs(sc)
-    assert a.keys() == b.keys()
-    for k in a:
-        np.testing.assert_array_equal(np.asarray(a[k], dtype=object), np.asarray(b[k], dtype=object), err_msg=k)
+    per_call = {"kind", "t_s", "r_m", "q", "R", "x0", "t0_s", "omega0_b_rad_s", "force_body_n", "torque_body_nm",
+                "valid"}
+    params = set(inspect.signature(_relnav.run_filter).parameters)
+    sc = scenario_from_dict({"filter": {"gate_probability": 0.99, "mekf_mean_propagation": "first_order"}},
+                            source="<test>")
+    kw = filter_kwargs(sc)
+    assert set(kw) == params - per_call
+    assert kw["gate_probability"] == 0.99 and kw["mekf_mean_propagation"] == "first_order"
 
 
 def test_the_figure_envelope_keeps_every_buckets_extremes(monkeypatch: pytest.MonkeyPatch):

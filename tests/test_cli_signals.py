@@ -142,3 +142,25 @@ def test_run_campaign_refuses_bad_workers_and_seeds(tmp_path: Path):
         with pytest.raises(ValueError, match="workers|seed"):
             run_campaign(sc, tmp_path / "mc", 3, progress=False, **kw)
     assert not (tmp_path / "mc").exists()
+
+
+def test_a_campaign_is_quiet_when_the_dask_dashboard_port_is_taken(tmp_path: Path):
+    """Another cluster on the machine holds 8787 (Dask's default HTTP port): the local
+    cluster takes a free port without printing distributed's 'Port 8787 is already in use'."""
+    import socket
+
+    holder = socket.socket()
+    holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        try:
+            holder.bind(("0.0.0.0", 8787))
+            holder.listen()
+        except OSError:
+            pass  # someone else holds it already: the same situation
+        out = tmp_path / "mc"
+        p = relnav("montecarlo", "configs/white_noise.toml", "--out", str(out), "--quiet", "--no-figures",
+                   "--trials", "2", *SHORT)
+        assert p.returncode == 0, p.stderr
+        assert p.stderr.strip() == "", p.stderr
+    finally:
+        holder.close()

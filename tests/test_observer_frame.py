@@ -12,7 +12,8 @@ import pytest
 import relnav
 from relnav import _relnav
 from relnav.quat import rotation_matrix
-from relnav.runs import _filter_kwargs, filter_inputs, image_steps, run_once
+from relnav.filter_settings import filter_kwargs
+from relnav.runs import filter_inputs, image_steps, run_once
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -24,7 +25,7 @@ def test_run_filter_observer_frame_equals_rotation_by_the_prediction(kind):
     meas = relnav.simulate_measurements(sc, truth, seed=3)
     assert meas.cov_frame == "observer"
     fi = filter_inputs(sc, truth, meas, image_steps(truth, meas))
-    kw = _filter_kwargs(sc)
+    kw = filter_kwargs(sc)
     assert kw["attitude_cov_frame"] == "observer"
     out = _relnav.run_filter(kind, fi.t_s, fi.r_m, fi.q, fi.cov, **kw)
     cls = _relnav.Mekf if kind == "mekf" else _relnav.Ukf

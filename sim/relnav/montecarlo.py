@@ -204,8 +204,11 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
             # workers log only CRITICAL: a trial's error reaches this process through its
             # future (one line for a user's error), and the heartbeat errors of a cluster
             # shutting down (Ctrl-C) are no one's to act on
+            # no dashboard; the scheduler's HTTP endpoint (health, metrics) on a free port,
+            # not its default 8787, which another cluster on the machine may hold (a warning)
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.CRITICAL)
+                                   dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
+                                   silence_logs=logging.CRITICAL)
         finally:
             if previous is not None:
                 signal.signal(signal.SIGINT, previous)

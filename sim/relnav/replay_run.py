@@ -4,11 +4,11 @@ chunk by chunk, written as it goes, so that memory does not grow with the log.
 Each chunk of :data:`CHUNK_ROWS` rows goes through ``relnav.run_filter`` once per filter,
 continuing from where the previous chunk left the filter: its state, covariance and time
 at the last row with a pose (the filter's own state; rows after it are predictions made on
-a copy, as in one call over the whole log). That reproduces one call over the whole log
-to rounding: a filter built from a state renormalises its quaternion (relnav-core's
-``RigidState::validated``), which moves its last bit in about one state of twenty,
-and the MEKF carries that on (about 1e-13 relative in ``tests/test_cli_replay.py``, where the
-UKF columns come out bit for bit). The chunk's columns are written as one row group of
+a copy, as in one call over the whole log). In ``tests/test_cli_replay.py`` (chunks of 37
+rows, missed frames across chunk boundaries) the result equals one call over the whole log
+bit for bit, both filters; a filter built from a state renormalises its quaternion
+(relnav-core's ``RigidState::validated``), which could move a last bit at a chunk start.
+The chunk's columns are written as one row group of
 ``run.parquet`` (the columns of :func:`relnav.replay.replay`) and then dropped; what
 survives a chunk is per-filter counts (:mod:`relnav.health`), sums for the MEKF − UKF RMS,
 and the rows the figures need.
@@ -34,6 +34,7 @@ import numpy as np
 
 from relnav.health import FilterHealth
 from relnav.metrics import STATE_NAMES
+from relnav.filter_settings import filter_kwargs
 from relnav.replay import LogError, LogInfo, PoseLog, filter_columns, measurement_columns, measurement_covariances
 
 if TYPE_CHECKING:
@@ -153,16 +154,6 @@ class _Carry:
     x: np.ndarray | None = None
     p: np.ndarray | None = None
     t_s: float = math.nan
-
-
-def filter_kwargs(scenario: "Scenario") -> dict[str, Any]:
-    """The settings ``relnav.run_filter`` takes from a scenario: those of ``relnav.runs``'
-    in-process runs (``tests/test_cli_replay.py`` checks they are the same). Not imported
-    from there: ``relnav.runs`` loads MuJoCo and OpenCV, which a replay never uses."""
-    fs = scenario.filter
-    f_psd, tau_psd = fs.psds(scenario.disturbance)
-    return dict(mass_kg=scenario.body.mass_kg, inertia_kg_m2=scenario.body.inertia_kg_m2, force_psd_n2_s=f_psd,
-                torque_psd_n2m2_s=tau_psd, P0=fs.p0(), gate_probability=fs.gate_probability, max_dt_s=fs.max_dt_s)
 
 
 def _filter_chunk(scenario: "Scenario", kind: str, log: PoseLog, cov: np.ndarray, carry: _Carry) -> dict[str, np.ndarray] | None:

@@ -32,6 +32,7 @@ import numpy as np
 
 from relnav import _relnav
 from relnav.camera import Measurements, simulate_measurements
+from relnav.filter_settings import filter_kwargs
 from relnav.metrics import ERROR_NAMES, STATE_NAMES, error_state, nis_window_test, rms
 from relnav.scenario import Scenario
 from relnav.track import FilterTrack
@@ -139,31 +140,6 @@ def filter_inputs(scenario: Scenario, truth: TruthRun, meas: Measurements, steps
     return FilterInputs(truth.t, r, q, cov, valid, f, tau)
 
 
-def _filter_kwargs(scenario: Scenario) -> dict[str, Any]:
-    fs = scenario.filter
-    f_psd, tau_psd = fs.psds(scenario.disturbance)
-    return dict(
-        mass_kg=scenario.body.mass_kg,
-        inertia_kg_m2=scenario.body.inertia_kg_m2,
-        force_psd_n2_s=f_psd,
-        torque_psd_n2m2_s=tau_psd,
-        P0=fs.p0(),
-        gate_probability=fs.gate_probability,
-        max_dt_s=fs.max_dt_s,
-        attitude_cov_frame=_cov_frame(scenario),
-        mekf_mean_propagation=fs.mekf_mean_propagation,
-        rmekf_dof=fs.rmekf_dof,
-        rmekf_r_is_covariance=fs.rmekf_r_is_covariance,
-        rmekf_max_iterations=fs.rmekf_max_iterations,
-        rmekf_tolerance=fs.rmekf_tolerance,
-    )
-
-
-def _cov_frame(scenario: Scenario) -> str:
-    """``run_filter``'s ``attitude_cov_frame`` for this camera (``Measurements.cov_frame``)."""
-    return "observer" if scenario.camera.covariance_frame == "observer" else "body"
-
-
 def _first_valid(fi: FilterInputs, scenario: Scenario) -> int:
     if scenario.filter.init == "truth":
         return 0
@@ -176,7 +152,7 @@ def _first_valid(fi: FilterInputs, scenario: Scenario) -> int:
 def run_filters_inprocess(scenario: Scenario, fi: FilterInputs) -> dict[str, FilterTrack]:
     n = len(fi.t_s)
     start = _first_valid(fi, scenario)
-    kw = _filter_kwargs(scenario)
+    kw = filter_kwargs(scenario)
     fs = scenario.filter
     tracks = {}
     for kind in fs.kinds:
@@ -212,7 +188,7 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str)
     from relnav.bus import FilterSetup, PoseStream
 
     fs = scenario.filter
-    kw = _filter_kwargs(scenario)
+    kw = filter_kwargs(scenario)
     v = fi.valid
     if not np.any(v):
         raise RunError("the camera produced no valid measurement: the filters cannot start")
