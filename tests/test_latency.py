@@ -30,7 +30,7 @@ def _measurements(sc, seconds: float = 4.0, seed: int = 0):
 
 
 def _kwargs(sc):
-    from relnav.replay_run import filter_kwargs
+    from relnav.filter_settings import filter_kwargs
 
     kw = filter_kwargs(sc)
     kw["omega0_b_rad_s"] = sc.filter.init_omega_b_rad_s
