@@ -5,7 +5,7 @@
 
 use nalgebra::Vector3;
 
-use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
+use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::error::FilterError;
 use crate::filter::config::FilterConfig;
 use crate::filter::measurement::{init_from_measurement, Measurement};
@@ -36,6 +36,24 @@ impl AnyFilter {
         Ok(match kind {
             FilterKind::Mekf => Self::Mekf(Mekf::new(config, state, p0, t0_s)?),
             FilterKind::Ukf => Self::Ukf(Ukf::new(config, state, p0, t0_s)?),
+        })
+    }
+
+    /// A filter of `kind` continuing from one of its own estimates `(x, p, t_s)` (published
+    /// by the estimator, say): taken bit for bit, not renormalised or symmetrised, so that
+    /// its predictions are those the filter that made the estimate would make, bit for bit
+    /// (what `Track::predicted` makes on the rows between measurements). Only the gate's
+    /// lock-out count is not carried over, which no prediction uses.
+    pub fn resume(
+        kind: FilterKind,
+        config: &FilterConfig,
+        x: &StateVector,
+        p: &ErrorMatrix,
+        t_s: f64,
+    ) -> Result<Self, FilterError> {
+        Ok(match kind {
+            FilterKind::Mekf => Self::Mekf(Mekf::resume(config, x, p, t_s)?),
+            FilterKind::Ukf => Self::Ukf(Ukf::resume(config, x, p, t_s)?),
         })
     }
 

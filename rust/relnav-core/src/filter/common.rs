@@ -8,7 +8,7 @@ use crate::error::FilterError;
 use crate::filter::config::FilterConfig;
 use crate::filter::discretize::ProcessNoise;
 use crate::filter::gate::Gate;
-use crate::filter::health::check_initial;
+use crate::filter::health::{check_covariance, check_initial};
 use crate::filter::measurement::Measurement;
 use crate::filter::update::correct_shared;
 use crate::filter::UpdateReport;
@@ -45,6 +45,28 @@ impl Common {
             state,
             p: symmetrize(p0),
             t_s: t0_s,
+        })
+    }
+
+    /// Validated like [`Common::new`] but taken as they are: the state `x` (finite,
+    /// quaternion unit to 1e-6, *not* renormalised) and `p` (symmetric positive definite,
+    /// *not* symmetrised) at `t_s`; the gate starts with no lock-out. For an estimate this
+    /// filter kind produced itself (e.g. published by the estimator), whose bits must be
+    /// continued exactly: renormalising or symmetrising would change them.
+    pub(crate) fn resume(config: &FilterConfig, x: &StateVector, p: &ErrorMatrix, t_s: f64) -> Result<Self, FilterError> {
+        config.validate()?;
+        if !t_s.is_finite() {
+            return Err(FilterError::BadTime(t_s));
+        }
+        RigidState::validated(x)?; // the checks only: the renormalised copy is not kept
+        check_covariance("P", p)?;
+        Ok(Self {
+            config: *config,
+            noise: ProcessNoise::from_config(config),
+            gate: Gate::new(config.gate_threshold()),
+            state: RigidState::from_vector(x),
+            p: *p,
+            t_s,
         })
     }
 

@@ -59,7 +59,7 @@
 //! The shared parts are `filter::discretize` (`Φ`, `Qd`, `Φ P Φᵀ`) and `filter::update`;
 //! where a step's time goes is measured by `examples/step_parts.rs` (docs/filters.md).
 
-use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
+use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::error::FilterError;
 use crate::filter::common::Common;
 use crate::filter::config::{FilterConfig, MeanPropagation};
@@ -81,6 +81,11 @@ impl Mekf {
     /// `[δr, δv, δθ, δω]`, δθ in rad). Validates all four arguments.
     pub fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
         Ok(Self { c: Common::new(config, state, p0, t0_s)? })
+    }
+
+    /// A MEKF continuing from an estimate of a MEKF, bit for bit ([`crate::AnyFilter::resume`]).
+    pub fn resume(config: &FilterConfig, x: &StateVector, p: &ErrorMatrix, t_s: f64) -> Result<Self, FilterError> {
+        Ok(Self { c: Common::resume(config, x, p, t_s)? })
     }
 }
 

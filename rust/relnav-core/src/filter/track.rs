@@ -200,7 +200,8 @@ mod tests {
 
     use super::*;
     use crate::attitude::quat_from_rotvec;
-    use crate::filter::measurement::Matrix6;
+    use crate::dynamics::StateVector;
+    use crate::filter::measurement::{CovFrame, Matrix6};
     use crate::testkit::{p0, pose_cov, spheres};
 
     fn config() -> FilterConfig {
@@ -264,5 +265,61 @@ mod tests {
             assert_eq!((f.state(), f.covariance(), f.time_s()), (fresh.state(), fresh.covariance(), fresh.time_s()));
             assert_eq!((t.reinitialisations(), t.is_lost()), (1, false));
         }
+    }
+
+    /// A filter resumed from a track's published estimate (state, covariance, time, bit for
+    /// bit) predicts exactly as `Track::predicted` does on the rows between measurements,
+    /// through updates, gating, thrust and an observer-frame R; a filter rebuilt with
+    /// `new_kind` (which renormalises q and symmetrises P) would not always.
+    #[test]
+    fn a_resumed_estimate_predicts_bit_for_bit_as_the_track() {
+        let cfg = config().with_gate(Some(0.99)).unwrap();
+        let (p0, w0) = (p0(0.01, 0.1, 0.05, 0.1), Vector3::new(0.05, -0.02, 0.3));
+        let u = Inputs::body(Vector3::new(0.1, 0.0, -0.05), Vector3::new(0.0, 0.002, 0.001));
+        let mut rebuilt_differs = 0;
+        for kind in [FilterKind::Mekf, FilterKind::Ukf] {
+            let mut t = Track::new(kind, &cfg, TrackStart::FirstMeasurement, &p0, w0).unwrap();
+            let mut checked = 0;
+            for k in 0..60 {
+                let th = 0.3 * k as f64 * 0.03;
+                let mut m = Measurement::new(
+                    0.03 * k as f64,
+                    Vector3::new(1.0 + 0.001 * (k as f64).sin(), 0.002 * k as f64, -0.5),
+                    quat_from_rotvec(&Vector3::new(0.1 + 0.01 * (k as f64 * 1.7).cos(), 0.02, th)),
+                    pose_cov(0.002, 0.02),
+                )
+                .unwrap();
+                m.attitude_cov_frame = if k % 2 == 0 { CovFrame::Observer } else { CovFrame::Body };
+                t.process(&m, &u).unwrap();
+                let f = t.estimate().unwrap();
+                let (x, p, t_s) = (f.state().to_vector(), f.covariance(), f.time_s());
+                let resumed = AnyFilter::resume(kind, &cfg, &x, &p, t_s).unwrap();
+                assert_eq!(resumed.state().to_vector(), x, "resume keeps the state's bits");
+                for dt in [0.01, 0.025, 0.07] {
+                    let want = t.predicted(t_s + dt, &u).unwrap().unwrap();
+                    let mut got = resumed.clone();
+                    got.predict_to(t_s + dt, &u).unwrap();
+                    let bits = |g: &AnyFilter| {
+                        let (x, p) = (g.state().to_vector(), g.covariance());
+                        (x.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), p.iter().map(|v| v.to_bits()).collect::<Vec<_>>())
+                    };
+                    assert_eq!(bits(&got), bits(&want), "{kind} k {k} dt {dt}: resumed prediction differs");
+                    let mut rebuilt = AnyFilter::new_kind(kind, &cfg, &RigidState::from_vector(&x), &p, t_s).unwrap();
+                    rebuilt.predict_to(t_s + dt, &u).unwrap();
+                    rebuilt_differs += usize::from(bits(&rebuilt) != bits(&want));
+                    checked += 1;
+                }
+            }
+            assert!(checked > 100, "{kind}");
+        }
+        // (16 of 180 MEKF and 6 of 180 UKF predictions here): why the bus needs `resume`
+        assert!(rebuilt_differs > 0, "a new_kind rebuild happened to predict every row bit for bit");
+        // bad estimates are refused, not taken
+        let x = StateVector::from_row_slice(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert!(AnyFilter::resume(FilterKind::Mekf, &config(), &x, &p0, 0.0).is_err(), "|q| = 2");
+        let mut x1 = x;
+        x1[6] = 1.0;
+        assert!(AnyFilter::resume(FilterKind::Ukf, &config(), &x1, &p0, f64::NAN).is_err(), "time NaN");
+        assert!(AnyFilter::resume(FilterKind::Ukf, &config(), &x1, &(-p0), 0.0).is_err(), "P not SPD");
     }
 }

@@ -170,6 +170,11 @@ impl Ukf {
     pub fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
         Ok(Self { c: Common::new(config, state, p0, t0_s)?, chol: None })
     }
+
+    /// A UKF continuing from an estimate of a UKF, bit for bit ([`crate::AnyFilter::resume`]).
+    pub fn resume(config: &FilterConfig, x: &StateVector, p: &ErrorMatrix, t_s: f64) -> Result<Self, FilterError> {
+        Ok(Self { c: Common::resume(config, x, p, t_s)?, chol: None })
+    }
 }
 
 impl Filter for Ukf {
