@@ -154,7 +154,9 @@ def test_observer_frame_first_order_and_restarts_equal_in_process_bit_for_bit(tm
 
 def test_val_relnav_run_over_the_bus_equals_in_process(tmp_path):
     """The experiment pipeline (`relnav run` and `relnav run --bus`, `relnav.runs.run_once`)
-    with the scenario's own [filter] settings gives the same estimates either way."""
+    with the scenario's own [filter] settings gives the same track either way on every row:
+    the measurement rows are the estimator's, the rows between them the predictions made
+    from its published estimates (``BusRun.on_grid``), bit for bit the in-process ones."""
     from relnav.runs import run_once
 
     sc = relnav.load_scenario(CONFIGS / "spin_x.toml")
@@ -162,13 +164,14 @@ def test_val_relnav_run_over_the_bus_equals_in_process(tmp_path):
     with bus.estimator_bus(log_path=tmp_path / "estimator.log") as b:
         remote = run_once(sc, seed=2, bus=b)
     st = remote.bus_status
-    n_meas = int(np.count_nonzero(remote.meas.valid))
+    valid = np.asarray(remote.meas.valid)
+    n_meas = int(np.count_nonzero(valid))
     assert (st["received"], st["rejected"], st["lost"], st["missing"]) == (n_meas, 0, 0, 0), st
+    assert n_meas < len(local.t_s), "the scenario has rows without a measurement"
     for kind in sc.filter.kinds:
         a, r = local.tracks[kind], remote.tracks[kind]
-        rows = ~np.isnan(r.states[:, 0])  # the bus answers measurements only
-        assert rows.sum() == n_meas, f"{kind}: {rows.sum()} estimates for {n_meas} measurements"
-        assert np.array_equal(r.states[rows].view(np.uint64), a.states[rows].view(np.uint64)), f"{kind}: states differ"
-        assert np.array_equal(r.covariances[rows].view(np.uint64), a.covariances[rows].view(np.uint64)), f"{kind}: covariances differ"
-        assert np.array_equal(r.nis[rows], a.nis[rows], equal_nan=True), f"{kind}: NIS differ"
-        assert np.array_equal(r.accepted[rows], a.accepted[rows], equal_nan=True), f"{kind}: gating differs"
+        for name in CORE_FIELDS:
+            x, y = r[name], a[name]
+            same = np.array_equal(x.view(np.uint64), y.view(np.uint64)) if x.dtype == float else np.array_equal(x, y)
+            assert same, f"{kind}: {name} differs between the bus and in-process"
+        np.testing.assert_array_equal(remote.nees(kind), local.nees(kind))

@@ -39,6 +39,7 @@ __all__ = [
     "Mekf",
     "Ukf",
     "run_filter",
+    "predict_from",
     "nees",
     "chi2_quantile",
     "init_from_measurement",
@@ -327,6 +328,30 @@ def run_filter(
     ``reinit_count`` (int). ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s.
     ``mekf_mean_propagation``: ``"rk4"`` or ``"first_order"`` (one Euler step of the full
     model per substep, the paper's eq. 30); the UKF ignores it (docs/filters.md)."""
+
+def predict_from(
+    kind: str,
+    x: npt.ArrayLike,
+    P: npt.ArrayLike,
+    t_s: float,
+    t_out: npt.ArrayLike,
+    mass_kg: float,
+    inertia_kg_m2: npt.ArrayLike,
+    force_psd_n2_s: npt.ArrayLike,
+    torque_psd_n2m2_s: npt.ArrayLike,
+    force_body_n: npt.ArrayLike | None = None,
+    torque_body_nm: npt.ArrayLike | None = None,
+    max_dt_s: float = 0.01,
+    mekf_mean_propagation: str = "rk4",
+    start: bool = False,
+) -> dict[str, Any]:
+    """Predictions of ``kind`` from one estimate ``(x (13,), P (12, 12), t_s)`` to each of
+    ``t_out`` (M,), row k's inputs (M, 3) held, each on a copy (GIL released): what
+    ``run_filter`` reports on rows without a measurement. ``start=False``: an estimate the
+    filter made (taken bit for bit, relnav-core ``AnyFilter::resume``); ``start=True``: a
+    run's initial state (built as ``run_filter(x0=...)`` starts). Returns ``states`` (M, 13),
+    ``covariances`` (M, 12, 12) and ``ok`` (M,) bool (False: the prediction failed its
+    health check, NaN)."""
 
 def nees(
     states: npt.ArrayLike, covariances: npt.ArrayLike, truth: npt.ArrayLike

@@ -183,8 +183,9 @@ def run_filters_inprocess(scenario: Scenario, fi: FilterInputs) -> dict[str, Fil
 def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str) -> tuple[dict[str, FilterTrack], dict[str, Any]]:
     """Both filters through the Zenoh estimator on ``bus`` (a ready :class:`relnav.bus.Bus`).
 
-    The estimator publishes estimates only for measurements, so rows without a measurement
-    hold NaN in bus runs.
+    The estimator publishes estimates only for measurements; the rows without one hold the
+    prediction from the last published estimate, made here with the same relnav-core code as
+    in-process (:meth:`relnav.bus.BusRun.on_grid`), so the table equals the in-process one.
     """
     from relnav.bus import FilterSetup, PoseStream
 
@@ -223,7 +224,7 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str)
     run = bus.run(target, stream, setup)
     n = len(fi.t_s)
     rows = np.flatnonzero(v)
-    tracks = {kind: run.as_run_filter(kind).placed(rows, n, fi.t_s) for kind in fs.kinds}
+    tracks = {kind: run.on_grid(kind, setup, rows, fi.t_s, fi.force_body_n, fi.torque_body_nm) for kind in fs.kinds}
     return tracks, dict(run.status)
 
 

@@ -42,6 +42,7 @@ fn _relnav(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<filters::Mekf>()?;
     m.add_class::<filters::Ukf>()?;
     m.add_function(wrap_pyfunction!(run::run_filter, m)?)?;
+    m.add_function(wrap_pyfunction!(run::predict_from, m)?)?;
     m.add_function(wrap_pyfunction!(stats::nees, m)?)?;
     m.add_function(wrap_pyfunction!(stats::chi2_quantile, m)?)?;
     m.add_function(wrap_pyfunction!(stats::init_from_measurement, m)?)?;

@@ -196,6 +196,97 @@ pub fn run_filter<'py>(
     Ok(d)
 }
 
+/// Predictions of one filter from one estimate, as `run_filter` makes them on the rows
+/// without a measurement (GIL released): for each `t_out[k]`, a copy of the filter at
+/// `(x, P, t_s)` predicted to `t_out[k]` with the inputs of row k held.
+///
+/// With `start=False` the estimate is one the filter made itself (e.g. the estimator
+/// published it): its bits are taken as they are (relnav-core `AnyFilter::resume`), so the
+/// predictions equal those of the filter that made it bit for bit. With `start=True` it is a
+/// run's initial state (x0, P0 at t0): the filter is built as a given start is
+/// (`AnyFilter::new_kind`: q renormalised, P symmetrised), as `run_filter(x0=...)` starts.
+///
+/// Arguments (arrays under the module's coercion rule):
+///     kind: "mekf" or "ukf".
+///     x: (13,) the estimate's state; P: (12, 12) its covariance; t_s: its time (s).
+///     t_out: (M,) times to predict to (s), each at or after `t_s`.
+///     mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, max_dt_s,
+///         mekf_mean_propagation: the filter's configuration, as for `run_filter`.
+///     force_body_n, torque_body_nm: (M, 3) thrust held over each prediction (N, N m); None: 0.
+///     start: the estimate is a run's initial state (see above).
+///
+/// Returns:
+///     dict with "states" (M, 13), "covariances" (M, 12, 12) and "ok" (M,) bool (False: the
+///     prediction failed its health check; that row has no estimate, NaN).
+///
+/// Raises:
+///     ValueError: a bad shape or value, a time before `t_s` or beyond the longest prediction.
+#[pyfunction]
+#[pyo3(signature = (kind, x, P, t_s, t_out, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, force_body_n=None, torque_body_nm=None, max_dt_s=DEFAULT_MAX_DT_S, mekf_mean_propagation="rk4", start=false),
+    text_signature = "(kind, x, P, t_s, t_out, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, force_body_n=None, torque_body_nm=None, max_dt_s=0.01, mekf_mean_propagation='rk4', start=False)")]
+#[allow(non_snake_case, clippy::too_many_arguments)]
+pub fn predict_from<'py>(
+    py: Python<'py>,
+    kind: &str,
+    x: F64Like<'py>,
+    P: F64Like<'py>,
+    t_s: f64,
+    t_out: F64Like<'py>,
+    mass_kg: f64,
+    inertia_kg_m2: F64Like<'py>,
+    force_psd_n2_s: &Bound<'py, PyAny>,
+    torque_psd_n2m2_s: &Bound<'py, PyAny>,
+    force_body_n: Option<F64Like<'py>>,
+    torque_body_nm: Option<F64Like<'py>>,
+    max_dt_s: f64,
+    mekf_mean_propagation: &str,
+    start: bool,
+) -> PyResult<Bound<'py, PyDict>> {
+    let kind: FilterKind = kind.parse().map_err(BindingError::from)?;
+    let cfg = config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, None, max_dt_s, mekf_mean_propagation)?;
+    let x = vector::<STATE_DIM>("x", &x)?;
+    let p = square::<12>("P", &P)?;
+    let times: Vec<f64> = view1("t_out", &t_out, None)?.to_vec();
+    let m = times.len();
+    memory::check_size("predict_from's result", m as u128, ((STATE_DIM + ERROR_DIM * ERROR_DIM + 8) * 8) as u128, 1)?;
+    let fb = rows3("force_body_n", force_body_n.as_ref(), m)?;
+    let tb = rows3("torque_body_nm", torque_body_nm.as_ref(), m)?;
+    let base = if start {
+        AnyFilter::new_kind(kind, &cfg, &RigidState::from_vector(&x), &p, t_s)
+    } else {
+        AnyFilter::resume(kind, &cfg, &x, &p, t_s)
+    }
+    .map_err(BindingError::from)?;
+    let mut o = Out {
+        states: memory::with_capacity("predict_from's states", m * STATE_DIM)?,
+        covs: memory::with_capacity("predict_from's covariances", m * ERROR_DIM * ERROR_DIM)?,
+        nis: Vec::new(),
+        accepted: Vec::new(),
+        updated: Vec::new(),
+        reinit: Vec::new(),
+        lost: vec![false; m],
+    };
+    let out = py.detach(move || -> BindingResult<Out> {
+        for k in 0..m {
+            let u = Inputs::body(fb[k], tb[k]);
+            // Track::predicted's steps: the input checks, then a copy predicted
+            relnav_core::filter::substeps(base.time_s(), times[k], &u, cfg.max_dt_s)
+                .map_err(|e| BindingError::Argument(format!("predict_from row {k} (t = {}): {e}", times[k])))?;
+            let mut g = base.clone();
+            let ok = g.predict_to(times[k], &u).is_ok();
+            o.push(k, ok.then_some(&g));
+        }
+        Ok(o)
+    })?;
+    let shape_err = |e: numpy::ndarray::ShapeError| BindingError::Argument(format!("predict_from output: {e}"));
+    let d = PyDict::new(py);
+    d.set_item("states", Array2::from_shape_vec((m, STATE_DIM), out.states).map_err(shape_err)?.into_pyarray(py))?;
+    d.set_item("covariances", Array3::from_shape_vec((m, ERROR_DIM, ERROR_DIM), out.covs).map_err(shape_err)?.into_pyarray(py))?;
+    let ok: Vec<bool> = out.lost.iter().map(|l| !l).collect();
+    d.set_item("ok", Array1::from_vec(ok).into_pyarray(py))?;
+    Ok(d)
+}
+
 /// What `run_filter` returns, row by row.
 struct Out {
     /// (n, 13) row-major

@@ -179,7 +179,78 @@ class BusRun:
         as in-process; poses left unanswered by a fault hold NaN (``updated`` and
         ``accepted`` False)."""
         tr = self.tracks[filter]
-        return tr.placed(tr.bus_field("seq"), self.n_poses if self.n_poses >= 0 else len(tr))
+        return tr.placed(tr.bus_field("seq"), self._n(filter))
+
+    def on_grid(
+        self,
+        filter: str,
+        setup: FilterSetup,
+        rows: np.ndarray,
+        t_s: np.ndarray,
+        force_body_n: np.ndarray | None = None,
+        torque_body_nm: np.ndarray | None = None,
+    ) -> FilterTrack:
+        """One filter's track on a time grid of which the poses are rows ``rows`` (one per
+        pose of the stream), with every other row as ``relnav.run_filter(valid=...)`` makes
+        it in-process: the prediction to that row's time (its inputs held) made on a copy of
+        the filter as it was after the last pose before it, i.e. from the estimate the
+        estimator published there, with the same relnav-core code
+        (``relnav._relnav.predict_from``, which continues the published bits exactly); no
+        estimate (NaN, ``lost``) after a pose whose filter was lost; before the first pose the
+        prediction from ``setup``'s ``x0``/``p0`` at ``t0_s`` for ``init="given"``, no
+        estimate for ``"first_measurement"``. Bit for bit the in-process track
+        (``tests/test_bus_hostile.py``). Inputs: (len(t_s), 3) per grid row, or None (0)."""
+        n = len(t_s)
+        rows = np.asarray(rows, dtype=np.int64)
+        t_s = np.asarray(t_s, dtype=float)
+        if rows.shape != (self._n(filter),) or (rows.size and (np.any(np.diff(rows) <= 0) or rows[0] < 0 or rows[-1] >= n)):
+            raise ValueError(f"rows must be {self._n(filter)} increasing indices into the grid of {n} rows, got shape {rows.shape}")
+        zeros = np.zeros((n, 3))
+        f_all = zeros if force_body_n is None else np.asarray(force_body_n, dtype=float)
+        tau_all = zeros if torque_body_nm is None else np.asarray(torque_body_nm, dtype=float)
+        base = self.as_run_filter(filter).placed(rows, n, t_s)
+        states, covs, lost = base.states.copy(), base.covariances.copy(), base.lost.copy()
+        cfg = dict(
+            mass_kg=float(setup.mass_kg), inertia_kg_m2=np.asarray(setup.inertia_kg_m2, dtype=float),
+            force_psd_n2_s=psd3("force_psd_n2_s", setup.force_psd_n2_s),
+            torque_psd_n2m2_s=psd3("torque_psd_n2m2_s", setup.torque_psd_n2m2_s),
+            max_dt_s=float(setup.max_substep_s), mekf_mean_propagation=setup.mekf_mean_propagation,
+        )
+        answered = np.zeros(n, dtype=bool)
+        answered[rows[self.tracks[filter].bus_field("seq")]] = True
+        # the stretches between poses: (first row, end row, the pose row before, or -1)
+        bounds = np.r_[rows, n]
+        stretches = [(int(a) + 1, int(b), int(a)) for a, b in zip(bounds[:-1], bounds[1:])]
+        if rows.size == 0 or rows[0] > 0:
+            stretches.insert(0, (0, int(rows[0]) if rows.size else n, -1))
+        for lo, hi, at in stretches:
+            if hi <= lo:
+                continue
+            if at < 0:
+                if setup.init != "given":
+                    continue  # no filter before its first measurement
+                x, p, t0, start = np.asarray(setup.x0, dtype=float), np.asarray(setup.p0, dtype=float), float(setup.t0_s), True
+            elif not answered[at]:
+                continue  # a pose left unanswered by a fault: nothing to predict from
+            elif lost[at]:
+                lost[lo:hi] = True  # the filter is lost until the next measurement
+                continue
+            else:
+                x, p, t0, start = states[at], covs[at], float(t_s[at]), False
+            out = _wire.predict_from(
+                filter, np.ascontiguousarray(x), np.ascontiguousarray(p), t0, np.ascontiguousarray(t_s[lo:hi]),
+                force_body_n=np.ascontiguousarray(f_all[lo:hi]), torque_body_nm=np.ascontiguousarray(tau_all[lo:hi]),
+                start=start, **cfg,
+            )
+            ok = np.asarray(out["ok"], dtype=bool)
+            states[lo:hi] = np.where(ok[:, None], out["states"], np.nan)
+            covs[lo:hi] = np.where(ok[:, None, None], out["covariances"], np.nan)
+            lost[lo:hi] = ~ok
+        return dataclasses.replace(base, states=states, covariances=covs, lost=lost)
+
+    def _n(self, filter: str) -> int:
+        """Poses in the stream."""
+        return self.n_poses if self.n_poses >= 0 else len(self.tracks[filter])
 
     def latency_s(self, filter: str = "ukf") -> np.ndarray:
         """Publish-to-estimate latency per pose (s) for ``filter`` (the UKF's estimate is
