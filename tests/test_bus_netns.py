@@ -48,7 +48,8 @@ def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_pa
     # The estimator retries until the router listens; start the router first anyway, so
     # that a router that cannot start fails here with its log.
     router = start_router(router_ep, tmp_path / "router.log", netns=a)
-    est = bus.EstimatorProcess(mode="client", connect=[router_ep], netns=a, log_path=tmp_path / "estimator.log")
+    est = bus.EstimatorProcess(mode="client", connect=[router_ep], netns=a, log_path=tmp_path / "estimator.log",
+                               extra_args=["--allow-remote-shutdown"])  # the replay's --shutdown stops it
     sim = None
     try:
         est.start()

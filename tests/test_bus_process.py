@@ -28,14 +28,29 @@ def test_ready_then_clean_exit_on_signal(tmp_path, sig):
         assert "stopped cleanly" in log and "reason=Signal" in log, log[-2000:]
 
 
-def test_end_of_run_can_stop_the_estimator(tmp_path):
+def test_end_of_run_can_stop_the_estimator_when_allowed(tmp_path):
+    stream, _ = white_pose_stream(30)
+    with running_estimator(tmp_path, extra_args=["--allow-remote-shutdown"]) as (est, ep):
+        with connected_bus(ep) as b:
+            run = b.run("t0", stream, default_setup(), shutdown=True)
+        assert run.status["phase"] == "finished" and run.status["received"] == 30
+        assert "shutdown_refused" not in run.status
+        assert est.wait(10) == 0
+        assert "reason=EndOfRun" in est.log_text()
+
+
+def test_without_allow_remote_shutdown_the_end_of_run_is_answered_and_the_estimator_stays(tmp_path):
     stream, _ = white_pose_stream(30)
     with running_estimator(tmp_path) as (est, ep):
         with connected_bus(ep) as b:
             run = b.run("t0", stream, default_setup(), shutdown=True)
-        assert run.status["phase"] == "finished" and run.status["received"] == 30
-        assert est.wait(10) == 0
-        assert "reason=EndOfRun" in est.log_text()
+            assert run.status["phase"] == "finished" and run.status["received"] == 30
+            assert run.status["shutdown_refused"] is True
+            assert run.status["rejected_by_reason"] == {"shutdown_not_allowed": 1}
+            time.sleep(0.5)
+            assert est.alive()
+            again = b.run("t0", stream, default_setup())  # still serving
+        assert again.status["received"] == 30
 
 
 @pytest.mark.parametrize(

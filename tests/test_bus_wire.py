@@ -130,7 +130,14 @@ def test_docs_wire_md_tables_match_the_layout():
             cell = f"`{name}`" if name != "reserved" else "`reserved`"
             assert f"| {off} | {n} | {cell} |" in body, f"docs/wire.md {kind}: row '| {off} | {n} | {cell} |' missing"
     for code, reason in enumerate(w.WIRE_REASONS[1:], start=1):
-        assert f"| {code} | `{reason}` |" in doc, f"reason {code} {reason} not documented"
+        if reason != "unused":
+            assert f"| {code} | `{reason}` |" in doc, f"reason {code} {reason} not documented"
+    assert len(w.WIRE_REASONS) == 32 and w.WIRE_REASONS.count("unused") == 6
+    # the body lengths, not only the totals
+    kinds = {"camera_pose": "1 camera pose", "estimate": "2 estimate", "configure": "3 configure", "end_of_run": "4 end of run", "status": "5 status"}
+    for kind, label in kinds.items():
+        total = w.wire_message_len(kind)
+        assert f"| {label} | {total - 8} | {total} |" in doc, f"{kind}: body length row missing"
 
 
 def test_wire_stubs_match_the_module():

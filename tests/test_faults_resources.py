@@ -1,7 +1,8 @@
-"""Bounded resources in the real estimator process: a flood of new target ids is refused
-past --max-targets and counted, a configuration past the limit is answered at once, the
-warnings it causes stay within --log-warnings-per-s, and a known target's run is
-unchanged meanwhile."""
+"""Bounded resources in the real estimator process: a flood of new target ids (each a pose
+and a valid configuration) is refused past --max-targets and counted, a configuration past
+the limit is answered at once, the warnings it causes stay within --log-warnings-per-s, and
+a known target's run is unchanged meanwhile. (Junk that is no configuration takes no slot
+at all: tests/test_bus_hostile.py.)"""
 
 from __future__ import annotations
 
@@ -72,13 +73,14 @@ def test_a_flood_of_target_ids_is_refused_counted_and_logged_within_budget(tmp_p
     totals = re.search(r"estimator totals targets=(\d+) .*refused_targets=(\d+) .*warnings_suppressed=(\d+)", log)
     assert totals, log[-2000:]
     targets, refused, suppressed = (int(g) for g in totals.groups())
-    # t0 and the first three flood ids took the 4 slots; every payload of the other ids was
-    # refused (pose and configuration each), and so was the late configuration (sent once,
-    # or again every 0.5 s until its answer is in).
+    # t0 (its slot kept between its runs, --linger-s) and the first three flood ids took
+    # the 4 slots; the configuration of every other id was refused for want of a slot, and
+    # so was the late one (sent once, or again every 0.5 s until its answer is in). The
+    # flood's poses took no slot at all (nobody configured those targets when they came).
     assert targets == 4, f"the estimator kept {targets} targets, the limit is 4"
-    want = 2 * (n_ids - 3) + 1
-    assert want <= refused <= want + 2, f"refused {refused}, expected {want} (+ repeats of the late configuration)"
-    lines = log.count("rejected payload: too many targets")
+    want = (n_ids - 3) + 1
+    assert want <= refused <= want + 4, f"refused {refused}, expected {want} (+ repeats of the late configuration)"
+    lines = log.count("target slots are taken")
     assert 1 <= lines <= budget * (elapsed + 2), f"{lines} refusal lines in {elapsed:.1f} s, budget {budget}/s"
     assert suppressed >= refused - lines, f"the warnings not logged are counted ({suppressed})"
     summarised = sum(int(m) for m in re.findall(r"log budget: (\d+) similar warnings", log))

@@ -4,6 +4,9 @@ use std::path::PathBuf;
 
 use clap::{Parser, ValueEnum};
 
+use crate::limits::Limits;
+use crate::workers::Settings;
+
 /// Zenoh session mode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Mode {
@@ -73,10 +76,54 @@ pub struct Args {
     /// publishers are freed. 0: never.
     #[arg(long, default_value_t = 300.0)]
     pub state_timeout_s: f64,
+    /// How long (s) a target whose run has ended keeps its slot (a simulator running one
+    /// run after another keeps it); then the slot and its publishers are freed.
+    #[arg(long, default_value_t = 10.0)]
+    pub linger_s: f64,
     /// Most warnings logged per second (refused payloads, gaps, ...); the rest are counted
     /// and summarised once a second. 0: log every one.
     #[arg(long, default_value_t = 50)]
     pub log_warnings_per_s: u32,
+    /// Worker threads that run the filters (each target is served by one at a time);
+    /// 0: one per core, at least 2.
+    #[arg(long, default_value_t = 0)]
+    pub workers: usize,
+    /// Longest prediction one pose may ask for (s): a pose further than this after its
+    /// stream's last one is refused (`gap_too_long`).
+    #[arg(long, default_value_t = Limits::default().max_gap_s)]
+    pub max_gap_s: f64,
+    /// Most substeps one pose may cost a filter (the compute budget; `over_compute_budget`).
+    #[arg(long, default_value_t = Limits::default().max_substeps_per_pose)]
+    pub max_substeps_per_pose: usize,
+    /// Most sequence numbers one pose may skip (`sequence_jump`).
+    #[arg(long, default_value_t = Limits::default().max_seq_skip)]
+    pub max_seq_skip: u64,
+    /// Largest |F| / m of a pose's thruster force (m/s²; `input_out_of_range`).
+    #[arg(long, default_value_t = Limits::default().max_accel_m_s2)]
+    pub max_accel_m_s2: f64,
+    /// Largest |τ| / I_min of a pose's thruster torque (rad/s²; `input_out_of_range`).
+    #[arg(long, default_value_t = Limits::default().max_angular_accel_rad_s2)]
+    pub max_angular_accel_rad_s2: f64,
+    /// Most payloads waiting for one target's worker (`queue_full` beyond).
+    #[arg(long, default_value_t = Limits::default().queue_per_target)]
+    pub queue_per_target: usize,
+    /// Most payload bytes waiting for all workers together (`queue_full` beyond).
+    #[arg(long, default_value_t = Limits::default().max_queued_bytes)]
+    pub max_queued_bytes: usize,
+    /// Let an end of run with the shutdown flag (for the run in progress) stop the process.
+    /// Off by default: anyone who can put on a control key could stop it otherwise.
+    #[arg(long)]
+    pub allow_remote_shutdown: bool,
+    /// Most refusals of targets nobody serves answered a second (the rest are counted);
+    /// 0: answer every one.
+    #[arg(long, default_value_t = 500)]
+    pub answers_per_s: u32,
+    /// Zenoh's receive limit for one (fragmented) message, bytes
+    /// (`transport/link/rx/max_message_size`): a bigger payload is dropped while it is
+    /// reassembled, before it is buffered whole. Messages up to one batch (64 KiB) are
+    /// not fragmented; the estimator drops those longer than the longest message unread.
+    #[arg(long, default_value_t = 65_536)]
+    pub max_message_size: usize,
     /// Publish estimates in batches rather than one network message each (throughput over
     /// latency).
     #[arg(long)]
@@ -131,10 +178,40 @@ impl Args {
                 r#"{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}"#.into(),
             )?;
         }
+        set(&mut c, "transport/link/rx/max_message_size", self.max_message_size.to_string())?;
         let on = if self.scouting { "true" } else { "false" };
         set(&mut c, "scouting/multicast/enabled", on.into())?;
         set(&mut c, "scouting/gossip/enabled", on.into())?;
         Ok(c)
+    }
+
+    /// The bounds of every target.
+    pub fn limits(&self) -> Limits {
+        Limits {
+            max_gap_s: self.max_gap_s,
+            max_substeps_per_pose: self.max_substeps_per_pose,
+            max_seq_skip: self.max_seq_skip,
+            max_accel_m_s2: self.max_accel_m_s2,
+            max_angular_accel_rad_s2: self.max_angular_accel_rad_s2,
+            queue_per_target: self.queue_per_target,
+            max_queued_bytes: self.max_queued_bytes,
+            allow_remote_shutdown: self.allow_remote_shutdown,
+        }
+    }
+
+    /// The dispatcher's settings.
+    pub fn settings(&self) -> Settings {
+        let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+        Settings {
+            max_targets: self.max_targets,
+            end_wait: std::time::Duration::from_secs_f64(self.end_of_run_wait_s),
+            state_timeout: self.state_timeout(),
+            linger: std::time::Duration::from_secs_f64(self.linger_s),
+            warnings_per_s: self.log_warnings_per_s,
+            answers_per_s: self.answers_per_s,
+            workers: if self.workers == 0 { cores.max(2) } else { self.workers },
+            limits: self.limits(),
+        }
     }
 
     /// Check what clap cannot.
@@ -152,11 +229,39 @@ impl Args {
         if !(self.open_timeout_s.is_finite() && self.open_timeout_s >= 0.0) {
             return Err(format!("--open-timeout-s must be >= 0, got {}", self.open_timeout_s));
         }
+        if !(self.linger_s.is_finite() && self.linger_s >= 0.0) {
+            return Err(format!("--linger-s must be >= 0, got {}", self.linger_s));
+        }
         if !(self.state_timeout_s.is_finite() && self.state_timeout_s >= 0.0) {
             return Err(format!("--state-timeout-s must be >= 0, got {}", self.state_timeout_s));
         }
         if self.max_targets == 0 {
             return Err("--max-targets must be at least 1".into());
+        }
+        for (name, v) in [
+            ("--max-gap-s", self.max_gap_s),
+            ("--max-accel-m-s2", self.max_accel_m_s2),
+            ("--max-angular-accel-rad-s2", self.max_angular_accel_rad_s2),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} must be > 0, got {v}"));
+            }
+        }
+        for (name, v) in [
+            ("--max-substeps-per-pose", self.max_substeps_per_pose),
+            ("--queue-per-target", self.queue_per_target),
+            ("--max-queued-bytes", self.max_queued_bytes),
+        ] {
+            if v == 0 {
+                return Err(format!("{name} must be at least 1"));
+            }
+        }
+        if self.max_message_size < relnav_wire::MAX_MESSAGE_LEN {
+            return Err(format!(
+                "--max-message-size must be at least the longest message ({} bytes), got {}",
+                relnav_wire::MAX_MESSAGE_LEN,
+                self.max_message_size
+            ));
         }
         Ok(())
     }

@@ -1,15 +1,30 @@
 //! relnav-estimator: the Zenoh estimator process (see `docs/wire.md`, `docs/distributed.md`).
 
+/// Admission: only a valid configuration earns a target a slot.
+mod admission;
+/// Rate budgets of the log and of the refusal answers.
+mod budget;
 /// Command-line arguments and the Zenoh configuration.
 mod cli;
-/// The I/O-free state machine: payloads in, estimates and statuses out.
-mod engine;
-/// Zenoh session, subscribers, publishers, liveliness; the work runs in the subscriber callback.
+/// The bounds every target is held to.
+mod limits;
+/// Zenoh session, subscribers, publishers, liveliness, transport events.
 mod node;
+/// What goes in and out of a target, and the outlets that publish it.
+mod outlet;
+/// Why a payload was refused, with its stable reason code.
+mod refusal;
 /// The SPHERES mass properties of the Rust test kit (relnav-core's `tests/common`).
 #[cfg(test)]
 #[path = "../../relnav-core/tests/common/spheres.rs"]
 mod spheres;
+/// One target's I/O-free state machine: payloads in, estimates and statuses out.
+mod target;
+/// Fixtures of the unit tests.
+#[cfg(test)]
+mod testkit;
+/// Per-target queues, the worker pool and the timer: targets isolated from each other.
+mod workers;
 
 use std::process::ExitCode;
 

@@ -1,30 +1,28 @@
-//! The Zenoh side: session, subscribers, liveliness token, publishers, and the timer that
-//! closes runs whose end-of-run wait has run out.
+//! The Zenoh side: session, subscribers, liveliness tokens, publishers, and the log of every
+//! transport that opens or closes (a dropped link names its peer).
 //!
-//! Each payload is handled inside its subscriber callback: the engine (behind a mutex) runs
-//! the filters and the estimates are put from there. No hand-over to another thread, so the
-//! latency is one Zenoh hop each way plus the filters. Poses and control messages of a
-//! target arrive in order over the same link, so an end-of-run cannot overtake the poses
-//! before it. When the filters fall behind, the callback simply takes longer, which holds
-//! Zenoh's reliable transport and, through its blocking congestion control, the publisher:
-//! the simulator slows down instead of messages being dropped.
+//! A subscriber callback (on Zenoh's receiving thread) does no filter work: a payload longer
+//! than the longest message is counted and dropped unread, anything else goes to the
+//! [`Dispatcher`], which queues it on its target (`workers.rs`). So a slow target can never
+//! hold a link, and with it every other target on that link. The estimates and statuses of a
+//! served target go out on its own publishers (blocking congestion control: when the link is
+//! slow, that target's worker waits, not the receiving thread); answers to targets nobody
+//! serves are one-off puts that drop rather than wait.
 
-use std::collections::HashMap;
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::sync::Arc;
+use std::time::Duration;
 
-use relnav_wire::TargetId;
+use relnav_wire::{FilterKind, TargetId, MAX_MESSAGE_LEN};
 use tracing::{error, info, warn};
 use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
-use zenoh::sample::Sample;
+use zenoh::sample::{Sample, SampleKind};
+use zenoh::session::TransportEvent;
 use zenoh::{Session, Wait};
 
 use crate::cli::Args;
-use crate::engine::{Engine, Inbound, OutChannel, Outgoing, Totals};
-
-/// How often the timer closes runs whose end-of-run wait ran out.
-const POLL: Duration = Duration::from_millis(20);
+use crate::outlet::{Inbound, OutChannel, Outgoing, Outlets, TargetOutlet};
+use crate::workers::{Dispatcher, Totals};
 
 /// The target chunk of `<prefix>/<target>/...`.
 fn key_target<'a>(prefix: &str, key: &'a str) -> &'a str {
@@ -36,26 +34,38 @@ fn key_target<'a>(prefix: &str, key: &'a str) -> &'a str {
 pub enum StopReason {
     /// SIGINT or SIGTERM.
     Signal,
-    /// An end-of-run message asked for it.
+    /// An end-of-run message asked for it (and `--allow-remote-shutdown` allows it).
     EndOfRun,
 }
 
-/// The engine and the publishers it needs, shared by the callbacks and the timer.
-struct Core {
-    engine: Engine,
+/// Publishers of the served targets, one-off puts for the others.
+struct ZenohOutlets {
     session: Session,
     prefix: String,
     express: bool,
-    publishers: HashMap<(TargetId, OutChannel), Publisher<'static>>,
-    stopping: bool,
 }
 
-impl Core {
-    /// The publisher of `(target, channel)`, declared on first use.
-    fn publisher(&mut self, target: TargetId, channel: OutChannel) -> Option<&Publisher<'static>> {
-        let key = (target, channel);
-        if !self.publishers.contains_key(&key) {
-            let k = format!("{}/{}/estimate/{}", self.prefix, target, channel.leaf());
+/// The three publishers of one served target.
+struct ZenohTarget {
+    target: TargetId,
+    /// MEKF, UKF, status.
+    publishers: [Option<Publisher<'static>>; 3],
+}
+
+fn channel_index(c: OutChannel) -> usize {
+    match c {
+        OutChannel::Estimate(FilterKind::Mekf) => 0,
+        OutChannel::Estimate(FilterKind::Ukf) => 1,
+        OutChannel::Status => 2,
+    }
+}
+
+impl Outlets for ZenohOutlets {
+    fn for_target(&self, target: TargetId) -> Box<dyn TargetOutlet> {
+        // all three at once, before the first estimate (which must not pay for them)
+        let channels = [OutChannel::Estimate(FilterKind::Mekf), OutChannel::Estimate(FilterKind::Ukf), OutChannel::Status];
+        let publishers = channels.map(|c| {
+            let k = format!("{}/{}/estimate/{}", self.prefix, target, c.leaf());
             match self
                 .session
                 .declare_publisher(k.clone())
@@ -63,73 +73,47 @@ impl Core {
                 .express(self.express)
                 .wait()
             {
-                Ok(p) => {
-                    self.publishers.insert(key, p);
-                }
+                Ok(p) => Some(p),
                 Err(e) => {
                     error!(key = k, "cannot declare publisher: {e}");
-                    return None;
+                    None
                 }
             }
-        }
-        self.publishers.get(&key)
+        });
+        Box::new(ZenohTarget { target, publishers })
     }
 
+    fn transient(&self, outs: Vec<Outgoing>) {
+        for o in outs {
+            let k = format!("{}/{}/estimate/{}", self.prefix, o.target, o.channel.leaf());
+            // on the receiving thread: drop rather than wait for a congested link
+            if let Err(e) = self.session.put(&k, o.bytes).congestion_control(CongestionControl::Drop).wait() {
+                warn!(key = k, "put failed: {e}");
+            }
+        }
+    }
+}
+
+impl TargetOutlet for ZenohTarget {
     fn publish(&mut self, outs: Vec<Outgoing>) {
         for o in outs {
-            if o.transient {
-                let k = format!("{}/{}/estimate/{}", self.prefix, o.target, o.channel.leaf());
-                if let Err(e) = self.session.put(&k, o.bytes).congestion_control(CongestionControl::Block).wait() {
-                    error!(key = k, "put failed: {e}");
-                }
-                continue;
-            }
-            if o.channel == OutChannel::Status {
-                // A status answers a configure (or ends a run): declare the target's estimate
-                // publishers now, before its first pose, so that the first estimates do not
-                // pay for the declarations.
-                for k in relnav_wire::FilterKind::ALL {
-                    self.publisher(o.target, OutChannel::Estimate(k));
-                }
-            }
-            let Some(p) = self.publisher(o.target, o.channel) else { continue };
+            let Some(p) = &self.publishers[channel_index(o.channel)] else { continue };
             if let Err(e) = p.put(o.bytes).wait() {
-                error!(target = %o.target, channel = o.channel.leaf(), "put failed: {e}");
+                error!(target = %self.target, channel = o.channel.leaf(), "put failed: {e}");
             }
         }
     }
-
-    fn handle(&mut self, channel: Inbound, key_target: &str, payload: &[u8]) {
-        if self.stopping {
-            return;
-        }
-        let outs = self.engine.handle(channel, key_target, payload, Instant::now());
-        self.publish(outs);
-    }
-
-    /// Drop the publishers of targets the engine has forgotten.
-    fn drop_expired(&mut self) {
-        for t in self.engine.take_expired() {
-            self.publishers.retain(|(target, _), _| *target != t);
-        }
-    }
 }
 
-fn lock(core: &Mutex<Core>) -> std::sync::MutexGuard<'_, Core> {
-    // A panic while holding the lock would poison it; the engine holds no invariant that a
-    // half-handled payload could break, so carry on with it.
-    core.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-/// Open the session, serve until a signal or a shutdown end-of-run, close cleanly.
+/// Open the session, serve until a signal or an authorised shutdown end-of-run, close cleanly.
 pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
     // A client (or a peer told to connect) cannot open until the other end listens: retry
     // for a while, so that start-up order does not matter.
-    let deadline = Instant::now() + Duration::from_secs_f64(args.open_timeout_s);
+    let deadline = std::time::Instant::now() + Duration::from_secs_f64(args.open_timeout_s);
     let session = loop {
         match zenoh::open(args.zenoh_config()?).await {
             Ok(s) => break s,
-            Err(e) if Instant::now() < deadline => {
+            Err(e) if std::time::Instant::now() < deadline => {
                 warn!("cannot open the Zenoh session yet ({e}); retrying");
                 tokio::time::sleep(Duration::from_millis(200)).await;
             }
@@ -138,33 +122,45 @@ pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
     };
     info!(zid = %session.zid(), mode = ?args.mode, listen = ?args.listen, connect = ?args.connect, "zenoh session open");
 
-    let core = Arc::new(Mutex::new(Core {
-        engine: Engine::new(args.max_targets, Duration::from_secs_f64(args.end_of_run_wait_s))
-            .with_state_timeout(args.state_timeout())
-            .with_warnings_per_s(args.log_warnings_per_s),
-        session: session.clone(),
-        prefix: args.prefix.clone(),
-        express: !args.batching,
-        publishers: HashMap::new(),
-        stopping: false,
-    }));
+    // Every transport that opens or closes, with its peer: a link that drops (a peer gone,
+    // a lease run out) is in the log with who was on the other end.
+    let _transports = session
+        .info()
+        .transport_events_listener()
+        .history(false)
+        .callback(|ev: TransportEvent| {
+            let t = ev.transport();
+            match ev.kind() {
+                SampleKind::Put => info!(peer = %t.zid(), whatami = %t.whatami(), "transport opened"),
+                SampleKind::Delete => {
+                    warn!(peer = %t.zid(), whatami = %t.whatami(), "transport closed: link to {} closed", t.zid())
+                }
+            }
+        })
+        .await
+        .map_err(|e| format!("cannot watch the transports: {e}"))?;
+
     let shutdown = Arc::new(tokio::sync::Notify::new());
+    let outlets = Arc::new(ZenohOutlets { session: session.clone(), prefix: args.prefix.clone(), express: !args.batching });
+    let notify = shutdown.clone();
+    let dispatcher = Arc::new(Dispatcher::start(args.settings(), outlets, Box::new(move || notify.notify_one())));
 
     let scopes: Vec<String> = if args.targets.is_empty() { vec!["*".into()] } else { args.targets.clone() };
     let mut subscribers = Vec::new();
     for scope in &scopes {
         for (leaf, channel) in [("camera/pose", Inbound::Pose), ("control", Inbound::Control)] {
             let key = format!("{}/{scope}/{leaf}", args.prefix);
-            let (core, prefix, shutdown) = (core.clone(), args.prefix.clone(), shutdown.clone());
+            let (d, prefix) = (dispatcher.clone(), args.prefix.clone());
             let sub = session
                 .declare_subscriber(&key)
                 .callback(move |s: Sample| {
-                    let payload = s.payload().to_bytes();
-                    let mut c = lock(&core);
-                    c.handle(channel, key_target(&prefix, s.key_expr().as_str()), &payload);
-                    if c.engine.shutdown_requested() {
-                        shutdown.notify_one();
+                    let target = key_target(&prefix, s.key_expr().as_str());
+                    let len = s.payload().len();
+                    if len > MAX_MESSAGE_LEN {
+                        // no message is this long: drop it before copying it anywhere
+                        return d.too_large(channel, target, len);
                     }
+                    d.submit(channel, target, &s.payload().to_bytes());
                 })
                 .await
                 .map_err(|e| format!("cannot subscribe to {key}: {e}"))?;
@@ -172,23 +168,6 @@ pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
             subscribers.push(sub);
         }
     }
-
-    let timer = {
-        let (core, shutdown) = (core.clone(), shutdown.clone());
-        tokio::spawn(async move {
-            let mut tick = tokio::time::interval(POLL);
-            loop {
-                tick.tick().await;
-                let mut c = lock(&core);
-                let outs = c.engine.poll(Instant::now());
-                c.publish(outs);
-                c.drop_expired();
-                if c.engine.shutdown_requested() {
-                    shutdown.notify_one();
-                }
-            }
-        })
-    };
 
     // Two tokens: `<prefix>/estimator/<id>` says an estimator of that name is up;
     // `<prefix>/estimator/<id>/<zid>` says which process it is, so that a simulator that
@@ -207,7 +186,7 @@ pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
         .declare_token(&token_key)
         .await
         .map_err(|e| format!("cannot declare the liveliness token {token_key}: {e}"))?;
-    info!(token = token_key, instance = instance_key, "ready");
+    info!(token = token_key, instance = instance_key, workers = args.settings().workers, "ready");
 
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
         .map_err(|e| format!("cannot install the SIGTERM handler: {e}"))?;
@@ -217,8 +196,6 @@ pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
         _ = shutdown.notified() => { info!("end of run asked for shutdown: stopping"); StopReason::EndOfRun }
     };
     // Stop taking input, close the open runs and publish their statuses.
-    lock(&core).stopping = true;
-    timer.abort();
     for t in [token, instance] {
         if let Err(e) = t.undeclare().await {
             warn!("liveliness token undeclare failed: {e}");
@@ -229,27 +206,27 @@ pub async fn serve(args: Args) -> Result<(StopReason, Totals), String> {
             warn!("subscriber undeclare failed: {e}");
         }
     }
-    let totals = {
-        let mut c = lock(&core);
-        let outs = c.engine.finish_all();
-        c.publish(outs);
-        let t = c.engine.totals();
-        info!(
-            targets = c.engine.target_count(),
-            received = t.received,
-            rejected = t.rejected,
-            estimates = t.estimates,
-            bad_keys = t.bad_keys,
-            refused_targets = t.refused_targets,
-            expired_targets = t.expired_targets,
-            warnings_suppressed = t.warnings_suppressed,
-            "estimator totals"
-        );
-        c.publishers.clear();
-        t
-    };
+    let served = dispatcher.target_count();
+    let t = tokio::task::spawn_blocking(move || dispatcher.finish(Duration::from_secs(5)))
+        .await
+        .map_err(|e| format!("closing the runs failed: {e}"))?;
+    info!(
+        targets = served,
+        received = t.received,
+        rejected = t.rejected,
+        estimates = t.estimates,
+        bad_keys = t.bad_keys,
+        unserved = t.unserved,
+        refused_targets = t.refused_targets,
+        too_large = t.too_large,
+        queue_full = t.queue_full,
+        expired_targets = t.expired_targets,
+        warnings_suppressed = t.warnings_suppressed,
+        answers_suppressed = t.answers_suppressed,
+        "estimator totals"
+    );
     // Give the transport a moment to flush the last statuses before the session goes.
     tokio::time::sleep(Duration::from_millis(100)).await;
     session.close().await.map_err(|e| format!("closing the Zenoh session failed: {e}"))?;
-    Ok((reason, totals))
+    Ok((reason, t))
 }

@@ -1,5 +1,5 @@
 //! relnav-loadgen: the soak benchmark's load generator, a simulator stand-in that speaks the
-//! real v1 bus protocol (docs/wire.md) for many targets at a camera rate.
+//! real bus protocol (docs/wire.md) for many targets at a camera rate.
 //!
 //! Per target, exactly as `relnav.bus.Bus.run_many` does it: wait for the estimator's
 //! liveliness token and for its subscribers to match our publishers; `Configure` on
@@ -335,6 +335,7 @@ fn on_estimate(track: &Mutex<Track>, epoch: Instant, at: Offsets, s: &Sample) {
                 RunPhase::Configured => t.configured = true,
                 RunPhase::ConfigRefused => t.refused = true,
                 RunPhase::Finished => t.finished = Some(st),
+                RunPhase::Refused => t.unexpected += 1, // a control message of ours refused
             },
             Ok(Message::Status(_)) => {} // an earlier run of the same target name
             _ => t.unexpected += 1,

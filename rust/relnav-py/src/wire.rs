@@ -307,6 +307,7 @@ fn phase_name(p: RunPhase) -> &'static str {
         RunPhase::Configured => "configured",
         RunPhase::Finished => "finished",
         RunPhase::ConfigRefused => "config_refused",
+        RunPhase::Refused => "refused",
     }
 }
 
@@ -317,7 +318,8 @@ fn phase_name(p: RunPhase) -> &'static str {
 ///     `"target"`, and the message's fields by name (arrays for vectors and matrices; a
 ///     pose's `"attitude_cov_frame"`, an estimate's flags `"accepted"`, `"initialised"`,
 ///     `"failed"`, `"reinitialised"`, `"filter_lost"`, a configure's
-///     `"mekf_mean_propagation"`, a status's counters and `"rejected_by_reason"`).
+///     `"mekf_mean_propagation"`, a status's counters, `"rejected_by_reason"` and `"reason"`
+///     (the refusal a `config_refused` or `refused` status answers, else None)).
 ///
 /// Raises:
 ///     ValueError: a malformed message, naming what is wrong and ending in its reason code
@@ -407,6 +409,8 @@ pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyD
 fn status_into<'py>(py: Python<'py>, d: &Bound<'py, PyDict>, s: &Status) -> PyResult<()> {
     d.set_item("run_id", s.run_id)?;
     d.set_item("phase", phase_name(s.phase))?;
+    // the refusal a `config_refused` or `refused` status answers; None on the others
+    d.set_item("reason", (s.reason != 0).then(|| REASON_NAMES[usize::from(s.reason)]))?;
     for (k, v) in [
         ("received", s.received),
         ("rejected", s.rejected),

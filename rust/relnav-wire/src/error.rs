@@ -138,14 +138,158 @@ pub enum WireError {
         /// Sequence number of the previous accepted message.
         last_seq: u64,
     },
+    /// A sequence number that skips more numbers than a stream can lose.
+    #[error("sequence number {seq} skips {skipped} numbers after {after:?} (at most {max_skip} may be lost at once)")]
+    SequenceJump {
+        /// Sequence number of this message.
+        seq: u64,
+        /// The highest sequence number seen before it (`None`: the first pose of the run).
+        after: Option<u64>,
+        /// Numbers it would count as lost.
+        skipped: u64,
+        /// The stream's limit.
+        max_skip: u64,
+    },
+    /// An image time further after the stream's last one than one prediction may reach.
+    #[error("image time t_s = {t_s} is {gap_s} s after the last one ({from_s}); the longest allowed gap is {max_gap_s} s")]
+    GapTooLong {
+        /// Time of this message (s).
+        t_s: f64,
+        /// The time it is measured from: the last accepted pose's, or the run's `t0_s` (s).
+        from_s: f64,
+        /// `t_s − from_s` (s).
+        gap_s: f64,
+        /// The stream's limit (s).
+        max_gap_s: f64,
+    },
+    /// A covariance whose diagonal leaves its physical range.
+    #[error("{field}[{index}][{index}] = {value:e} is above its bound {limit:e}")]
+    CovarianceOutOfRange {
+        /// Field name.
+        field: &'static str,
+        /// Diagonal index.
+        index: usize,
+        /// Value found.
+        value: f64,
+        /// The bound.
+        limit: f64,
+    },
 }
 
-/// Number of distinct [`WireError`] reasons (the length of per-reason counter arrays).
-pub const REASON_COUNT: usize = 16;
+/// Every reason a payload (or a control message) can be refused for, with its stable code:
+/// the index of its counter in a status's `rejected_by_reason` and the `reason` byte of a
+/// refusal status. Codes 1–13 and 21 are properties of one payload ([`crate::decode`]), 14,
+/// 17 and 18 of a stream ([`crate::StreamValidator`]); the others are the estimator's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum Reason {
+    /// Fewer bytes than the header or its declared length.
+    Truncated = 1,
+    /// Not `RN`.
+    BadMagic = 2,
+    /// A version byte other than this crate's.
+    UnsupportedVersion = 3,
+    /// A kind byte that names no message.
+    UnknownKind = 4,
+    /// A declared length other than the kind's, or trailing bytes.
+    WrongLength = 5,
+    /// A valid message of the wrong kind for its key.
+    UnexpectedKind = 6,
+    /// A bad target id, or one other than the key's.
+    BadTarget = 7,
+    /// A NaN or an infinity.
+    NonFinite = 8,
+    /// An all-zero quaternion.
+    ZeroQuaternion = 9,
+    /// A quaternion whose norm is off 1 by more than 1e-6.
+    QuaternionNotUnit = 10,
+    /// An asymmetric covariance (or inertia, PSD).
+    NotSymmetric = 11,
+    /// A covariance or inertia that is not positive definite.
+    NotPositiveDefinite = 12,
+    /// A number out of its range, an undefined enum or flag, non-zero reserved bytes.
+    OutOfRangeOrEnum = 13,
+    /// A pose not after the last accepted one (sequence number or image time).
+    TimeOrSequenceBackwards = 14,
+    /// A pose for a target with no run in progress.
+    NotConfigured = 15,
+    /// A payload longer than the longest message (dropped before it is decoded).
+    TooLarge = 16,
+    /// A sequence number that skips more numbers than a stream may lose at once.
+    SequenceJump = 17,
+    /// An image time further after the last one than one prediction may reach.
+    GapTooLong = 18,
+    /// A prediction that would need more substeps than one pose may cost.
+    OverComputeBudget = 19,
+    /// A thruster force or torque beyond what the configured body can feel.
+    InputOutOfRange = 20,
+    /// A covariance whose diagonal leaves its physical range.
+    CovarianceOutOfRange = 21,
+    /// An end of run for a run other than the one in progress.
+    WrongRunId = 22,
+    /// An end of run asking the estimator to exit, which this estimator does not allow.
+    ShutdownNotAllowed = 23,
+    /// A configuration for a new target while every slot is taken.
+    TooManyTargets = 24,
+    /// A configuration relnav-core refuses (e.g. an inertia no body can have).
+    ConfigRefused = 25,
+    /// The target's queue, or the estimator's, is full.
+    QueueFull = 26,
+}
 
-/// Short stable names of the reasons, indexed by [`WireError::code`]. Codes 0 and 15 are not
-/// decode errors: 0 is unused, 15 is "not configured" (a pose for a target the estimator has
-/// no filter configuration for), counted by the estimator beside the decode errors.
+impl Reason {
+    /// Every reason, in code order.
+    pub const ALL: [Reason; 26] = [
+        Self::Truncated,
+        Self::BadMagic,
+        Self::UnsupportedVersion,
+        Self::UnknownKind,
+        Self::WrongLength,
+        Self::UnexpectedKind,
+        Self::BadTarget,
+        Self::NonFinite,
+        Self::ZeroQuaternion,
+        Self::QuaternionNotUnit,
+        Self::NotSymmetric,
+        Self::NotPositiveDefinite,
+        Self::OutOfRangeOrEnum,
+        Self::TimeOrSequenceBackwards,
+        Self::NotConfigured,
+        Self::TooLarge,
+        Self::SequenceJump,
+        Self::GapTooLong,
+        Self::OverComputeBudget,
+        Self::InputOutOfRange,
+        Self::CovarianceOutOfRange,
+        Self::WrongRunId,
+        Self::ShutdownNotAllowed,
+        Self::TooManyTargets,
+        Self::ConfigRefused,
+        Self::QueueFull,
+    ];
+
+    /// The stable code (index into [`REASON_NAMES`] and into `rejected_by_reason`).
+    pub fn code(self) -> usize {
+        self as usize
+    }
+
+    /// The reason with this code, if any.
+    pub fn from_code(code: usize) -> Option<Self> {
+        Self::ALL.get(code.checked_sub(1)?).copied()
+    }
+
+    /// The short stable name (`REASON_NAMES[code]`).
+    pub fn name(self) -> &'static str {
+        REASON_NAMES[self.code()]
+    }
+}
+
+/// Length of per-reason counter arrays (`Status::rejected_by_reason`): the codes of
+/// [`Reason`] and room for later ones.
+pub const REASON_COUNT: usize = 32;
+
+/// Short stable names of the reasons, indexed by code ([`Reason::code`]); `"unused"` for a
+/// code no reason has (0, and 27–31, free for later versions).
 pub const REASON_NAMES: [&str; REASON_COUNT] = [
     "unused",
     "truncated",
@@ -163,34 +307,55 @@ pub const REASON_NAMES: [&str; REASON_COUNT] = [
     "out_of_range_or_enum",
     "time_or_sequence_backwards",
     "not_configured",
+    "too_large",
+    "sequence_jump",
+    "gap_too_long",
+    "over_compute_budget",
+    "input_out_of_range",
+    "covariance_out_of_range",
+    "wrong_run_id",
+    "shutdown_not_allowed",
+    "too_many_targets",
+    "config_refused",
+    "queue_full",
+    "unused",
+    "unused",
+    "unused",
+    "unused",
+    "unused",
 ];
 
-/// Code of the "not configured" rejection (see [`REASON_NAMES`]).
-pub const REASON_NOT_CONFIGURED: usize = 15;
-
 impl WireError {
+    /// Why, as a [`Reason`].
+    pub fn reason_kind(&self) -> Reason {
+        match self {
+            Self::Truncated { .. } => Reason::Truncated,
+            Self::BadMagic { .. } => Reason::BadMagic,
+            Self::UnsupportedVersion { .. } => Reason::UnsupportedVersion,
+            Self::UnknownKind { .. } => Reason::UnknownKind,
+            Self::WrongLength { .. } => Reason::WrongLength,
+            Self::UnexpectedKind { .. } => Reason::UnexpectedKind,
+            Self::BadTarget { .. } => Reason::BadTarget,
+            Self::NonFinite { .. } => Reason::NonFinite,
+            Self::ZeroQuaternion { .. } => Reason::ZeroQuaternion,
+            Self::QuaternionNotUnit { .. } => Reason::QuaternionNotUnit,
+            Self::NotSymmetric { .. } => Reason::NotSymmetric,
+            Self::NotPositiveDefinite { .. } => Reason::NotPositiveDefinite,
+            Self::OutOfRange { .. } | Self::BadEnum { .. } => Reason::OutOfRangeOrEnum,
+            Self::TimeWentBackwards { .. } | Self::SequenceNotIncreasing { .. } => Reason::TimeOrSequenceBackwards,
+            Self::SequenceJump { .. } => Reason::SequenceJump,
+            Self::GapTooLong { .. } => Reason::GapTooLong,
+            Self::CovarianceOutOfRange { .. } => Reason::CovarianceOutOfRange,
+        }
+    }
+
     /// Stable small integer for per-reason counters; `REASON_NAMES[code]` names it.
     pub fn code(&self) -> usize {
-        match self {
-            Self::Truncated { .. } => 1,
-            Self::BadMagic { .. } => 2,
-            Self::UnsupportedVersion { .. } => 3,
-            Self::UnknownKind { .. } => 4,
-            Self::WrongLength { .. } => 5,
-            Self::UnexpectedKind { .. } => 6,
-            Self::BadTarget { .. } => 7,
-            Self::NonFinite { .. } => 8,
-            Self::ZeroQuaternion { .. } => 9,
-            Self::QuaternionNotUnit { .. } => 10,
-            Self::NotSymmetric { .. } => 11,
-            Self::NotPositiveDefinite { .. } => 12,
-            Self::OutOfRange { .. } | Self::BadEnum { .. } => 13,
-            Self::TimeWentBackwards { .. } | Self::SequenceNotIncreasing { .. } => 14,
-        }
+        self.reason_kind().code()
     }
 
     /// The short stable name of this error's reason.
     pub fn reason(&self) -> &'static str {
-        REASON_NAMES[self.code()]
+        self.reason_kind().name()
     }
 }

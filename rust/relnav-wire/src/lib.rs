@@ -21,21 +21,25 @@ mod target;
 /// Per-stream checks: time order and sequence gaps.
 mod validator;
 
-pub use error::{WireError, REASON_COUNT, REASON_NAMES, REASON_NOT_CONFIGURED};
+pub use error::{Reason, WireError, REASON_COUNT, REASON_NAMES};
 pub use messages::{
     field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, MeanPropagation, Message, RunPhase, Status,
+    ATTITUDE_VARIANCE_MAX_RAD2, P0_VARIANCE_MAX, POSE_POSITION_VARIANCE_MAX_M2,
 };
 pub use target::{TargetId, TARGET_FIELD_LEN, TARGET_MAX_LEN};
-pub use validator::{StreamStep, StreamValidator};
+pub use validator::{StreamLimits, StreamStep, StreamValidator};
 
 use codec::Reader;
 
 /// The first two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"RN";
 /// The wire version this crate encodes and the only one it decodes.
-pub const VERSION: u8 = 2;
+pub const VERSION: u8 = 3;
 /// Header length: magic (2), version (1), kind (1), body length (u32 LE).
 pub const HEADER_LEN: usize = 8;
+/// The longest message of any kind (a configuration): a payload longer than this is no
+/// message, and a receiver may drop it without reading it.
+pub const MAX_MESSAGE_LEN: usize = HEADER_LEN + messages::MAX_BODY;
 
 /// Message kinds (the header's fourth byte).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

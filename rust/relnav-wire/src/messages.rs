@@ -87,7 +87,8 @@ pub struct Estimate {
     pub target: TargetId,
     /// Filter.
     pub filter: FilterKind,
-    /// The measurement was used (false: rejected by the chi-square gate).
+    /// An update was made with this measurement and applied; false when the chi-square gate
+    /// refused it, and on every row without an update (initialised, reinitialised, failed).
     pub accepted: bool,
     /// This estimate was initialised from this measurement (no update, NIS 0).
     pub initialised: bool,
@@ -108,7 +109,8 @@ pub struct Estimate {
     pub state: [f64; 13],
     /// Error covariance on `[δr, δv, δθ, δω]`, row-major 12×12.
     pub cov_12x12: [f64; 144],
-    /// Normalised innovation squared of this update (6 degrees of freedom); 0 when initialised.
+    /// Normalised innovation squared of this update (6 degrees of freedom); 0 on a row
+    /// without an update (the wire carries no NaN; `relnav.bus` reads NaN there).
     pub nis: f64,
     /// Pose messages received on this target's key since its `Configure`, good or bad.
     pub received: u64,
@@ -197,10 +199,14 @@ pub struct EndOfRun {
 pub enum RunPhase {
     /// Configured; filters will start from the next pose.
     Configured,
-    /// Finished after an `EndOfRun`; the counters are final.
+    /// Finished (after an `EndOfRun`, a new configuration, the state timeout or the
+    /// estimator's exit); the counters are final.
     Finished,
-    /// The `Configure` was refused (invalid physics, e.g. inertia not positive definite).
+    /// The `Configure` was refused (malformed, invalid physics, no slot free): `reason` says why.
     ConfigRefused,
+    /// Another control message was refused (an end of run for another run, a shutdown this
+    /// estimator does not allow, a payload that is no control message): `reason` says why.
+    Refused,
 }
 
 /// Per-target run status and counters: estimator → simulator on
@@ -213,6 +219,9 @@ pub struct Status {
     pub run_id: u64,
     /// Phase.
     pub phase: RunPhase,
+    /// With [`RunPhase::ConfigRefused`] and [`RunPhase::Refused`]: the code of the refusal
+    /// (`Reason::code`); 0 otherwise.
+    pub reason: u8,
     /// Pose messages received on the target's key, good or bad.
     pub received: u64,
     /// Of those, refused.
@@ -358,7 +367,8 @@ const STATUS_FIELDS: &[(&str, usize, usize)] = &[
     ("target", 8, 32),
     ("run_id", 40, 8),
     ("phase", 48, 1),
-    ("reserved", 49, 7),
+    ("reason", 49, 1),
+    ("reserved", 50, 6),
     ("received", 56, 8),
     ("rejected", 64, 8),
     ("lost", 72, 8),
@@ -368,7 +378,7 @@ const STATUS_FIELDS: &[(&str, usize, usize)] = &[
     ("filter_errors", 104, 8),
     ("reinitialised_mekf", 112, 8),
     ("reinitialised_ukf", 120, 8),
-    ("rejected_by_reason", 128, 128),
+    ("rejected_by_reason", 128, 256),
 ];
 
 pub(crate) const CAMERA_POSE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 3 * 8 + 4 * 8 + 36 * 8 + 3 * 8 + 3 * 8 + 8;
@@ -376,6 +386,29 @@ pub(crate) const ESTIMATE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 13 * 8 + 
 pub(crate) const CONFIGURE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 3 * 9 * 8 + 8 + 8 + 8 + 13 * 8 + 144 * 8;
 pub(crate) const END_OF_RUN_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8;
 pub(crate) const STATUS_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 9 * 8 + crate::REASON_COUNT * 8;
+/// The longest message of any kind (the configuration, 1568 bytes).
+pub(crate) const MAX_BODY: usize = CONFIGURE_BODY;
+
+/// Largest variance of a measured position, per axis (m²): σ = 1 km.
+pub const POSE_POSITION_VARIANCE_MAX_M2: f64 = 1e6;
+/// Largest variance of an attitude error, per axis (rad²): σ = π (beyond that an attitude
+/// carries no information); also bounds `P0`'s attitude block.
+pub const ATTITUDE_VARIANCE_MAX_RAD2: f64 = std::f64::consts::PI * std::f64::consts::PI;
+/// Largest diagonal of `P0` per block `[δr (m²), δv (m²/s²), δθ (rad²), δω (rad²/s²)]`:
+/// σ = 1000 km, 1 km/s, π rad, 100 rad/s.
+pub const P0_VARIANCE_MAX: [f64; 4] = [1e12, 1e6, ATTITUDE_VARIANCE_MAX_RAD2, 1e4];
+
+/// The diagonal of a row-major `n × n` covariance (checked positive definite already) below
+/// `limit(i)`.
+fn check_variances(field: &'static str, c: &[f64], n: usize, limit: impl Fn(usize) -> f64) -> Result<(), WireError> {
+    for i in 0..n {
+        let (value, limit) = (c[i * n + i], limit(i));
+        if value > limit {
+            return Err(WireError::CovarianceOutOfRange { field, index: i, value, limit });
+        }
+    }
+    Ok(())
+}
 
 /// A 13-state's quaternion `x[6..10]` must be unit (its other elements are checked finite on read).
 fn check_state(field: &'static str, x: &[f64; 13]) -> Result<(), WireError> {
@@ -441,6 +474,12 @@ impl CameraPose {
         r.reserved(7)?;
         check_unit_quaternion("q_obs_from_body", &q_obs_from_body)?;
         check_covariance::<6>("cov_6x6", &cov_6x6)?;
+        check_variances(
+            "cov_6x6",
+            &cov_6x6,
+            6,
+            |i| if i < 3 { POSE_POSITION_VARIANCE_MAX_M2 } else { ATTITUDE_VARIANCE_MAX_RAD2 },
+        )?;
         Ok(Self { target, seq, t_s, r_m, q_obs_from_body, cov_6x6, force_body_n, torque_body_nm, cov_observer_frame: flags == 1 })
     }
 }
@@ -599,6 +638,7 @@ impl Configure {
         check_positive("max_substep_s", max_substep_s)?;
         check_state("x0", &x0)?;
         check_covariance::<12>("p0_12x12", &p0_12x12)?;
+        check_variances("p0_12x12", &p0_12x12, 12, |i| P0_VARIANCE_MAX[i / 3])?;
         Ok(Self {
             target,
             run_id,
@@ -650,6 +690,7 @@ impl Status {
             target,
             run_id,
             phase,
+            reason: 0,
             received: 0,
             rejected: 0,
             lost: 0,
@@ -663,7 +704,7 @@ impl Status {
         }
     }
 
-    /// Encode with header (256 bytes).
+    /// Encode with header (384 bytes).
     pub fn encode(&self) -> Vec<u8> {
         let mut w = writer(Kind::Status);
         w.target(&self.target);
@@ -672,8 +713,10 @@ impl Status {
             RunPhase::Configured => 1,
             RunPhase::Finished => 2,
             RunPhase::ConfigRefused => 3,
+            RunPhase::Refused => 4,
         });
-        w.zeros(7);
+        w.u8(self.reason);
+        w.zeros(6);
         for c in [
             self.received,
             self.rejected,
@@ -700,10 +743,16 @@ impl Status {
             1 => RunPhase::Configured,
             2 => RunPhase::Finished,
             3 => RunPhase::ConfigRefused,
+            4 => RunPhase::Refused,
             v => return Err(WireError::BadEnum { field: "phase", value: u64::from(v) }),
         };
-        r.reserved(7)?;
+        let reason = r.u8()?;
+        if usize::from(reason) >= crate::REASON_COUNT {
+            return Err(WireError::BadEnum { field: "reason", value: u64::from(reason) });
+        }
+        r.reserved(6)?;
         let mut s = Self::new(target, run_id, phase);
+        s.reason = reason;
         s.received = r.u64()?;
         s.rejected = r.u64()?;
         s.lost = r.u64()?;

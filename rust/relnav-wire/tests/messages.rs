@@ -43,7 +43,7 @@ fn layout_table_is_contiguous_and_matches_the_encoder() {
     assert_eq!(Kind::Estimate.message_len(), 1368);
     assert_eq!(Kind::Configure.message_len(), 1560);
     assert_eq!(Kind::EndOfRun.message_len(), 64);
-    assert_eq!(Kind::Status.message_len(), 256);
+    assert_eq!(Kind::Status.message_len(), 384);
 }
 
 /// Writing NaN or ±inf into any float field is refused, and the error names that field.
@@ -122,10 +122,10 @@ fn wrong_lengths_and_headers_are_typed() {
     as_status[3] = Kind::CameraPose.code();
     assert!(matches!(decode(&as_status), Err(WireError::WrongLength { .. })));
     // Version, magic, kind.
-    for old_or_new in [1, 3] {
+    for old_or_new in [1, 2, 4] {
         let mut v = good.clone();
         v[2] = old_or_new;
-        assert_eq!(decode(&v), Err(WireError::UnsupportedVersion { found: old_or_new, supported: 2 }));
+        assert_eq!(decode(&v), Err(WireError::UnsupportedVersion { found: old_or_new, supported: 3 }));
     }
     let mut magic = good.clone();
     magic[0] = b'X';
@@ -296,6 +296,54 @@ fn stream_validator_orders_time_and_counts_gaps() {
     assert!(msg.contains("0.03") && msg.contains("0.04"), "message names both times: {msg}");
 }
 
+/// The bounds of a stream: a sequence number may skip at most `max_skip` numbers (the first
+/// one counted from −1), an image time may be at most `max_gap_s` after the last accepted
+/// one (or `t0_s`); neither refusal moves the stream, so the next good pose is taken.
+#[test]
+fn stream_bounds_refuse_jumps_and_gaps_without_locking_the_stream() {
+    let limits = StreamLimits { max_skip: 100, max_gap_s: 60.0 };
+    let p = |seq: u64, t_s: f64| CameraPose { seq, t_s, ..pose() };
+    let mut v = StreamValidator::with_limits(limits, Some(0.0));
+    assert!(matches!(v.check_sequence(&p(101, 0.01)), Err(WireError::SequenceJump { skipped: 101, after: None, .. })));
+    assert_eq!(v.accept(&p(0, 0.0)), Ok(StreamStep { lost: 0 }), "t_s = t0_s is allowed for the first pose");
+    assert_eq!(v.accept(&p(1, 0.01)), Ok(StreamStep { lost: 0 }));
+    let e = v.accept(&p(u64::MAX, 0.02)).unwrap_err();
+    assert_eq!((e.code(), e.reason()), (Reason::SequenceJump.code(), "sequence_jump"));
+    let e = v.accept(&p(2, 1e4)).unwrap_err();
+    assert!(matches!(e, WireError::GapTooLong { gap_s, .. } if (gap_s - (1e4 - 0.01)).abs() < 1e-9), "{e:?}");
+    assert_eq!(e.reason(), "gap_too_long");
+    // not locked out: the next good pose is judged against the last good one
+    assert_eq!(v.accept(&p(2, 0.02)), Ok(StreamStep { lost: 0 }));
+    assert_eq!(v.accept(&p(3, 60.02)), Ok(StreamStep { lost: 0 }), "exactly max_gap_s is allowed");
+    // a run started at t0_s refuses an earlier first image
+    let v0 = StreamValidator::with_limits(limits, Some(5.0));
+    assert_eq!(v0.check_time(&p(0, 4.0)), Err(WireError::TimeWentBackwards { t_s: 4.0, last_t_s: 5.0 }));
+    assert!(matches!(v0.check_time(&p(0, 65.5)), Err(WireError::GapTooLong { .. })));
+    // without t0_s the first pose starts the clock wherever it is
+    assert_eq!(StreamValidator::with_limits(limits, None).check_time(&p(0, 1e9)), Ok(0.0));
+}
+
+/// A gap is counted once: the pose after it is seen (the highest sequence number moves
+/// up) even if it is refused afterwards, so the pose after that counts nothing again; a
+/// refused pose's number may still be used by the next good one.
+#[test]
+fn a_gap_is_counted_once_when_the_pose_after_it_is_refused() {
+    let p = |seq: u64, t_s: f64| CameraPose { seq, t_s, ..pose() };
+    let mut v = StreamValidator::with_limits(StreamLimits { max_skip: 1000, max_gap_s: 60.0 }, None);
+    for k in 0..10 {
+        v.accept(&p(k, 0.01 * k as f64)).unwrap();
+    }
+    // seq 10 never arrives; seq 11 passes the sequence check, then fails the time check
+    let far = p(11, 1e12);
+    assert_eq!(v.check_sequence(&far), Ok(StreamStep { lost: 1 }));
+    assert!(v.check_time(&far).is_err());
+    assert_eq!(v.accept(&p(12, 0.12)), Ok(StreamStep { lost: 0 }), "the gap at 10 is not counted again");
+    assert_eq!(v.highest_seen(), Some(12));
+    // the next number of a refused pose (a bad timestamp) is still free for the real pose
+    assert_eq!(v.check_sequence(&p(13, 0.05)), Ok(StreamStep { lost: 0 }));
+    assert_eq!(v.accept(&p(13, 0.13)), Ok(StreamStep { lost: 0 }));
+}
+
 #[test]
 fn reason_codes_are_distinct_and_named() {
     let samples = [
@@ -313,11 +361,63 @@ fn reason_codes_are_distinct_and_named() {
         WireError::NotPositiveDefinite { field: "c", pivot: 0, value: -1.0 },
         WireError::OutOfRange { field: "m", allowed: "> 0", value: 0.0 },
         WireError::TimeWentBackwards { t_s: 0.0, last_t_s: 1.0 },
+        WireError::SequenceJump { seq: 9, after: Some(1), skipped: 7, max_skip: 3 },
+        WireError::GapTooLong { t_s: 100.0, from_s: 0.0, gap_s: 100.0, max_gap_s: 60.0 },
+        WireError::CovarianceOutOfRange { field: "c", index: 0, value: 1e9, limit: 1e6 },
     ];
     let mut seen = std::collections::HashSet::new();
     for e in samples {
-        assert!(e.code() > 0 && e.code() < REASON_NOT_CONFIGURED, "{e:?} code {}", e.code());
+        assert!(e.code() > 0 && e.code() < REASON_COUNT, "{e:?} code {}", e.code());
         assert!(seen.insert(e.code()), "{e:?} shares code {}", e.code());
         assert_eq!(e.reason(), REASON_NAMES[e.code()]);
     }
+    // every reason has its own code and name, and the names are unique
+    for (i, r) in Reason::ALL.iter().enumerate() {
+        assert_eq!(r.code(), i + 1);
+        assert_eq!(Reason::from_code(r.code()), Some(*r));
+        assert_ne!(r.name(), "unused");
+    }
+    assert_eq!(Reason::from_code(0), None);
+    assert_eq!(Reason::from_code(Reason::ALL.len() + 1), None);
+    let names: std::collections::HashSet<_> = REASON_NAMES.iter().filter(|n| **n != "unused").collect();
+    assert_eq!(names.len(), Reason::ALL.len());
+}
+
+/// Covariances beyond their physical range are refused with their own reason: a pose's
+/// position variance above (1 km)², its attitude variance above π², a `P0` diagonal above
+/// its block's bound.
+#[test]
+fn covariances_beyond_their_physical_range_are_refused() {
+    let mut p = pose();
+    p.cov_6x6[0] = 2e6;
+    let e = decode(&p.encode()).unwrap_err();
+    assert_eq!((e.reason(), e.code()), ("covariance_out_of_range", Reason::CovarianceOutOfRange.code()));
+    let mut p = pose();
+    p.cov_6x6[35] = 10.0;
+    assert!(matches!(decode(&p.encode()), Err(WireError::CovarianceOutOfRange { index: 5, .. })));
+    let mut p = pose();
+    p.cov_6x6 = [0.0; 36];
+    for i in 0..6 {
+        p.cov_6x6[i * 7] = if i == 3 { 1e-24 } else { 1e-4 }; // tiny variances are a measurement's own business
+    }
+    assert!(decode(&p.encode()).is_ok());
+    let mut c = configure();
+    c.p0_12x12[9 * 13] = 2e4; // δω_x: σ above 100 rad/s
+    assert!(matches!(decode(&c.encode()), Err(WireError::CovarianceOutOfRange { field: "p0_12x12", index: 9, .. })));
+}
+
+/// A refusal status carries its reason's code; an undefined code is refused on decode.
+#[test]
+fn refusal_statuses_carry_their_reason() {
+    let mut s = Status::new(target("t0"), 41, RunPhase::Refused);
+    s.reason = Reason::WrongRunId.code() as u8;
+    let b = s.encode();
+    assert_eq!(b.len(), 384);
+    assert_eq!(decode(&b), Ok(Message::Status(s)));
+    let off = offset_of(Kind::Status, "reason");
+    let mut bad = b.clone();
+    bad[off] = REASON_COUNT as u8;
+    assert!(matches!(decode(&bad), Err(WireError::BadEnum { field: "reason", .. })));
+    assert_eq!(MAX_MESSAGE_LEN, Kind::Configure.message_len());
+    assert!(Kind::ALL.iter().all(|k| k.message_len() <= MAX_MESSAGE_LEN));
 }

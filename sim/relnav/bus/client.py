@@ -60,6 +60,8 @@ class _TargetRun:
     gaps: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     #: poses never put (due while the estimator was away)
     skipped: int = 0
+    #: the estimator refused the shutdown this run's end asked for (no --allow-remote-shutdown)
+    shutdown_refused: bool = False
 
     def outstanding(self, k: int | None = None) -> int:
         """Poses sent and not yet answered, counted from the window's base."""
@@ -286,7 +288,8 @@ class Bus:
                     raise
                 continue
             if s["phase"] == "config_refused":
-                raise BusError(f"the estimator refused the configuration of target {tr.target} (see its log; too many targets?)")
+                why = {"too_many_targets": "every target slot is taken"}.get(s.get("reason") or "", s.get("reason") or "see its log")
+                raise BusError(f"the estimator refused the configuration of target {tr.target}: {why}")
             tr.configured = True
             return
 
@@ -433,6 +436,11 @@ class Bus:
             col = tr.collector
             left = max(0.0, deadline - time.monotonic())
             tr.segments[-1]["status"] = self._wait(col, lambda: col.status_for(tr.run_id, ("finished",)), left, "waiting for the end-of-run status")
+            # an estimator that does not allow remote shutdown answers the request with a
+            # refusal, before the final status (the same key, in order)
+            refused = col.status_for(tr.run_id, ("refused",))
+            if refused is not None and refused.get("reason") == "shutdown_not_allowed":
+                tr.shutdown_refused = True
 
     def _result(self, tr: _TargetRun) -> BusRun:
         col = tr.collector
@@ -470,6 +478,8 @@ class Bus:
             g["unanswered"] = int(np.count_nonzero(~answered[lo:hi]))
         status["unanswered"] = int(np.count_nonzero(~answered))
         status["skipped"] = int(tr.skipped)
+        if tr.shutdown_refused:
+            status["shutdown_refused"] = True
         status["gaps"] = tr.gaps
         status["segments"] = [{k: v for k, v in s.items() if k != "status"} | {"finished": s["status"] is not None} for s in tr.segments]
         return run

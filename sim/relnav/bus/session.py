@@ -11,6 +11,11 @@ from relnav.bus.common import BusError
 
 #: Reconnection schedule of sessions made without a config file (ms; doubling).
 RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+#: Zenoh's receive limit for one fragmented message (``transport/link/rx/max_message_size``,
+#: bytes; Zenoh's default is 1 GiB): a larger payload is dropped while it is reassembled,
+#: before it is buffered whole. The longest relnav message is 1 560 bytes; anything up to
+#: one batch (64 KiB) is not fragmented at all.
+MAX_MESSAGE_SIZE = 65536
 
 
 def zenoh_config(
@@ -21,7 +26,8 @@ def zenoh_config(
     config_file: str | os.PathLike[str] | None = None,
 ) -> Any:
     """A Zenoh configuration with explicit endpoints; multicast and gossip scouting off
-    unless ``scouting``. ``listen`` empty means listen on nothing (not every interface)."""
+    unless ``scouting``; fragmented messages above :data:`MAX_MESSAGE_SIZE` dropped.
+    ``listen`` empty means listen on nothing (not every interface)."""
     import zenoh
 
     if mode not in ("peer", "client", "router"):
@@ -32,6 +38,7 @@ def zenoh_config(
         c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    c.insert_json5("transport/link/rx/max_message_size", json.dumps(MAX_MESSAGE_SIZE))
     c.insert_json5("scouting/multicast/enabled", json.dumps(scouting))
     c.insert_json5("scouting/gossip/enabled", json.dumps(scouting))
     if not config_file:

@@ -118,6 +118,7 @@ pub fn status() -> Status {
     s.gated_ukf = 4;
     s.filter_errors = 0;
     s.rejected_by_reason[8] = 1;
+    s.rejected_by_reason[Reason::QueueFull.code()] = 2;
     s
 }
 
