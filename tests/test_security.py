@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -278,3 +279,140 @@ def test_relnav_run_secure_with_a_missing_lab_is_a_one_line_error(tmp_path):
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "no ca.crt" in lines[0], p.stderr
     assert not (out / "run.parquet").exists(), "nothing written"
+
+
+@pytest.fixture(scope="module")
+def scoped_lab(tmp_path_factory):
+    return security.make_lab(tmp_path_factory.mktemp("scoped"), identities=("camera-a", "camera-b", "estimator-a", "estimator-b"))
+
+
+def _instances(session, estimator_id: str) -> list[str]:
+    """The process tokens ``relnav/estimator/<id>/*`` a session sees now."""
+    replies = session.liveliness().get(f"relnav/estimator/{estimator_id}/*", timeout=1.0)
+    return sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None)
+
+
+@pytest.mark.slow
+def test_per_target_scopes_keep_every_camera_and_estimator_to_its_own_targets(scoped_lab, tmp_path):
+    """Two scopes on one secure router: target ``ta`` owned by ``camera-a`` and served by
+    ``estimator-a`` (estimator id ``lab-a``), ``tb`` by ``camera-b`` / ``estimator-b``
+    (``lab-b``). Throughout ``ta``'s run, ``camera-b`` forges poses, a reconfiguration and an
+    end of run with the shutdown flag on ``ta``'s keys (its estimator allows remote shutdown,
+    so only the ACL stands between), and ``estimator-b`` subscribes to ``ta``'s poses,
+    control and estimates and declares ``lab-a``'s liveliness tokens, the real process token
+    included. Nothing of it arrives: ``ta``'s run is exact (bit for bit in-process), its
+    estimator keeps running, ``estimator-b`` receives nothing, and when ``estimator-a``
+    stops, ``camera-a`` sees its token go although the impostor still declares it. ``tb``
+    runs normally for its own camera and estimator."""
+    require_estimator()
+    lab = scoped_lab
+    n = 200
+    stream, _ = white_pose_stream(n, seed=61)
+    setup = default_setup()
+    scopes = [
+        security.Scope(targets=["ta"], camera=["camera-a"], estimator=["estimator-a"], estimator_ids=["lab-a"]),
+        security.Scope(targets=["tb"], camera=["camera-b"], estimator=["estimator-b"], estimator_ids=["lab-b"]),
+    ]
+    ep = bus.free_endpoint(security.DEFAULT_TRANSPORT)
+    rcfg = security.write_config(tmp_path / "router.json5", security.router_config(lab, [ep], scopes=scopes))
+    cfg = {n_: security.write_config(tmp_path / f"{n_}.json5", security.client_config(lab, n_, [ep]))
+           for n_ in ("camera-a", "camera-b", "estimator-a", "estimator-b")}
+    router = bus.Router([ep], config_file=str(rcfg)).open()
+    est_a = bus.EstimatorProcess(mode="client", estimator_id="lab-a", targets=["ta"], log_path=tmp_path / "est-a.log",
+                                 extra_args=["--zenoh-config", str(cfg["estimator-a"]), "--allow-remote-shutdown"])
+    est_b = bus.EstimatorProcess(mode="client", estimator_id="lab-b", targets=["tb"], log_path=tmp_path / "est-b.log",
+                                 extra_args=["--zenoh-config", str(cfg["estimator-b"])])
+    wrong_camera = _session(lab, "camera-b", ep)
+    wrong_estimator = _session(lab, "estimator-b", ep)
+    stolen: list[str] = []
+    subs = [wrong_estimator.declare_subscriber(k, lambda s: stolen.append(str(s.key_expr)))
+            for k in ("relnav/ta/camera/pose", "relnav/ta/control", "relnav/ta/estimate/**")]
+    tokens = [wrong_estimator.liveliness().declare_token("relnav/estimator/lab-a"),
+              wrong_estimator.liveliness().declare_token("relnav/estimator/lab-a/0123456789abcdef")]
+    stop = threading.Event()
+    puts = [0]
+    forged = [w.wire_encode_camera_pose("ta", k, float(stream.t_s[k]), stream.r_m[k] + 0.5, stream.q[k], stream.cov[k]) for k in range(n)]
+
+    def flood() -> None:
+        k = 0
+        while not stop.is_set():
+            wrong_camera.put("relnav/ta/camera/pose", forged[k % n])
+            wrong_camera.put("relnav/ta/control", default_setup(mass_kg=1.0).encode("ta", 900 + k))
+            wrong_camera.put("relnav/ta/control", w.wire_encode_end_of_run("ta", 0, 0, True))
+            puts[0] += 3
+            k += 1
+            time.sleep(0.002)
+
+    flooder = threading.Thread(target=flood, daemon=True)
+    try:
+        est_a.start()
+        est_b.start()
+        with bus.Bus(mode="client", config_file=str(cfg["camera-a"])) as ba, bus.Bus(mode="client", config_file=str(cfg["camera-b"])) as bb:
+            ba.wait_for_estimator(timeout_s=20, estimator_id="lab-a")
+            bb.wait_for_estimator(timeout_s=20, estimator_id="lab-b")
+            real = _instances(ba.session, "lab-a")
+            assert len(real) == 1 and real[0] != "0123456789abcdef", f"camera-a sees the impostor's token: {real}"
+            # the impostor copies the real process token too
+            tokens.append(wrong_estimator.liveliness().declare_token(f"relnav/estimator/lab-a/{real[0]}"))
+            flooder.start()
+            time.sleep(0.3)
+            run_a = ba.run("ta", stream, setup, timeout_s=20)
+            stop.set()
+            flooder.join(10)
+            run_b = bb.run("tb", stream, setup, timeout_s=20)
+            time.sleep(0.3)
+            assert est_a.alive(), f"a forged shutdown reached estimator-a:\n{est_a.log_text()[-2000:]}"
+            est_a.stop()
+            deadline = time.monotonic() + 10
+            while _instances(ba.session, "lab-a") and time.monotonic() < deadline:
+                time.sleep(0.1)
+            after = _instances(ba.session, "lab-a")
+        log_a = est_a.log_text()
+    finally:
+        stop.set()
+        for t in tokens:
+            t.undeclare()
+        for s in subs:
+            s.undeclare()
+        wrong_camera.close()
+        wrong_estimator.close()
+        est_a.stop()
+        est_b.stop()
+        router.close()
+
+    assert puts[0] > 300, f"camera-b did flood ({puts[0]} puts)"
+    assert stolen == [], f"estimator-b received {len(stolen)} samples of ta, e.g. {stolen[:5]}"
+    assert after == [], f"estimator-a stopped, but camera-a still sees {after}: the impostor's token got through"
+    st = run_a.status
+    assert (st["received"], st["rejected"], st["lost"], st["missing"]) == (n, 0, 0, 0), f"nothing forged reached estimator-a: {st}"
+    assert "rejected pose" not in log_a and "rejected control" not in log_a, "estimator-a saw no forged payload at all"
+    assert re.search(r"estimator totals .*rejected=0 ", log_a), log_a[-1500:]
+    ref = relnav.run_filter(
+        "ukf", stream.t_s, stream.r_m, stream.q, stream.cov, setup.mass_kg, setup.inertia_kg_m2,
+        setup.force_psd_n2_s, setup.torque_psd_n2m2_s, setup.p0, x0=setup.x0, t0_s=setup.t0_s,
+    )
+    assert np.array_equal(run_a.tracks["ukf"].states.view(np.uint64), ref["states"].view(np.uint64))
+    assert (run_b.status["received"], run_b.status["lost"]) == (n, 0), "tb's owners are served"
+    assert np.array_equal(run_b.tracks["ukf"].states.view(np.uint64), ref["states"].view(np.uint64))
+
+
+def test_scopes_are_checked_and_the_lab_command_issues_their_identities(tmp_path):
+    with pytest.raises(ValueError, match="non-empty"):
+        security.Scope(targets=[])
+    with pytest.raises(ValueError, match="plain name"):
+        security.Scope(camera=["a/b"])
+    with pytest.raises(ValueError, match="TARGETS:CAMERAS"):
+        security.parse_scope("ta:camera-a")
+    d = tmp_path / "lab"
+    code = security.main(["lab", str(d), "--port", "7501", "--scope", "ta,tb:camera-a:estimator-a:lab-a", "--scope", "tc:camera-c:estimator-c"])
+    assert code == 0
+    lab = security.Lab.load(d)
+    assert {"camera", "estimator", "camera-a", "estimator-a", "camera-c", "estimator-c"} <= set(lab.credentials)
+    router = json.loads((d / "router.json5").read_text())
+    assert router["listen"]["endpoints"] == [f"{security.DEFAULT_TRANSPORT}/127.0.0.1:7501"], "lab --port sets the endpoint"
+    acl = router["access_control"]
+    keys = {r["id"]: r["key_exprs"] for r in acl["rules"]}
+    assert keys["s0_camera_puts_poses"] == ["relnav/ta/camera/pose", "relnav/ta/control", "relnav/tb/camera/pose", "relnav/tb/control"]
+    assert keys["s0_estimator_declares_liveliness"] == ["relnav/estimator/lab-a", "relnav/estimator/lab-a/*"]
+    assert keys["s1_estimator_declares_liveliness"] == ["relnav/estimator/*", "relnav/estimator/*/*"]
+    assert (d / "camera-a.json5").is_file() and (d / "estimator-c.json5").is_file()

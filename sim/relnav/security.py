@@ -16,7 +16,10 @@ The model (``docs/security.md``):
   and only ``camera`` (and any extra ``readers``) receives them; the estimator's liveliness
   tokens ``<prefix>/estimator/**`` go from the estimator to the camera. Everything else is
   denied (``default_permission: deny``), so a process with a valid certificate but another
-  identity can neither inject nor read.
+  identity can neither inject nor read;
+- per-target scopes (:class:`Scope`): the same rules for named targets only, each group
+  with its own cameras and estimators, and each estimator's liveliness tokens limited to
+  its own estimator ids (``lab --scope``).
 
 Certificates here are ECDSA P-256, made with the ``cryptography`` package: good for tests
 (``make_lab`` in a temporary directory) and for a small lab (``python -m relnav.security
@@ -315,57 +318,109 @@ def tls_connect(ca: str | os.PathLike[str], cred: Credential | None, *, verify_n
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class Scope:
+    """Who may do what for some targets: the unit of the access-control policy.
+
+    ``targets``: target ids, or ``"*"`` for every target; ``camera``: the identities that
+    own them (put their poses and control messages, read their estimates); ``estimator``:
+    the identities that serve them (read their poses and control messages, put their
+    estimates); ``estimator_ids``: the estimator ids (``--id``) those estimators may declare
+    liveliness tokens for (``<prefix>/estimator/<id>`` and ``<prefix>/estimator/<id>/*``),
+    or ``"*"``. An estimator serving a scope of named targets must subscribe to exactly
+    those (``relnav-estimator --target NAME`` for each): a subscription broader than what the
+    policy allows (``<prefix>/*/camera/pose``) is denied whole."""
+
+    targets: Sequence[str] = ("*",)
+    camera: Sequence[str] = (CAMERA,)
+    estimator: Sequence[str] = (ESTIMATOR,)
+    estimator_ids: Sequence[str] = ("*",)
+
+    def __post_init__(self) -> None:
+        for what in ("targets", "camera", "estimator", "estimator_ids"):
+            items = getattr(self, what)
+            if isinstance(items, str) or not items:
+                raise ValueError(f"Scope.{what}: a non-empty list of names (an empty one would match everyone), got {items!r}")
+            for name in items:
+                if name != "*" and (not name or any(c in name for c in "/*$?#")):
+                    raise ValueError(f"Scope.{what}: {name!r} is not a plain name (or '*')")
+
+
 def acl_policy(
     prefix: str = PREFIX,
     *,
     camera: Sequence[str] = (CAMERA,),
     estimator: Sequence[str] = (ESTIMATOR,),
     readers: Sequence[str] = (),
+    scopes: Sequence[Scope] | None = None,
 ) -> dict[str, Any]:
     """The router's ``access_control`` section (deny by default).
 
-    ``camera``: identities that may put poses and control messages and read estimates;
-    ``estimator``: identities that may read poses and control messages, put estimates and
-    declare the estimator's liveliness tokens; ``readers``: identities that may only read
-    estimates (a monitor). Each right is granted on both sides of the router: *ingress*
-    (the node may send it to the router) and *egress* (the router may forward it to the
-    node); a declaration broader than these key expressions (e.g. a subscription to
-    ``relnav/**``) is denied."""
+    ``scopes`` (:class:`Scope`): per group of targets, the cameras that own them and the
+    estimators that serve them; a target's poses reach only its estimators, its control
+    keys take puts only from its cameras, its estimates go only to its cameras (and
+    ``readers``), and an estimator may declare liveliness tokens only for its own estimator
+    ids. Without ``scopes``, one scope of every target for ``camera`` and ``estimator``.
+    ``readers``: identities that may only read estimates, of every target (a monitor). Each
+    right is granted on both sides of the router: *ingress* (the node may send it to the
+    router) and *egress* (the router may forward it to the node); a declaration broader than
+    these key expressions (e.g. a subscription to ``relnav/**``) is denied."""
     if not prefix or any(c in prefix for c in "*$?#") or prefix.endswith("/"):
         raise ValueError(f"prefix {prefix!r}: must be a plain key expression")
-    pose = [f"{prefix}/*/camera/pose", f"{prefix}/*/control"]
-    est = [f"{prefix}/*/estimate/**"]
-    live = [f"{prefix}/estimator/**"]
+    if scopes is None:
+        scopes = [Scope(camera=tuple(camera), estimator=tuple(estimator))]
+    if not scopes:
+        raise ValueError("scopes: at least one scope is needed")
 
     def rule(rid: str, messages: list[str], flows: list[str], keys: list[str]) -> dict[str, Any]:
         return {"id": rid, "messages": messages, "flows": flows, "permission": "allow", "key_exprs": keys}
 
-    rules = [
-        # the simulator's side
-        rule("camera_puts_poses", ["put"], ["ingress"], pose),
-        rule("camera_sees_pose_subscribers", ["declare_subscriber"], ["egress"], pose),
-        rule("camera_reads_estimates", ["declare_subscriber"], ["ingress"], est),
-        rule("camera_receives_estimates", ["put"], ["egress"], est),
-        rule("camera_watches_estimator", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], live),
-        rule("camera_sees_estimator", ["liveliness_token"], ["egress"], live),
-        # the estimator's side
-        rule("estimator_reads_poses", ["declare_subscriber"], ["ingress"], pose),
-        rule("estimator_receives_poses", ["put"], ["egress"], pose),
-        rule("estimator_puts_estimates", ["put"], ["ingress"], est),
-        rule("estimator_sees_estimate_subscribers", ["declare_subscriber"], ["egress"], est),
-        rule("estimator_declares_liveliness", ["liveliness_token"], ["ingress"], live),
-    ]
-    subjects = [{"id": "camera", "cert_common_names": list(camera)}, {"id": "estimator", "cert_common_names": list(estimator)}]
-    policies = [
-        {"id": "camera", "subjects": ["camera"], "rules": [r["id"] for r in rules if r["id"].startswith("camera_")]},
-        {"id": "estimator", "subjects": ["estimator"], "rules": [r["id"] for r in rules if r["id"].startswith("estimator_")]},
-    ]
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    live = [f"{prefix}/estimator/**"]
+    for i, sc in enumerate(scopes):
+        pose = [f"{prefix}/{t}/{leaf}" for t in sc.targets for leaf in ("camera/pose", "control")]
+        est = [f"{prefix}/{t}/estimate/**" for t in sc.targets]
+        tokens = [f"{prefix}/estimator/{e}{tail}" for e in sc.estimator_ids for tail in ("", "/*")]
+        tag = f"s{i}_"
+        camera_rules = [
+            # the simulator's side
+            rule(f"{tag}camera_puts_poses", ["put"], ["ingress"], pose),
+            rule(f"{tag}camera_sees_pose_subscribers", ["declare_subscriber"], ["egress"], pose),
+            rule(f"{tag}camera_reads_estimates", ["declare_subscriber"], ["ingress"], est),
+            rule(f"{tag}camera_receives_estimates", ["put"], ["egress"], est),
+            rule(f"{tag}camera_watches_estimator", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], live),
+            rule(f"{tag}camera_sees_estimator", ["liveliness_token"], ["egress"], live),
+        ]
+        estimator_rules = [
+            # the estimator's side
+            rule(f"{tag}estimator_reads_poses", ["declare_subscriber"], ["ingress"], pose),
+            rule(f"{tag}estimator_receives_poses", ["put"], ["egress"], pose),
+            rule(f"{tag}estimator_puts_estimates", ["put"], ["ingress"], est),
+            rule(f"{tag}estimator_sees_estimate_subscribers", ["declare_subscriber"], ["egress"], est),
+            rule(f"{tag}estimator_declares_liveliness", ["liveliness_token"], ["ingress"], tokens),
+        ]
+        rules += camera_rules + estimator_rules
+        subjects += [
+            {"id": f"{tag}camera", "cert_common_names": list(sc.camera)},
+            {"id": f"{tag}estimator", "cert_common_names": list(sc.estimator)},
+        ]
+        policies += [
+            {"id": f"{tag}camera", "subjects": [f"{tag}camera"], "rules": [r["id"] for r in camera_rules]},
+            {"id": f"{tag}estimator", "subjects": [f"{tag}estimator"], "rules": [r["id"] for r in estimator_rules]},
+        ]
     if readers:
+        all_est = [f"{prefix}/*/estimate/**"]
+        rules += [
+            rule("readers_read_estimates", ["declare_subscriber"], ["ingress"], all_est),
+            rule("readers_receive_estimates", ["put"], ["egress"], all_est),
+        ]
         subjects.append({"id": "readers", "cert_common_names": list(readers)})
-        policies.append({"id": "readers", "subjects": ["readers"], "rules": ["camera_reads_estimates", "camera_receives_estimates"]})
-    for s in subjects:
-        if not s["cert_common_names"]:
-            raise ValueError(f"{s['id']}: at least one identity is needed (an empty list would match everyone)")
+        policies.append({"id": "readers", "subjects": ["readers"], "rules": ["readers_read_estimates", "readers_receive_estimates"]})
+    for sub in subjects:
+        if not sub["cert_common_names"]:
+            raise ValueError(f"{sub['id']}: at least one identity is needed (an empty list would match everyone)")
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
@@ -377,19 +432,21 @@ def router_config(
     prefix: str = PREFIX,
     credential: str = ROUTER,
     extra: Mapping[str, Any] | None = None,
+    scopes: Sequence[Scope] | None = None,
 ) -> dict[str, Any]:
     """A router listening on ``listen`` (``tls/<ip>:<port>``) with mutual TLS and the ACL
-    (``acl=True``: :func:`acl_policy` for ``prefix``; a dict: that section; ``False``/``None``: none)."""
+    (``acl=True``: :func:`acl_policy` for ``prefix`` and ``scopes``; a dict: that section;
+    ``False``/``None``: none)."""
     protocols = _secure_protocols(listen, "listen")
     c: dict[str, Any] = {
         "mode": "router",
         "listen": {"endpoints": list(listen)},
         "connect": {"endpoints": []},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"protocols": protocols, "tls": tls_listen(lab.ca, lab.credential(credential)), "tx": SECURE_TX}},
+        "transport": {"link": {"protocols": protocols, "tls": tls_listen(lab.ca, lab.credential(credential)), "tx": SECURE_TX, "rx": SECURE_RX}},
     }
     if acl is True:
-        c["access_control"] = acl_policy(prefix)
+        c["access_control"] = acl_policy(prefix, scopes=scopes)
     elif acl:
         c["access_control"] = dict(acl)
     return _merge(c, extra or {})
@@ -412,7 +469,7 @@ def client_config(
         "connect": {"endpoints": list(connect)},
         "listen": {"endpoints": []},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"protocols": protocols, "tls": tls_connect(lab.ca, cred), "tx": SECURE_TX}},
+        "transport": {"link": {"protocols": protocols, "tls": tls_connect(lab.ca, cred), "tx": SECURE_TX, "rx": SECURE_RX}},
     }
     return _merge(c, extra or {})
 
@@ -427,6 +484,10 @@ DEFAULT_TRANSPORT = "quic"
 #: down for a moment; with 2 batches the queue is full at once, a blocking put then stalls
 #: the router's links and Zenoh closes them after 5 s (docs/security.md, "QUIC or TLS").
 SECURE_TX = {"queue": {"size": {"data": 16}}}
+#: Receive side of every secure link: a fragmented message above 64 KiB is dropped while it
+#: is reassembled (Zenoh's default would buffer up to 1 GiB); no relnav message is longer
+#: than 1 560 bytes (``relnav.bus.session.MAX_MESSAGE_SIZE``).
+SECURE_RX = {"max_message_size": 65536}
 
 
 def _secure_protocols(endpoints: Sequence[str], what: str) -> list[str]:
@@ -459,13 +520,21 @@ def write_config(path: str | os.PathLike[str], config: Mapping[str, Any]) -> Pat
     return p
 
 
-def write_lab_configs(lab: Lab, router_endpoint: str, *, listen: Sequence[str] | None = None, prefix: str = PREFIX) -> dict[str, Path]:
+def write_lab_configs(
+    lab: Lab, router_endpoint: str, *, listen: Sequence[str] | None = None, prefix: str = PREFIX,
+    scopes: Sequence[Scope] | None = None,
+) -> dict[str, Path]:
     """``router.json5``, ``estimator.json5`` and ``camera.json5`` in the lab directory: the
-    router listening on ``listen`` (default: ``router_endpoint``) with the ACL; estimator
-    and camera (simulator) connecting to ``router_endpoint``."""
+    router listening on ``listen`` (default: ``router_endpoint``) with the ACL (``scopes``:
+    per-target, see :func:`acl_policy`); estimator and camera (simulator) connecting to
+    ``router_endpoint``, and a ``<name>.json5`` client config for every other identity a
+    scope names."""
     d = lab.directory
+    names = {n for sc in scopes or () for n in (*sc.camera, *sc.estimator)} - {ESTIMATOR, CAMERA}
+    extra = {n: write_config(d / f"{n}.json5", client_config(lab, n, [router_endpoint])) for n in sorted(names) if n in lab.credentials}
     return {
-        "router": write_config(d / "router.json5", router_config(lab, listen or [router_endpoint], prefix=prefix)),
+        **extra,
+        "router": write_config(d / "router.json5", router_config(lab, listen or [router_endpoint], prefix=prefix, scopes=scopes)),
         "estimator": write_config(d / "estimator.json5", client_config(lab, ESTIMATOR, [router_endpoint])),
         "camera": write_config(d / "camera.json5", client_config(lab, CAMERA, [router_endpoint])),
     }
@@ -476,6 +545,16 @@ def write_lab_configs(lab: Lab, router_endpoint: str, *, listen: Sequence[str] |
 # ---------------------------------------------------------------------------------------
 
 
+def parse_scope(text: str) -> Scope:
+    """``TARGETS:CAMERAS:ESTIMATORS[:ESTIMATOR_IDS]``, each a comma-separated list (``*``
+    for every target or id), e.g. ``ta,tb:camera-a:estimator-a:lab-a``."""
+    parts = text.split(":")
+    if len(parts) not in (3, 4) or not all(parts):
+        raise ValueError(f"--scope {text!r}: expected TARGETS:CAMERAS:ESTIMATORS[:ESTIMATOR_IDS]")
+    lists = [tuple(p.split(",")) for p in parts] + ([("*",)] if len(parts) == 3 else [])
+    return Scope(targets=lists[0], camera=lists[1], estimator=lists[2], estimator_ids=lists[3])
+
+
 def _cmd_lab(args: argparse.Namespace) -> int:
     d = Path(args.directory)
     if (d / "ca.crt").exists() and not args.force:
@@ -483,11 +562,14 @@ def _cmd_lab(args: argparse.Namespace) -> int:
     hosts = args.host or ["127.0.0.1"]
     for h in hosts:
         ipaddress.ip_address(h)  # a clear ValueError for a name that is not an IP
-    lab = make_lab(d, router_ips=hosts, router_dns=args.dns or ["localhost"], valid_days=args.days, keep_ca_key=not args.drop_ca_key)
+    scopes = [parse_scope(t) for t in args.scope or []] or None
+    names = [CAMERA, ESTIMATOR] + sorted({n for sc in scopes or () for n in (*sc.camera, *sc.estimator)} - {CAMERA, ESTIMATOR})
+    lab = make_lab(d, router_ips=hosts, router_dns=args.dns or ["localhost"], identities=names, valid_days=args.days,
+                   keep_ca_key=not args.drop_ca_key)
     port = args.port
     ep = f"{args.transport}/{hosts[0]}:{port}"
     listen = [f"{args.transport}/{args.listen_host}:{port}"] if args.listen_host else [ep]
-    files = write_lab_configs(lab, ep, listen=listen, prefix=args.prefix)
+    files = write_lab_configs(lab, ep, listen=listen, prefix=args.prefix, scopes=scopes)
     print(f"lab in {d}: CA ca.crt; certificates " + ", ".join(f"{c.certificate.name} (CN={c.identity})" for c in lab.credentials.values()))
     for role, p in files.items():
         print(f"  {role}: {p}")
@@ -508,7 +590,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     q.add_argument("directory")
     q.add_argument("--host", action="append", metavar="IP", help="IP the router is reached at (repeatable; first one is the endpoint); default 127.0.0.1")
     q.add_argument("--dns", action="append", metavar="NAME", help="DNS name of the router (repeatable); default localhost")
-    q.add_argument("--port", type=int, default=7447)
+    q.add_argument("--port", type=int, default=7447, help="the router's port in the configs' endpoints (default 7447)")
+    q.add_argument("--scope", action="append", metavar="TARGETS:CAMERAS:ESTIMATORS[:IDS]",
+                   help="per-target access (repeatable): e.g. ta,tb:camera-a:estimator-a:lab-a; certificates are issued "
+                        "for the identities it names; default: one scope of every target for camera and estimator")
     q.add_argument("--listen-host", help="address the router listens on (e.g. 0.0.0.0); default the first --host")
     q.add_argument("--transport", choices=SECURE_PROTOCOLS, default=DEFAULT_TRANSPORT,
                    help=f"link protocol of the endpoints in the configs (default {DEFAULT_TRANSPORT}; see docs/security.md)")
