@@ -210,12 +210,8 @@ class BusRun:
         tau_all = zeros if torque_body_nm is None else np.asarray(torque_body_nm, dtype=float)
         base = self.as_run_filter(filter).placed(rows, n, t_s)
         states, covs, lost = base.states.copy(), base.covariances.copy(), base.lost.copy()
-        cfg = dict(
-            mass_kg=float(setup.mass_kg), inertia_kg_m2=np.asarray(setup.inertia_kg_m2, dtype=float),
-            force_psd_n2_s=psd3("force_psd_n2_s", setup.force_psd_n2_s),
-            torque_psd_n2m2_s=psd3("torque_psd_n2m2_s", setup.torque_psd_n2m2_s),
-            max_dt_s=float(setup.max_substep_s), mekf_mean_propagation=setup.mekf_mean_propagation,
-        )
+        inertia = np.asarray(setup.inertia_kg_m2, dtype=float)
+        f_psd, tau_psd = psd3("force_psd_n2_s", setup.force_psd_n2_s), psd3("torque_psd_n2m2_s", setup.torque_psd_n2m2_s)
         answered = np.zeros(n, dtype=bool)
         answered[rows[self.tracks[filter].bus_field("seq")]] = True
         # the stretches between poses: (first row, end row, the pose row before, or -1)
@@ -239,8 +235,9 @@ class BusRun:
                 x, p, t0, start = states[at], covs[at], float(t_s[at]), False
             out = _wire.predict_from(
                 filter, np.ascontiguousarray(x), np.ascontiguousarray(p), t0, np.ascontiguousarray(t_s[lo:hi]),
+                float(setup.mass_kg), inertia, f_psd, tau_psd,
                 force_body_n=np.ascontiguousarray(f_all[lo:hi]), torque_body_nm=np.ascontiguousarray(tau_all[lo:hi]),
-                start=start, **cfg,
+                max_dt_s=float(setup.max_substep_s), mekf_mean_propagation=setup.mekf_mean_propagation, start=start,
             )
             ok = np.asarray(out["ok"], dtype=bool)
             states[lo:hi] = np.where(ok[:, None], out["states"], np.nan)
