@@ -36,8 +36,19 @@ fills the queue, a blocking put in the router stalls it, and 5 s later Zenoh clo
 link). ``ZENOH_RUNTIME`` in the environment reaches every process; without it relnav-loadgen
 uses its own (receive and transmit on the application thread) and the others Zenoh's.
 
+``--attack`` (issue 15) measures instead what a hostile camera costs the legitimate targets:
+one stack (``--attack-stack``, plain by default), two arms alternating block by block on the
+same router and estimator processes, *clean* (the load alone) and *attacked* (the same load
+plus a ``target/release/relnav-attacker`` process for the whole block: junk for 2 000 new
+target ids, unconfigured poses, malformed configurations, far-future poses (+2 000 s,
++1e4 s), ``seq = 2**64 - 1`` and 1e6 N m torques on its own targets, wrong-run-id
+end-of-runs with the shutdown flag on the legitimate targets' control keys, a 1 MB payload a
+second; ``--attack-rate`` messages a second). The legitimate targets' latency and counts
+are reported per arm, with the p99 ratio.
+
     .venv/bin/python benchmarks/bench_soak.py                       # 50 targets, 100 Hz, 10 min each
     .venv/bin/python benchmarks/bench_soak.py --minutes 1 --block-s 20   # a shorter check
+    .venv/bin/python benchmarks/bench_soak.py --attack --minutes 3 --block-s 20 --out benchmarks/results/x.json
 """
 
 from __future__ import annotations
@@ -56,6 +67,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 LOADGEN = ROOT / "target" / "release" / "relnav-loadgen"
+ATTACKER = ROOT / "target" / "release" / "relnav-attacker"
 #: relnav-loadgen's integer counts summed over processes and blocks
 RUST_COUNTS = ("poses", "sent", "skipped", "put_errors", "answered", "answered_mekf", "unanswered", "duplicates", "unexpected",
                "final_statuses", "received", "rejected", "lost", "missing", "gated_mekf", "gated_ukf", "filter_errors",
@@ -145,14 +157,29 @@ class Stack:
         self.router_cpu_s = 0.0
         self.max_lateness_ms = 0.0
         self.rss: list[tuple[float, int]] = []
+        #: run a relnav-attacker beside the load in every block of this arm
+        self.attacker = False
+        self.attack_counts: dict[str, float] = {}
+        self.attacker_cpu_s = 0.0
+        self.owner = True
+
+    def twin(self, name: str) -> "Stack":
+        """Another arm on the same processes, with accumulators of its own."""
+        t = object.__new__(Stack)
+        t.__dict__.update(self.__dict__)
+        t.name, t.latency, t.counts, t.rss, t.attack_counts = name, [], {}, [], {}
+        t.wall_s = t.sim_cpu_s = t.est_cpu_s = t.router_cpu_s = t.max_lateness_ms = t.attacker_cpu_s = 0.0
+        t.owner = False
+        return t
 
     def add(self, res: dict) -> None:
         for k, v in res["counts"].items():
             self.counts[k] = self.counts.get(k, 0) + v
 
     def close(self) -> None:
-        self.est.stop()
-        stop_process(self.router)
+        if self.owner:
+            self.est.stop()
+            stop_process(self.router)
 
 
 def load_command(stack: Stack, args: argparse.Namespace, tmp: Path, block: int, worker_i: int, first: int, count: int) -> tuple[list[str], Path]:
@@ -195,6 +222,14 @@ def run_block(stack: Stack, args: argparse.Namespace, tmp: Path, block: int) -> 
     first = 0
     c_est, c_router = cpu_s(stack.est.pid), cpu_s(stack.router.pid)
     t0 = time.monotonic()
+    attacker = None
+    if stack.attacker:
+        attack_out = tmp / f"{stack.name}-b{block}-attack.json"
+        attacker = subprocess.Popen(
+            [str(ATTACKER), "--zenoh-config", str(stack.files["sim"]), "--seconds", str(args.block_s), "--rate-hz", str(args.attack_rate),
+             "--victims", str(args.targets), "--seed", str(block), "--out", str(attack_out), "--big-every-s", str(args.attack_big_every_s)]
+            + (["--kinds", args.attack_kinds] if args.attack_kinds else []),
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     for i, count in enumerate(per):
         cmd, out = load_command(stack, args, tmp, block, i, first, count)
         procs.append((subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT), out))
@@ -210,8 +245,15 @@ def run_block(stack: Stack, args: argparse.Namespace, tmp: Path, block: int) -> 
             if p.returncode != 0:
                 raise RuntimeError(f"{stack.name} block {block}: a load process failed:\n{so.decode(errors='replace')[-3000:]}")
             collect(stack, args, out)
+        if attacker is not None:
+            so, _ = attacker.communicate(timeout=args.block_s * 3 + 60)
+            if attacker.returncode != 0:
+                raise RuntimeError(f"{stack.name} block {block}: the attacker failed:\n{so.decode(errors='replace')[-3000:]}")
+            for k, v in json.loads(attack_out.read_text()).items():
+                stack.attack_counts[k] = stack.attack_counts.get(k, 0) + v
+            attack_out.unlink()
     finally:  # interrupted or failed: no load process outlives its block
-        for p, _ in procs:
+        for p in [p for p, _ in procs] + ([attacker] if attacker is not None else []):
             if p.poll() is None:
                 p.kill()
                 p.wait(10)
@@ -241,6 +283,7 @@ def summary(stack: Stack) -> dict:
         "load_cpu_share": round(stack.sim_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
         "router_cpu_share": round(stack.router_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
         **({"load_max_lateness_ms": stack.max_lateness_ms} if stack.max_lateness_ms else {}),
+        **({"attack": stack.attack_counts} if stack.attacker else {}),
     }
 
 
@@ -274,12 +317,21 @@ def main(argv: list[str] | None = None) -> int:
                          "more room to ride out a QUIC congestion-window dip before a blocking put waits")
     ap.add_argument("--batching", action="store_true",
                     help="let Zenoh batch small messages on every link (estimator --batching, Bus(express=False)): fewer packets, a little more latency")
+    ap.add_argument("--attack", action="store_true",
+                    help="compare the load alone with the load plus relnav-attacker, alternating blocks on one stack (see the module doc)")
+    ap.add_argument("--attack-stack", choices=("plain", "secure"), default="plain",
+                    help="the stack of --attack (secure: the attacker holds a camera certificate)")
+    ap.add_argument("--attack-rate", type=float, default=1000.0, help="the attacker's messages per second")
+    ap.add_argument("--attack-kinds", help="only these kinds of hostile message (relnav-attacker --kinds), comma-separated")
+    ap.add_argument("--attack-big-every-s", type=float, default=1.0, help="seconds between the attacker's 1 MB payloads (0: none)")
     ap.add_argument("--out", type=Path, help="write the results as JSON here")
     args = ap.parse_args(argv)
     if args.cmd == "worker":
         return worker(args)
     if args.load == "rust" and not LOADGEN.is_file():
         ap.error(f"{LOADGEN} not found: build it with `cargo build --release -p relnav-loadgen` (or use --load python)")
+    if args.attack and not ATTACKER.is_file():
+        ap.error(f"{ATTACKER} not found: build it with `cargo build --release -p relnav-loadgen`")
     if args.queue_batches is not None and not 1 <= args.queue_batches <= 16:
         ap.error(f"--queue-batches must be in 1..16, got {args.queue_batches}")
     if args.targets < 1 or args.sim_procs < 1 or args.sim_procs > args.targets:
@@ -305,10 +357,20 @@ def main(argv: list[str] | None = None) -> int:
     plain_cfg = lambda mode, **kw: security._merge(plain(mode, **kw), extra)  # noqa: E731
     stacks: list[Stack] = []
     try:
-        stacks.append(Stack(
-            "secure", tmp, secure_router, secure_est, secure_sim, sec_ep, args.batching,
-        ))
-        if not args.no_plain:
+        if args.attack:
+            if args.attack_stack == "secure":
+                base = Stack("clean", tmp, secure_router, secure_est, secure_sim, sec_ep, args.batching)
+            else:
+                base = Stack("clean", tmp, plain_cfg("router", listen=[plain_ep]), plain_cfg("client", connect=[plain_ep]),
+                             plain_cfg("client", connect=[plain_ep]), plain_ep, args.batching)
+            attacked = base.twin("attacked")
+            attacked.attacker = True
+            stacks += [base, attacked]
+        else:
+            stacks.append(Stack(
+                "secure", tmp, secure_router, secure_est, secure_sim, sec_ep, args.batching,
+            ))
+        if not args.no_plain and not args.attack:
             stacks.append(Stack("plain", tmp, plain_cfg("router", listen=[plain_ep]), plain_cfg("client", connect=[plain_ep]),
                                 plain_cfg("client", connect=[plain_ep]), plain_ep, args.batching))
         blocks = max(1, int(round(args.minutes * 60 / args.block_s)))
@@ -327,11 +389,17 @@ def main(argv: list[str] | None = None) -> int:
                       f"({time.monotonic() - t_start:.0f} s)", flush=True)
         results = {"machine": machine(), "targets": args.targets, "rate_hz": args.rate, "block_s": args.block_s, "blocks": blocks,
                    "load": args.load, "sim_procs": args.sim_procs, "secure_transport": args.transport, "batching": args.batching, "block_wait_s": args.block_wait_s,
-                   "queue_batches": args.queue_batches, "zenoh_runtime": os.environ.get("ZENOH_RUNTIME"), "stacks": {s.name: summary(s) for s in stacks}}
+                   "queue_batches": args.queue_batches, "zenoh_runtime": os.environ.get("ZENOH_RUNTIME"),
+                   "attack": ({"stack": args.attack_stack, "rate_hz": args.attack_rate} if args.attack else None),
+                   "stacks": {s.name: summary(s) for s in stacks}}
     finally:
         for st in stacks:
             st.close()
     print(json.dumps(results, indent=2))
+    c, a = (results["stacks"].get(k, {}).get("latency_ms") for k in ("clean", "attacked"))
+    if c and a:
+        print(f"legitimate targets' latency p50 clean/attacked {c['p50']:.2f}/{a['p50']:.2f} ms ({a['p50'] / c['p50']:.2f}x), "
+              f"p99 {c['p99']:.2f}/{a['p99']:.2f} ms ({a['p99'] / c['p99']:.2f}x), max {c['max']:.1f}/{a['max']:.1f} ms")
     s, p = (results["stacks"].get(k, {}).get("latency_ms") for k in ("secure", "plain"))
     if s and p:
         print(f"latency p50 secure/plain {s['p50']:.2f}/{p['p50']:.2f} ms ({s['p50'] / p['p50']:.2f}x), "

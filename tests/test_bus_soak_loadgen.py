@@ -119,3 +119,40 @@ def test_loadgen_without_a_router_fails_in_one_line(tmp_path):
     assert done.returncode == 1 and res is None, f"exit {done.returncode}: {done.stderr!r}"
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "cannot open the Zenoh session" in lines[0], f"one clear line expected, got {done.stderr!r}"
+
+
+ATTACKER = LOADGEN.with_name("relnav-attacker")
+
+
+@pytest.mark.slow
+def test_attacker_beside_the_load_changes_nothing_but_its_own_counts(tmp_path):
+    """The soak's hostile load (``relnav-attacker``) at 500 messages a second beside four
+    legitimate targets: every legitimate pose is answered by both filters, nothing lost;
+    the only trace in their counters is the attacker's wrong-run-id end-of-runs (refused,
+    counted); the estimator survives every kind, including the 1 MB payloads."""
+    require_estimator()
+    if not ATTACKER.is_file():
+        pytest.fail(f"{ATTACKER} is missing: `cargo build --release -p relnav-loadgen` builds it")
+    ep = bus.free_endpoint("tcp")
+    with bus.Router([ep]), bus.EstimatorProcess(mode="client", connect=[ep], log_path=tmp_path / "estimator.log") as est:
+        attack_out = tmp_path / "attack.json"
+        attacker = subprocess.Popen([str(ATTACKER), "--connect", ep, "--seconds", "4", "--rate-hz", "500", "--victim-prefix", "lg",
+                                     "--victims", "4", "--out", str(attack_out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            done, res = run_loadgen(["--connect", ep, "--targets", "4", "--rate-hz", "50", "--seconds", "3", "--name-prefix", "lg",
+                                     "--warmup-s", "0", "--latency-out", str(tmp_path / "lat.f32")], tmp_path)
+            so, se = attacker.communicate(timeout=60)
+        finally:
+            if attacker.poll() is None:
+                stop_process(attacker)
+        assert attacker.returncode == 0, se[-2000:]
+        assert done.returncode == 0 and res is not None, f"loadgen failed ({done.returncode}): {done.stderr[-2000:]}"
+        assert est.alive(), est.log_text()[-2000:]
+    attack = json.loads(attack_out.read_text())
+    assert attack["messages"] > 1500 and attack["payloads_1mb"] >= 3 and attack["put_errors"] == 0, attack
+    refused = res.pop("rejected")
+    res["rejected"] = 0
+    check_complete(res, targets=4, poses_per_target=150, latency=np.fromfile(tmp_path / "lat.f32", dtype="<f4"))
+    # the legitimate runs overlapped most of the attack: the wrong-run-id end-of-runs aimed
+    # at them while their runs were open are all they counted
+    assert 0 < refused <= attack["wrong_run_shutdown"], (refused, attack)
