@@ -150,6 +150,8 @@ class Stack:
             extra_args=["--zenoh-config", str(self.files["estimator"]), "--log", "warn", "--max-targets", "256"] + (["--batching"] if batching else []),
         ).start()
         self.latency: list[np.ndarray] = []
+        #: (block, p50, p99) of each block's latencies (ms), for paired comparisons
+        self.block_latency: list[tuple[int, float, float]] = []
         self.counts: dict[str, int] = {}
         self.wall_s = 0.0
         self.sim_cpu_s = 0.0
@@ -167,7 +169,7 @@ class Stack:
         """Another arm on the same processes, with accumulators of its own."""
         t = object.__new__(Stack)
         t.__dict__.update(self.__dict__)
-        t.name, t.latency, t.counts, t.rss, t.attack_counts = name, [], {}, [], {}
+        t.name, t.latency, t.counts, t.rss, t.attack_counts, t.block_latency = name, [], {}, [], {}, []
         t.wall_s = t.sim_cpu_s = t.est_cpu_s = t.router_cpu_s = t.max_lateness_ms = t.attacker_cpu_s = 0.0
         t.owner = False
         return t
@@ -264,6 +266,9 @@ def run_block(stack: Stack, args: argparse.Namespace, tmp: Path, block: int) -> 
                                + (f"; the end of its log:\n{log[-3000:]}" if log else ""))
     wall = time.monotonic() - t0
     stack.wall_s += wall
+    mine = np.concatenate(stack.latency[-len(procs):]) * 1e3 if procs else np.zeros(0)
+    if mine.size:
+        stack.block_latency.append((block, round(float(np.percentile(mine, 50)), 3), round(float(np.percentile(mine, 99)), 3)))
     stack.est_cpu_s += cpu_s(stack.est.pid) - c_est
     stack.router_cpu_s += cpu_s(stack.router.pid) - c_router
     stack.rss.append((round(stack.wall_s, 1), rss_kib(stack.est.pid)))
@@ -284,6 +289,7 @@ def summary(stack: Stack) -> dict:
         "router_cpu_share": round(stack.router_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
         **({"load_max_lateness_ms": stack.max_lateness_ms} if stack.max_lateness_ms else {}),
         **({"attack": stack.attack_counts} if stack.attacker else {}),
+        "latency_ms_by_block": stack.block_latency,
     }
 
 
@@ -400,6 +406,14 @@ def main(argv: list[str] | None = None) -> int:
     if c and a:
         print(f"legitimate targets' latency p50 clean/attacked {c['p50']:.2f}/{a['p50']:.2f} ms ({a['p50'] / c['p50']:.2f}x), "
               f"p99 {c['p99']:.2f}/{a['p99']:.2f} ms ({a['p99'] / c['p99']:.2f}x), max {c['max']:.1f}/{a['max']:.1f} ms")
+        # blocks alternate clean, attacked, attacked, clean, ...: block b of both arms ran
+        # back to back, so their ratio sees the same machine
+        cb = {b: (p50, p99) for b, p50, p99 in results["stacks"]["clean"]["latency_ms_by_block"]}
+        ratios = [(p99 / cb[b][1], p50 / cb[b][0]) for b, p50, p99 in results["stacks"]["attacked"]["latency_ms_by_block"] if b in cb]
+        if ratios:
+            r99, r50 = np.median([r[0] for r in ratios]), np.median([r[1] for r in ratios])
+            results["paired_median_ratio_attacked_over_clean"] = {"p50": round(float(r50), 3), "p99": round(float(r99), 3), "pairs": len(ratios)}
+            print(f"paired by block ({len(ratios)} pairs): median attacked/clean p50 {r50:.2f}x, p99 {r99:.2f}x")
     s, p = (results["stacks"].get(k, {}).get("latency_ms") for k in ("secure", "plain"))
     if s and p:
         print(f"latency p50 secure/plain {s['p50']:.2f}/{p['p50']:.2f} ms ({s['p50'] / p['p50']:.2f}x), "

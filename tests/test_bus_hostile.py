@@ -281,6 +281,7 @@ def test_hole4_junk_for_1100_new_target_ids_takes_no_slot(tmp_path):
     stream, _ = white_pose_stream(50, seed=27)
     rng = np.random.default_rng(4)
     with running_estimator(tmp_path) as (est, ep), connected_bus(ep) as b:
+        before = memory_kib(est.pid)["VmRSS"]
         for i in range(1100):
             name = f"junk{i}"
             # random bytes on both keys, and a well-formed pose nobody configured
@@ -289,7 +290,9 @@ def test_hole4_junk_for_1100_new_target_ids_takes_no_slot(tmp_path):
             b.session.put(f"relnav/{name}/camera/pose", pose(name, 0, 0.01, stream, 0), congestion_control=BLOCK)
         run = b.run("legit", stream, default_setup(), timeout_s=10)
         assert est.alive()
+        grown_mb = (memory_kib(est.pid)["VmRSS"] - before) / 1024
     assert run.status["received"] == 50 and run.status["lost"] == 0
+    assert grown_mb < 8, f"the junk flood left {grown_mb:.1f} MB more resident memory"
 
 
 def memory_kib(pid: int) -> dict[str, int]:

@@ -39,17 +39,15 @@ use nalgebra::{Matrix3, Vector3};
 use relnav_core::attitude::{quat_from_rotvec, quat_mul};
 use relnav_core::propagate::rk4_step;
 use relnav_core::{Inputs, RigidBody, RigidState, StateVector};
-use relnav_wire::{CameraPose, Configure, EndOfRun, InitMode, Kind, MeanPropagation, Message, RunPhase, Status, TargetId};
+use relnav_wire::{CameraPose, Configure, EndOfRun, Kind, Message, RunPhase, Status, TargetId};
 use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Session, Wait};
 
-/// The SPHERES satellite the soak flies (the Rust test kit's fixture, the same numbers as
-/// tests/bus_support.py `default_setup`).
-#[path = "../../relnav-core/tests/common/spheres.rs"]
-mod spheres;
-use spheres::{SPHERES_INERTIA_KG_M2 as INERTIA_KG_M2, SPHERES_MASS_KG as MASS_KG};
+/// The client session and the SPHERES configuration, shared with relnav-attacker.
+mod tools;
+use tools::{INERTIA_KG_M2, MASS_KG};
 
 /// Pose noise (1 σ): position (m) and attitude (rad), white; the covariance says the same.
 const SIGMA_R_M: f64 = 1e-3;
@@ -179,27 +177,8 @@ impl Args {
         (self.rate_hz * self.seconds).round() as u64
     }
 
-    /// The session's configuration: the file (if any), then client mode, no listening, the
-    /// endpoints, no scouting (and without a file a quick reconnection schedule).
     fn zenoh_config(&self) -> Result<zenoh::Config, String> {
-        let mut c = match &self.zenoh_config {
-            Some(p) => zenoh::Config::from_file(p).map_err(|e| format!("--zenoh-config {}: {e}", p.display()))?,
-            None => zenoh::Config::default(),
-        };
-        let mut set =
-            |key: &str, value: String| c.insert_json5(key, &value).map_err(|e| format!("zenoh config {key} = {value}: {e}"));
-        set("mode", "\"client\"".into())?;
-        set("listen/endpoints", "[]".into())?;
-        if !self.connect.is_empty() {
-            let list: Vec<String> = self.connect.iter().map(|e| format!("{e:?}")).collect();
-            set("connect/endpoints", format!("[{}]", list.join(",")))?;
-        }
-        if self.zenoh_config.is_none() {
-            set("connect/retry", r#"{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}"#.into())?;
-        }
-        set("scouting/multicast/enabled", "false".into())?;
-        set("scouting/gossip/enabled", "false".into())?;
-        Ok(c)
+        tools::client_config(self.zenoh_config.as_ref(), &self.connect)
     }
 }
 
@@ -360,29 +339,9 @@ fn initial_state(noise: &mut Noise) -> StateVector {
 }
 
 fn configure(name: TargetId, run_id: u64, x0: &StateVector) -> Configure {
-    let d3 = |v: f64| [v, 0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, v];
-    let mut p0 = [0.0; 144];
-    for (i, v) in [1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-4, 1e-4, 1e-4].into_iter().enumerate() {
-        p0[i * 13] = v;
-    }
     let mut x = [0.0; 13];
     x.copy_from_slice(x0.as_slice());
-    Configure {
-        target: name,
-        run_id,
-        filters: 3,
-        init: InitMode::Given,
-        mean_propagation: MeanPropagation::Rk4,
-        mass_kg: MASS_KG,
-        inertia_kg_m2: INERTIA_KG_M2,
-        force_psd_n2_s: d3(1e-8),
-        torque_psd_n2m2_s: d3(1e-10),
-        gate_probability: 0.0,
-        max_substep_s: 0.01,
-        t0_s: 0.0,
-        x0: x,
-        p0_12x12: p0,
-    }
+    tools::configure(name, run_id, x, [1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-4, 1e-4, 1e-4])
 }
 
 fn pose_covariance() -> [f64; 36] {
@@ -436,14 +395,7 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), String> {
 
 /// Open the session, retrying while the router does not answer yet.
 fn open(args: &Args) -> Result<Session, String> {
-    let deadline = Instant::now() + Duration::from_secs_f64(args.open_timeout_s);
-    loop {
-        match zenoh::open(args.zenoh_config()?).wait() {
-            Ok(s) => return Ok(s),
-            Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(200)),
-            Err(e) => return Err(format!("cannot open the Zenoh session within {} s: {e}", args.open_timeout_s)),
-        }
-    }
+    tools::open(args.zenoh_config()?, Duration::from_secs_f64(args.open_timeout_s))
 }
 
 /// Everything the run measured.

@@ -12,7 +12,8 @@
 //!   the legitimate targets (`--victim-prefix`, `--victims`);
 //! * once a second a 1 MB payload (fragmented by Zenoh) on a pose key.
 //!
-//! Every put uses blocking congestion control (the attacker wants everything delivered).
+//! Every put uses blocking congestion control (the attacker wants everything delivered);
+//! the messages go out in bursts of `--burst` (20) back to back.
 //! Output: one JSON object of counts per kind (stdout or `--out`). Exit 0 once the attack
 //! ran, 1 if it could not start, 2 for bad arguments.
 
@@ -21,14 +22,13 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use relnav_wire::{CameraPose, Configure, EndOfRun, InitMode, MeanPropagation, TargetId};
+use relnav_wire::{CameraPose, Configure, EndOfRun, TargetId};
 use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait};
 
-/// The SPHERES mass properties (the soak's targets fly the same body).
-#[path = "../../../relnav-core/tests/common/spheres.rs"]
-mod spheres;
-use spheres::{SPHERES_INERTIA_KG_M2, SPHERES_MASS_KG};
+/// The client session and the SPHERES configuration, shared with relnav-loadgen.
+#[path = "../tools.rs"]
+mod tools;
 
 /// Hostile load for the soak benchmark (see the module doc).
 #[derive(Debug, Parser)]
@@ -49,6 +49,10 @@ struct Args {
     /// Hostile messages per second (all kinds together).
     #[arg(long, default_value_t = 1000.0)]
     rate_hz: f64,
+    /// Messages sent back to back per wake-up (a flood comes in bursts; fewer wake-ups of
+    /// this process, which shares the machine with what it attacks in the benchmark).
+    #[arg(long, default_value_t = 20)]
+    burst: u32,
     /// New target ids the junk cycles over.
     #[arg(long, default_value_t = 2000)]
     junk_ids: u32,
@@ -96,31 +100,11 @@ fn id(s: &str) -> TargetId {
 }
 
 fn configure(target: TargetId, run_id: u64) -> Configure {
-    let d3 = |v: f64| [v, 0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, v];
-    let mut p0 = [0.0; 144];
-    for i in 0..12 {
-        p0[i * 13] = 1e-3;
-    }
     let mut x0 = [0.0; 13];
     x0[0] = 1.0;
     x0[6] = 1.0;
     x0[12] = 0.5;
-    Configure {
-        target,
-        run_id,
-        filters: 3,
-        init: InitMode::Given,
-        mean_propagation: MeanPropagation::Rk4,
-        mass_kg: SPHERES_MASS_KG,
-        inertia_kg_m2: SPHERES_INERTIA_KG_M2,
-        force_psd_n2_s: d3(1e-8),
-        torque_psd_n2m2_s: d3(1e-10),
-        gate_probability: 0.0,
-        max_substep_s: 0.01,
-        t0_s: 0.0,
-        x0,
-        p0_12x12: p0,
-    }
+    tools::configure(target, run_id, x0, [1e-3; 12])
 }
 
 fn pose(target: TargetId, seq: u64, t_s: f64) -> CameraPose {
@@ -142,27 +126,7 @@ fn pose(target: TargetId, seq: u64, t_s: f64) -> CameraPose {
 }
 
 fn session(args: &Args) -> Result<Session, String> {
-    let mut c = match &args.zenoh_config {
-        Some(p) => zenoh::Config::from_file(p).map_err(|e| format!("--zenoh-config {}: {e}", p.display()))?,
-        None => zenoh::Config::default(),
-    };
-    let mut set = |k: &str, v: String| c.insert_json5(k, &v).map_err(|e| format!("zenoh config {k} = {v}: {e}"));
-    set("mode", "\"client\"".into())?;
-    set("listen/endpoints", "[]".into())?;
-    if !args.connect.is_empty() {
-        let list: Vec<String> = args.connect.iter().map(|e| format!("{e:?}")).collect();
-        set("connect/endpoints", format!("[{}]", list.join(",")))?;
-    }
-    set("scouting/multicast/enabled", "false".into())?;
-    set("scouting/gossip/enabled", "false".into())?;
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        match zenoh::open(c.clone()).wait() {
-            Ok(s) => return Ok(s),
-            Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(200)),
-            Err(e) => return Err(format!("cannot open the Zenoh session: {e}")),
-        }
-    }
+    tools::open(tools::client_config(args.zenoh_config.as_ref(), &args.connect)?, Duration::from_secs(10))
 }
 
 /// The hostile kinds, in the order they take turns.
@@ -209,9 +173,11 @@ fn run(args: &Args) -> Result<String, String> {
     }
     let mut k = 0usize;
     while t0.elapsed().as_secs_f64() < args.seconds {
-        let due = t0 + period.mul_f64(k as f64);
-        if let Some(wait) = due.checked_duration_since(Instant::now()) {
-            std::thread::sleep(wait);
+        if k % args.burst.max(1) as usize == 0 {
+            let due = t0 + period.mul_f64(k as f64);
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
         }
         let kind = kinds[k % kinds.len()];
         let junk = id(&format!("junk{}", rng.next() % u64::from(args.junk_ids.max(1))));
