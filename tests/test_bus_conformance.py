@@ -129,9 +129,11 @@ def configure(target: str, run_id: int, init: int) -> bytes:
     x0[12] = OMEGA_Z
     p0 = np.diag([1e-4] * 3 + [1e-4] * 3 + [1e-3] * 3 + [1e-4] * 3)
     return pack(CONFIGURE, {
-        "target": target, "run_id": run_id, "filters": 3, "init": init, "mean_propagation": 0, "mass_kg": MASS_KG,
+        "target": target, "run_id": run_id, "filters": 0b111, "init": init, "mean_propagation": 0, "mass_kg": MASS_KG,
         "inertia_kg_m2": INERTIA, "force_psd_n2_s": np.eye(3) * 1e-8, "torque_psd_n2m2_s": np.eye(3) * 1e-10,
         "gate_probability": 0.0, "max_substep_s": 0.01, "t0_s": 0.0, "x0": x0, "p0_12x12": p0,
+        # the robust MEKF's Student-t: nu = 20, its scale R, at most 10 iterations, tolerance 1e-3
+        "rmekf_max_iterations": 10, "rmekf_r_is_covariance": 0, "rmekf_dof": 20.0, "rmekf_tolerance": 1e-3,
     })
 
 
@@ -252,13 +254,13 @@ def test_a_client_from_the_document_alone_runs_refuses_and_reads_the_estimator(e
     }
     sent = 0
     for k, p in enumerate(good):
-        cl.wait(lambda: len(cl.estimates("ukf")) >= k - 16, 20)  # at most 16 poses in flight
+        cl.wait(lambda: len(cl.estimates("rmekf")) >= k - 16, 20)  # at most 16 poses in flight
         cl.pose_pub.put(p)
         sent += 1
         if k in bad:
             cl.pose_pub.put(bad[k])
             sent += 1
-    cl.wait(lambda: len(cl.estimates("ukf")) == n and len(cl.estimates("mekf")) == n, 20)
+    cl.wait(lambda: all(len(cl.estimates(leaf)) == n for leaf in ("mekf", "ukf", "rmekf")), 20)
     # control refusals are answered with their reason
     cl.control_pub.put(pack(END, {"target": "cf", "run_id": 12, "sent": 0, "flags": 1}))
     r = cl.status(12, 4)
@@ -273,7 +275,7 @@ def test_a_client_from_the_document_alone_runs_refuses_and_reads_the_estimator(e
     for reason in ("truncated", "unsupported_version", "gap_too_long", "sequence_jump", "input_out_of_range", "wrong_run_id"):
         assert by[REASONS[reason]] == 1, f"{reason} (code {REASONS[reason]}) counted {by[REASONS[reason]]}"
     # the estimates: one per filter per pose, in order, MEKF first; a converged tumble
-    for leaf, code in (("mekf", 1), ("ukf", 2)):
+    for leaf, code in (("mekf", 1), ("ukf", 2), ("rmekf", 4)):
         es = cl.estimates(leaf)
         assert [e["seq"] for e in es] == list(range(n)) and all(e["filter"] == code for e in es)
         assert all(e["flags"] & 0b1_0111 == 0b1 for e in es), f"{leaf}: every row an accepted update, none failed"
@@ -298,8 +300,8 @@ def test_the_first_estimate_of_a_measurement_start_and_a_malformed_configuration
     ps = poses("cf2", 5)
     for p in ps:
         cl.pose_pub.put(p)
-    cl.wait(lambda: len(cl.estimates("ukf")) == 5)
-    for leaf in ("mekf", "ukf"):
+    cl.wait(lambda: len(cl.estimates("rmekf")) == 5)
+    for leaf in ("mekf", "ukf", "rmekf"):
         first = cl.estimates(leaf)[0]
         pose0 = unpack(POSE, ps[0])
         # initialised, not accepted, NIS 0; position and attitude from the pose, v = 0, ω = x0's
@@ -314,12 +316,17 @@ def test_the_first_estimate_of_a_measurement_start_and_a_malformed_configuration
     cl.control_pub.put(pack(CONFIGURE, bad_x0))
     r = cl.status(22, 3)
     assert r["reason"] == REASONS["zero_quaternion"]
+    # the robust MEKF's settings are checked whichever filters run: a tolerance of 1.5
+    bad_tol = unpack(CONFIGURE, configure("cf2", 24, init=1))
+    bad_tol.update(filters=0b11, rmekf_tolerance=1.5)
+    cl.control_pub.put(pack(CONFIGURE, bad_tol))
+    assert cl.status(24, 3)["reason"] == REASONS["out_of_range_or_enum"]
     # a configuration cut short: answered too, with the run id its bytes 40..48 name
     cl.control_pub.put(configure("cf2", 23, init=1)[:60])
     assert cl.status(23, 3)["reason"] == REASONS["truncated"]
     # the run in progress was left alone by both
     cl.pose_pub.put(poses("cf2", 6)[5])
-    cl.wait(lambda: len(cl.estimates("ukf")) == 6)
+    cl.wait(lambda: len(cl.estimates("rmekf")) == 6)
     cl.close()
     assert proc.poll() is None
 

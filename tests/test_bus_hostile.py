@@ -374,11 +374,13 @@ def test_hole5_a_dropped_link_is_logged(tmp_path):
         b.wait_for_estimator()
         zid = str(b.session.info.zid())
         b.close()
+        # the zid is in the log from the link's opening on: wait for the closing line itself
+        closed = rf"(link|transport|session).*closed.*{zid}|{zid}.*closed"
         deadline = time.monotonic() + 10
-        while zid not in est.log_text() and time.monotonic() < deadline:
+        while not re.search(closed, est.log_text()) and time.monotonic() < deadline:
             time.sleep(0.1)
         log = est.log_text()
-    assert re.search(rf"(link|transport|session).*closed.*{zid}|{zid}.*closed", log), log[-2000:]
+    assert re.search(closed, log), log[-2000:]
 
 
 # --- 6. the run table -------------------------------------------------------------------

@@ -25,140 +25,7 @@ from relnav import thrusters as _thr
 from relnav.psd import psd3
 
 
-class ConfigError(ValueError):
-    """A scenario file or override is invalid. The message names the key and the value."""
-
-
-class Table:
-    """Read one TOML table with key-path error messages; :meth:`finish` rejects leftovers.
-
-    Each accessor pops its key, so that after all accessors ran, whatever is left in the
-    table is unknown and an error.
-    """
-
-    def __init__(self, data: Mapping[str, Any], path: str, source: str) -> None:
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{source}: [{path}] must be a table, got {data!r}")
-        self._data = dict(data)
-        self.path = path
-        self.source = source
-
-    # -- error helpers -------------------------------------------------------------------
-    def key(self, name: str) -> str:
-        return f"{self.path}.{name}" if self.path else name
-
-    def fail(self, name: str, value: Any, expected: str) -> ConfigError:
-        return ConfigError(f"{self.source}: {self.key(name)} = {value!r}: expected {expected}")
-
-    def _take(self, name: str, default: Any) -> Any:
-        if name in self._data:
-            return self._data.pop(name)
-        if default is _REQUIRED:
-            raise ConfigError(f"{self.source}: missing required key {self.key(name)}")
-        return default
-
-    # -- accessors -----------------------------------------------------------------------
-    def number(
-        self,
-        name: str,
-        default: Any = None,
-        *,
-        unit: str = "",
-        min: float | None = None,
-        max: float | None = None,
-        positive: bool = False,
-    ) -> float:
-        value = self._take(name, _REQUIRED if default is None else default)
-        what = f"a number{' in ' + unit if unit else ''}"
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(name, value, what)
-        v = float(value)
-        if not math.isfinite(v):
-            raise self.fail(name, value, f"a finite number{' in ' + unit if unit else ''}")
-        if positive and v <= 0.0:
-            raise self.fail(name, value, f"a positive number{' in ' + unit if unit else ''}")
-        if min is not None and v < min:
-            raise self.fail(name, value, f"a number >= {min}{' ' + unit if unit else ''}")
-        if max is not None and v > max:
-            raise self.fail(name, value, f"a number <= {max}{' ' + unit if unit else ''}")
-        return v
-
-    def integer(self, name: str, default: Any = None, *, min: int | None = None) -> int:
-        value = self._take(name, _REQUIRED if default is None else default)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(name, value, "an integer")
-        if min is not None and value < min:
-            raise self.fail(name, value, f"an integer >= {min}")
-        return int(value)
-
-    def boolean(self, name: str, default: Any = None) -> bool:
-        value = self._take(name, _REQUIRED if default is None else default)
-        if not isinstance(value, bool):
-            raise self.fail(name, value, "true or false")
-        return value
-
-    def string(self, name: str, default: Any = None, *, choices: tuple[str, ...] | None = None) -> str:
-        value = self._take(name, _REQUIRED if default is None else default)
-        if not isinstance(value, str):
-            raise self.fail(name, value, "a string")
-        if choices is not None and value not in choices:
-            raise self.fail(name, value, "one of " + ", ".join(repr(c) for c in choices))
-        return value
-
-    def array(
-        self,
-        name: str,
-        shape: tuple[int, ...],
-        default: Any = None,
-        *,
-        unit: str = "",
-        nonnegative: bool = False,
-    ) -> np.ndarray:
-        """A numeric array of exactly ``shape`` (``-1`` in a dimension: any length)."""
-        value = self._take(name, _REQUIRED if default is None else default)
-        dims = " x ".join("N" if d < 0 else str(d) for d in shape)
-        dims = f"{dims}-element" if len(shape) == 1 else dims
-        what = f"a {dims} array of numbers{' in ' + unit if unit else ''}"
-        try:
-            if _has_non_numbers(value):
-                raise TypeError
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise self.fail(name, value, what) from None
-        if arr.ndim != len(shape) or any(d >= 0 and d != n for d, n in zip(shape, arr.shape)):
-            raise self.fail(name, value, what)
-        if not np.all(np.isfinite(arr)):
-            raise self.fail(name, value, what.replace("numbers", "finite numbers"))
-        if nonnegative and np.any(arr < 0):
-            raise self.fail(name, value, what.replace("numbers", "non-negative numbers"))
-        return arr
-
-    def table(self, name: str, *, required: bool = False) -> "Table":
-        value = self._take(name, _REQUIRED if required else {})
-        return Table(value, self.key(name), self.source)
-
-    def tables(self, name: str) -> list["Table"]:
-        """An array of tables (``[[name]]``); empty when absent."""
-        value = self._take(name, [])
-        if not isinstance(value, list):
-            raise self.fail(name, value, "an array of tables ([[...]])")
-        return [Table(v, f"{self.key(name)}[{i}]", self.source) for i, v in enumerate(value)]
-
-    def finish(self) -> None:
-        if self._data:
-            extra = ", ".join(self.key(k) for k in sorted(self._data))
-            raise ConfigError(f"{self.source}: unknown key(s) {extra}")
-
-
-_REQUIRED = object()
-
-
-def _has_non_numbers(value: Any) -> bool:
-    if isinstance(value, bool) or isinstance(value, str):
-        return True
-    if isinstance(value, (list, tuple)):
-        return any(_has_non_numbers(v) for v in value)
-    return not isinstance(value, (int, float))
+from relnav.config_table import ConfigError, Table
 
 
 # ---------------------------------------------------------------------------------------
@@ -413,6 +280,11 @@ class Camera:
     min_markers_per_face: int
     refine: str
     covariance: str
+    #: the frame of the reported attitude covariance: ``"observer"`` (line of sight /
+    #: camera axes, what a real camera knows; the filters rotate it with their own predicted
+    #: attitude) or ``"measured_body"`` (rotated into body axes with the noisy measured
+    #: attitude: a noise-dependent artefact, kept for the decomposition)
+    covariance_frame: str
     type1_rate: float
     type1_mode: str
     type1_variance_factor: float
@@ -421,6 +293,12 @@ class Camera:
     white_sigma_attitude_rad: float
     euler_baseline_m: float
     layout: _fid.FiducialLayout
+    #: a fault for tests of the filters' recovery: images with ``start <= t_s < end`` report
+    #: the attitude turned by 180 degrees about the optical axis (the pattern's markers
+    #: taken for each other); None: no such fault
+    flip_180_window_s: tuple[float, float] | None = None
+    #: ``model = "student_t"``: the degrees of freedom ν > 2 of the pose error (issue 19)
+    student_t_dof: float = 3.0
 
     @property
     def camera_matrix(self) -> np.ndarray:
@@ -457,7 +335,7 @@ class Camera:
 
     @staticmethod
     def read(t: Table) -> "Camera":
-        model = t.string("model", "fiducial", choices=("fiducial", "euler", "white"))
+        model = t.string("model", "fiducial", choices=("fiducial", "euler", "white", "student_t"))
         rate = t.number("rate_hz", 100.0, unit="Hz", positive=True)
         latency = t.number("latency_s", 0.0, unit="s", min=0.0)
         width = t.integer("width_px", 640, min=2)
@@ -482,6 +360,7 @@ class Camera:
         min_markers = t.integer("min_markers_per_face", 4, min=4)
         refine = t.string("refine", "gauss_newton", choices=("gauss_newton", "opencv"))
         covariance = t.string("covariance", "pixel", choices=("pixel", "eta2", "max"))
+        cov_frame = t.string("covariance_frame", "observer", choices=("observer", "measured_body"))
         type1_rate = t.number("type1_rate", 0.05, min=0.0, max=1.0)
         type1_mode = t.string("type1_mode", "variance", choices=("variance", "spurious"))
         type1_factor = t.number("type1_variance_factor", 5.0, min=1.0)
@@ -489,6 +368,17 @@ class Camera:
         white_r = t.number("white_sigma_position_m", 0.002, unit="m", min=0.0)
         white_th = t.number("white_sigma_attitude_rad", 0.02, unit="rad", min=0.0)
         baseline = t.number("euler_baseline_m", 2 * _fid.SPHERES_MARKER_OFFSET_M, unit="m", positive=True)
+        if "student_t_dof" in t._data and model != "student_t":
+            raise t.fail("student_t_dof", t._data["student_t_dof"], "no value unless model = 'student_t'")
+        dof = t.number("student_t_dof", 3.0)
+        if not dof > 2.0:
+            raise t.fail("student_t_dof", dof, "degrees of freedom > 2 (a finite covariance, which white_sigma_* give)")
+        flip = None
+        if "flip_180_window_s" in t._data:
+            w = t.array("flip_180_window_s", (2,), unit="s")
+            if not 0.0 <= w[0] < w[1]:
+                raise t.fail("flip_180_window_s", w.tolist(), "[start, end] in s with 0 <= start < end")
+            flip = (float(w[0]), float(w[1]))
         face_tables = t.tables("faces")
         faces = []
         for ft in face_tables:
@@ -511,11 +401,36 @@ class Camera:
             if type1_mode != "variance":
                 raise t.fail("type1_mode", type1_mode, f"'variance' with model = {model!r} (no markers to spoof)")
         return Camera(model, rate, latency, width, height, fx, fy, cx, cy, pos, q_oc / n, sigma, view,
-                      min_markers, refine, covariance, type1_rate, type1_mode, type1_factor, type2_rate,
-                      white_r, white_th, baseline, layout)
+                      min_markers, refine, covariance, cov_frame, type1_rate, type1_mode, type1_factor, type2_rate,
+                      white_r, white_th, baseline, layout, flip, dof)
 
 
-FILTER_KINDS = ("mekf", "ukf")
+FILTER_KINDS = ("mekf", "ukf", "rmekf")
+#: what ``[filter] kinds`` is when not given (the paper's two)
+DEFAULT_FILTER_KINDS = ("mekf", "ukf")
+
+
+@dataclass(frozen=True)
+class Statistics:
+    """How runs and campaigns are summarised (``[statistics]``, ``docs/configuration.md``)."""
+
+    #: the steady-state tables use ``t >= from_s`` (default 5 s, or half a shorter run);
+    #: every table is also given for the whole run
+    from_s: float
+    #: the bare propagator (dead reckoning) starts from the filters' initial estimate at the
+    #: filters' first time (``"filter"``), or from the true initial state (``"truth"``: an
+    #: oracle, labelled so in every table)
+    propagator_start: str
+
+    @staticmethod
+    def read(t: Table, timing: Timing) -> "Statistics":
+        # default: 5 s, or half a shorter run
+        from_s = t.number("from_s", min(5.0, timing.duration_s / 2), unit="s", min=0.0)
+        if from_s >= timing.duration_s:
+            raise t.fail("from_s", from_s, f"a time before the end of the run (< scenario.duration_s = {timing.duration_s} s)")
+        start = t.string("propagator_start", "filter", choices=("filter", "truth"))
+        t.finish()
+        return Statistics(from_s, start)
 
 
 @dataclass(frozen=True)
@@ -550,6 +465,17 @@ class FilterSettings:
     meas_cov_scale: float
     #: longest prediction substep, s
     max_dt_s: float
+    #: the MEKF's mean prediction: ``"rk4"`` (the nonlinear dynamics, eqs. 6-9, by RK4) or
+    #: ``"first_order"`` (the paper's eq. 30, ``x_k = A_d x_{k-1}``: a replication choice)
+    mekf_mean_propagation: str = "rk4"
+    #: the robust MEKF's Student-t degrees of freedom ν > 0 (> 2 with
+    #: ``rmekf_r_is_covariance``: R is the noise's covariance, not its scale), iteration cap
+    #: (1-100) and tolerance on the relative change of E[λ] (docs/filters.md); the other
+    #: filters ignore them
+    rmekf_dof: float = 20.0
+    rmekf_r_is_covariance: bool = False
+    rmekf_max_iterations: int = 10
+    rmekf_tolerance: float = 1e-3
 
     @staticmethod
     def default() -> "FilterSettings":
@@ -557,10 +483,10 @@ class FilterSettings:
 
     @staticmethod
     def read(t: Table) -> "FilterSettings":
-        kinds_raw = t._take("kinds", list(FILTER_KINDS))
+        kinds_raw = t._take("kinds", list(DEFAULT_FILTER_KINDS))
         if (not isinstance(kinds_raw, list) or not kinds_raw
                 or any(k not in FILTER_KINDS for k in kinds_raw) or len(set(kinds_raw)) != len(kinds_raw)):
-            raise t.fail("kinds", kinds_raw, "a non-empty list of distinct filter names from 'mekf', 'ukf'")
+            raise t.fail("kinds", kinds_raw, "a non-empty list of distinct filter names from 'mekf', 'ukf', 'rmekf'")
         init = t.string("init", "measurement", choices=("measurement", "truth"))
         w0 = t.array("init_omega_b_rad_s", (3,), [0.0, 0.0, 0.0], unit="rad/s")
         sig = {}
@@ -581,10 +507,21 @@ class FilterSettings:
                 raise t.fail("gate_probability", gate, "a probability strictly between 0 and 1 (omit the key for no gating)")
         meas_scale = t.number("meas_cov_scale", 1.0, positive=True)
         max_dt = t.number("max_dt_s", 0.01, unit="s", positive=True)
+        mean_prop = t.string("mekf_mean_propagation", "rk4", choices=("rk4", "first_order"))
+        r_is_cov = t.boolean("rmekf_r_is_covariance", False)
+        dof = t.number("rmekf_dof", 20.0, positive=True)
+        if r_is_cov and not dof > 2.0:
+            raise t.fail("rmekf_dof", dof, "degrees of freedom > 2 with rmekf_r_is_covariance = true (a finite covariance)")
+        iters = t.integer("rmekf_max_iterations", 10, min=1)
+        if iters > 100:
+            raise t.fail("rmekf_max_iterations", iters, "an integer from 1 to 100")
+        tol = t.number("rmekf_tolerance", 1e-3)
+        if not 0.0 < tol < 1.0:
+            raise t.fail("rmekf_tolerance", tol, "a number strictly between 0 and 1")
         t.finish()
         return FilterSettings(tuple(kinds_raw), init, w0, sig["p0_sigma_r_m"], sig["p0_sigma_v_m_s"],
                               sig["p0_sigma_theta_rad"], sig["p0_sigma_omega_rad_s"], f_psd, tau_psd,
-                              f_scale, tau_scale, gate, meas_scale, max_dt)
+                              f_scale, tau_scale, gate, meas_scale, max_dt, mean_prop, dof, r_is_cov, iters, tol)
 
     def p0(self) -> np.ndarray:
         """P0 (12, 12), diagonal, on ``[dr, dv, dtheta, domega]``."""
@@ -596,12 +533,14 @@ class FilterSettings:
 
         The truth's torque intensity is in observer axes, the filters' in body axes: the same
         matrix when it is isotropic (the default); give ``torque_psd_n2m2_s`` otherwise.
+        The PSDs are what the config says whether or not the truth's drafts are on
+        (``[disturbance] enabled`` switches the truth only): a filter told Q = 0 becomes
+        over-confident and, in finite arithmetic, fails its covariance health check.
         """
-        on = disturbance.enabled
         f = self.force_psd_n2_s if self.force_psd_n2_s is not None else (
-            self.force_psd_scale * disturbance.force_intensity_n2_s * on)
+            self.force_psd_scale * disturbance.force_intensity_n2_s)
         tau = self.torque_psd_n2m2_s if self.torque_psd_n2m2_s is not None else (
-            self.torque_psd_scale * disturbance.torque_intensity_n2m2_s * on)
+            self.torque_psd_scale * disturbance.torque_intensity_n2m2_s)
         return psd3("force_psd_n2_s", f), psd3("torque_psd_n2m2_s", tau)
 
 
@@ -645,6 +584,8 @@ class Scenario:
     camera: Camera = field(default_factory=lambda: Camera.default())
     #: the estimators (``[filter]``, all keys optional)
     filter: FilterSettings = field(default_factory=lambda: FilterSettings.default())
+    #: the summaries (``[statistics]``, all keys optional)
+    statistics: Statistics = field(default_factory=lambda: Statistics(5.0, "filter"))
 
 
 def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any] | None, source: str) -> dict[str, Any]:
@@ -721,6 +662,7 @@ def scenario_from_dict(
     disturbance = Disturbance.read(top.table("disturbance"))
     camera = Camera.read(top.table("camera"))
     filter_settings = FilterSettings.read(top.table("filter"))
+    statistics = Statistics.read(top.table("statistics"), timing)
     top.finish()
     return Scenario(
         name=name,
@@ -734,4 +676,5 @@ def scenario_from_dict(
         raw=data,
         camera=camera,
         filter=filter_settings,
+        statistics=statistics,
     )

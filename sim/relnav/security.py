@@ -486,7 +486,7 @@ DEFAULT_TRANSPORT = "quic"
 SECURE_TX = {"queue": {"size": {"data": 16}}}
 #: Receive side of every secure link: a fragmented message above 64 KiB is dropped while it
 #: is reassembled (Zenoh's default would buffer up to 1 GiB); no relnav message is longer
-#: than 1 560 bytes (``relnav.bus.session.MAX_MESSAGE_SIZE``).
+#: than 1 576 bytes (``relnav.bus.session.MAX_MESSAGE_SIZE``).
 SECURE_RX = {"max_message_size": 65536}
 
 

@@ -45,25 +45,31 @@ struct ZenohOutlets {
     express: bool,
 }
 
-/// The three publishers of one served target.
+/// The four publishers of one served target.
 struct ZenohTarget {
     target: TargetId,
-    /// MEKF, UKF, status.
-    publishers: [Option<Publisher<'static>>; 3],
+    /// MEKF, UKF, robust MEKF, status.
+    publishers: [Option<Publisher<'static>>; 4],
 }
 
 fn channel_index(c: OutChannel) -> usize {
     match c {
         OutChannel::Estimate(FilterKind::Mekf) => 0,
         OutChannel::Estimate(FilterKind::Ukf) => 1,
-        OutChannel::Status => 2,
+        OutChannel::Estimate(FilterKind::Rmekf) => 2,
+        OutChannel::Status => 3,
     }
 }
 
 impl Outlets for ZenohOutlets {
     fn for_target(&self, target: TargetId) -> Box<dyn TargetOutlet> {
-        // all three at once, before the first estimate (which must not pay for them)
-        let channels = [OutChannel::Estimate(FilterKind::Mekf), OutChannel::Estimate(FilterKind::Ukf), OutChannel::Status];
+        // all four at once, before the first estimate (which must not pay for them)
+        let channels = [
+            OutChannel::Estimate(FilterKind::Mekf),
+            OutChannel::Estimate(FilterKind::Ukf),
+            OutChannel::Estimate(FilterKind::Rmekf),
+            OutChannel::Status,
+        ];
         let publishers = channels.map(|c| {
             let k = format!("{}/{}/estimate/{}", self.prefix, target, c.leaf());
             match self

@@ -28,7 +28,7 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, Quaternion, Vector3};
 use relnav_core::TrackStep;
-use relnav_core::{filter::substeps, CovFrame, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6};
+use relnav_core::{filter::substeps, CovFrame, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6, StudentT};
 use relnav_core::{ErrorMatrix, Inputs, MeanPropagation, Measurement, RigidBody, RigidState, StateVector, Track, TrackStart};
 use relnav_wire::MeanPropagation as WireMean;
 use relnav_wire::{
@@ -48,8 +48,8 @@ pub struct Counters {
     rejected: u64,
     lost: u64,
     filter_errors: u64,
-    gated: [u64; 2],
-    reinitialised: [u64; 2],
+    gated: [u64; 3],
+    reinitialised: [u64; 3],
     by_reason: [u64; REASON_COUNT],
 }
 
@@ -117,6 +117,7 @@ fn core_kind(k: FilterKind) -> CoreKind {
     match k {
         FilterKind::Mekf => CoreKind::Mekf,
         FilterKind::Ukf => CoreKind::Ukf,
+        FilterKind::Rmekf => CoreKind::Rmekf,
     }
 }
 
@@ -124,6 +125,7 @@ fn slot_index(k: FilterKind) -> usize {
     match k {
         FilterKind::Mekf => 0,
         FilterKind::Ukf => 1,
+        FilterKind::Rmekf => 2,
     }
 }
 
@@ -135,10 +137,16 @@ pub fn filter_config(c: &Configure) -> Result<FilterConfig, FilterError> {
         WireMean::Rk4 => MeanPropagation::Rk4,
         WireMean::FirstOrder => MeanPropagation::FirstOrder,
     };
-    Ok(FilterConfig::new(body, Matrix3::from_row_slice(&c.force_psd_n2_s), Matrix3::from_row_slice(&c.torque_psd_n2m2_s))?
+    FilterConfig::new(body, Matrix3::from_row_slice(&c.force_psd_n2_s), Matrix3::from_row_slice(&c.torque_psd_n2m2_s))?
         .with_gate(gate)?
         .with_max_dt(c.max_substep_s)?
-        .with_mean_propagation(mean))
+        .with_mean_propagation(mean)
+        .with_student_t(StudentT {
+            dof: c.rmekf_dof,
+            r_is_covariance: c.rmekf_r_is_covariance,
+            max_iterations: u32::from(c.rmekf_max_iterations),
+            tolerance: c.rmekf_tolerance,
+        })
 }
 
 /// The measurement and inputs a pose carries, as relnav-core takes them.

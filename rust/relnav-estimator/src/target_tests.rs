@@ -4,7 +4,7 @@ use super::*;
 use relnav_core::AnyFilter;
 use relnav_wire::{Status, REASON_NAMES};
 
-use crate::testkit::{configure, estimates, last_status, poses, statuses};
+use crate::testkit::{configure, estimates, last_status, poses, statuses, FILTERS};
 
 fn limits() -> Limits {
     Limits::default()
@@ -143,7 +143,7 @@ fn a_failed_step_is_lost_then_restarted_as_a_direct_track_is() {
     for init in [InitMode::Given, InitMode::FromFirstMeasurement] {
         let c = configure(init);
         let outs = run(&c, &ps, &[]);
-        let mut counts = [0u64; 2];
+        let mut counts = [0u64; 3];
         for kind in FilterKind::ALL {
             let got = estimates(&outs, kind);
             assert_eq!(got.len(), ps.len());
@@ -169,7 +169,11 @@ fn a_failed_step_is_lost_then_restarted_as_a_direct_track_is() {
                 );
             }
             let lost: Vec<usize> = (0..got.len()).filter(|&k| got[k].filter_lost).collect();
-            assert!(!lost.is_empty() && lost.iter().all(|k| (20..25).contains(k)), "{kind:?}: lost at {lost:?}");
+            // The MEKF and the UKF fail on every such pose; the robust MEKF's down-weighting
+            // survives some of them (which ones depends on the start), perhaps all.
+            let must_fail = kind != FilterKind::Rmekf;
+            assert!(lost.iter().all(|k| (20..25).contains(k)), "{kind:?}: lost at {lost:?}");
+            assert!(!must_fail || !lost.is_empty(), "{kind:?}: never lost");
             for &k in &lost {
                 assert!(got[k].failed && got[k + 1].reinitialised, "{kind:?}: pose {k} lost, the next restarts");
             }
@@ -177,7 +181,7 @@ fn a_failed_step_is_lost_then_restarted_as_a_direct_track_is() {
             counts[slot_index(kind)] = lost.len() as u64;
         }
         let s = last_status(&outs);
-        assert_eq!((s.filter_errors, s.reinitialised_mekf, s.reinitialised_ukf), (counts[0] + counts[1], counts[0], counts[1]));
+        assert_eq!((s.filter_errors, s.reinitialised_mekf, s.reinitialised_ukf), (counts.iter().sum(), counts[0], counts[1]));
     }
 }
 
@@ -301,7 +305,7 @@ fn a_pose_over_the_compute_budget_is_refused() {
     // the first pose is 20 ms after t0 = 0: 20 000 substeps
     assert!(h.pose(&ps[0]).is_empty());
     let near = CameraPose { t_s: 0.005, seq: 1, ..ps[0] };
-    assert_eq!(h.pose(&near).len(), 2, "5 000 substeps: within the budget");
+    assert_eq!(h.pose(&near).len(), FILTERS, "5 000 substeps: within the budget");
     h.end(7, 2, false);
     let s = last_status(&h.outs);
     assert_eq!((s.rejected, reason_count(&s, Reason::OverComputeBudget)), (1, 1));
@@ -383,7 +387,7 @@ fn every_control_message_is_checked_and_every_refusal_answered() {
     assert_eq!((s.phase, s.run_id, s.reason), (RunPhase::Refused, 6, Reason::WrongRunId.code() as u8));
     assert!(!h.shutdown);
     for p in &ps[5..] {
-        assert_eq!(h.pose(p).len(), 2, "the run goes on");
+        assert_eq!(h.pose(p).len(), FILTERS, "the run goes on");
     }
     let outs = h.end(7, 10, true);
     let st = statuses(&outs);

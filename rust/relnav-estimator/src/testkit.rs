@@ -9,11 +9,14 @@ use relnav_wire::{decode, CameraPose, Configure, Estimate, FilterKind, InitMode,
 use crate::outlet::{OutChannel, Outgoing};
 use crate::spheres::{SPHERES_INERTIA_KG_M2, SPHERES_MASS_KG};
 
+/// Estimates per pose with [`configure`]: one per filter, all three run.
+pub const FILTERS: usize = FilterKind::ALL.len();
+
 pub fn name(s: &str) -> TargetId {
     TargetId::new(s).unwrap()
 }
 
-/// Target `t0`'s configuration, run 7, both filters, no gate, 10 ms substeps.
+/// Target `t0`'s configuration, run 7, all three filters, no gate, 10 ms substeps.
 pub fn configure(init: InitMode) -> Configure {
     let mut x0 = [0.0; 13];
     x0[0] = 1.0;
@@ -29,7 +32,7 @@ pub fn configure(init: InitMode) -> Configure {
     Configure {
         target: name("t0"),
         run_id: 7,
-        filters: 3,
+        filters: 7,
         init,
         mean_propagation: MeanPropagation::Rk4,
         mass_kg: SPHERES_MASS_KG,
@@ -41,6 +44,10 @@ pub fn configure(init: InitMode) -> Configure {
         t0_s: 0.0,
         x0,
         p0_12x12: p0,
+        rmekf_dof: relnav_core::filter::config::DEFAULT_STUDENT_T_DOF,
+        rmekf_r_is_covariance: false,
+        rmekf_max_iterations: relnav_core::filter::config::DEFAULT_STUDENT_T_MAX_ITERATIONS as u8,
+        rmekf_tolerance: relnav_core::filter::config::DEFAULT_STUDENT_T_TOLERANCE,
     }
 }
 

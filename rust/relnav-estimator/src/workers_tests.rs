@@ -5,7 +5,7 @@ use super::*;
 use relnav_wire::{CameraPose, Configure, EndOfRun, InitMode, RunPhase};
 
 use crate::outlet::Outgoing;
-use crate::testkit::{configure, configure_for, poses, poses_for, statuses};
+use crate::testkit::{configure, configure_for, poses, poses_for, statuses, FILTERS};
 
 /// Everything published, with the time it went out.
 #[derive(Default)]
@@ -68,7 +68,7 @@ fn end(target: &str, run_id: u64, sent: u64) -> Vec<u8> {
     EndOfRun { target: TargetId::new(target).unwrap(), run_id, sent, shutdown: false }.encode()
 }
 
-/// Target B's poses each cost ~60 ms of filter work (10 000 substeps of 2 µs... of both
+/// Target B's poses each cost tens of ms of filter work (2 000 substeps of each of the three
 /// filters); target A's poses, sent while B's queue is full of them, are all answered well
 /// before B's are: another worker serves A, and the receiving side never waits.
 #[test]
@@ -88,9 +88,9 @@ fn a_slow_target_does_not_delay_another() {
         d.submit(Inbound::Pose, "t0", &p.encode());
     }
     let submitted = t0.elapsed();
-    wait_for("A's estimates", || outs_of(&rec, "t0").len() == 1 + 80);
+    wait_for("A's estimates", || outs_of(&rec, "t0").len() == 1 + 40 * FILTERS);
     let a_done = t0.elapsed();
-    wait_for("B's estimates", || outs_of(&rec, "b").len() == 1 + 80);
+    wait_for("B's estimates", || outs_of(&rec, "b").len() == 1 + 40 * FILTERS);
     let b_done = t0.elapsed();
     assert!(
         submitted_b < Duration::from_millis(200),

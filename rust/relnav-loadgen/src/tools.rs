@@ -71,5 +71,9 @@ pub fn configure(target: TargetId, run_id: u64, x0: [f64; 13], p0_diag: [f64; 12
         t0_s: 0.0,
         x0,
         p0_12x12: p0,
+        rmekf_dof: relnav_core::filter::config::DEFAULT_STUDENT_T_DOF,
+        rmekf_r_is_covariance: false,
+        rmekf_max_iterations: relnav_core::filter::config::DEFAULT_STUDENT_T_MAX_ITERATIONS as u8,
+        rmekf_tolerance: relnav_core::filter::config::DEFAULT_STUDENT_T_TOLERANCE,
     }
 }
