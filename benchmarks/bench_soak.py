@@ -57,6 +57,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import subprocess
 import sys
 import tempfile
@@ -163,6 +164,7 @@ class Stack:
         self.attacker = False
         self.attack_counts: dict[str, float] = {}
         self.attacker_cpu_s = 0.0
+        self.children_cpu_s = 0.0
         self.owner = True
 
     def twin(self, name: str) -> "Stack":
@@ -170,7 +172,7 @@ class Stack:
         t = object.__new__(Stack)
         t.__dict__.update(self.__dict__)
         t.name, t.latency, t.counts, t.rss, t.attack_counts, t.block_latency = name, [], {}, [], {}, []
-        t.wall_s = t.sim_cpu_s = t.est_cpu_s = t.router_cpu_s = t.max_lateness_ms = t.attacker_cpu_s = 0.0
+        t.wall_s = t.sim_cpu_s = t.est_cpu_s = t.router_cpu_s = t.max_lateness_ms = t.attacker_cpu_s = t.children_cpu_s = 0.0
         t.owner = False
         return t
 
@@ -223,6 +225,8 @@ def run_block(stack: Stack, args: argparse.Namespace, tmp: Path, block: int) -> 
     procs = []
     first = 0
     c_est, c_router = cpu_s(stack.est.pid), cpu_s(stack.router.pid)
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    c_children = ru.ru_utime + ru.ru_stime
     t0 = time.monotonic()
     attacker = None
     if stack.attacker:
@@ -230,7 +234,8 @@ def run_block(stack: Stack, args: argparse.Namespace, tmp: Path, block: int) -> 
         attacker = subprocess.Popen(
             [str(ATTACKER), "--zenoh-config", str(stack.files["sim"]), "--seconds", str(args.block_s), "--rate-hz", str(args.attack_rate),
              "--victims", str(args.targets), "--seed", str(block), "--out", str(attack_out), "--big-every-s", str(args.attack_big_every_s)]
-            + (["--kinds", args.attack_kinds] if args.attack_kinds else []),
+            + (["--kinds", args.attack_kinds] if args.attack_kinds else [])
+            + (["--prefix", args.attack_prefix] if args.attack_prefix else []),
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     for i, count in enumerate(per):
         cmd, out = load_command(stack, args, tmp, block, i, first, count)
@@ -269,6 +274,9 @@ def run_block(stack: Stack, args: argparse.Namespace, tmp: Path, block: int) -> 
     mine = np.concatenate(stack.latency[-len(procs):]) * 1e3 if procs else np.zeros(0)
     if mine.size:
         stack.block_latency.append((block, round(float(np.percentile(mine, 50)), 3), round(float(np.percentile(mine, 99)), 3)))
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # the children reaped in this block: the load processes and the attacker (if any)
+    stack.children_cpu_s += ru.ru_utime + ru.ru_stime - c_children
     stack.est_cpu_s += cpu_s(stack.est.pid) - c_est
     stack.router_cpu_s += cpu_s(stack.router.pid) - c_router
     stack.rss.append((round(stack.wall_s, 1), rss_kib(stack.est.pid)))
@@ -287,6 +295,8 @@ def summary(stack: Stack) -> dict:
         "estimator_cpu_share": round(stack.est_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
         "load_cpu_share": round(stack.sim_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
         "router_cpu_share": round(stack.router_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
+        # the load processes and the attacker together (getrusage of the children reaped)
+        "load_and_attacker_cpu_share": round(stack.children_cpu_s / stack.wall_s, 3) if stack.wall_s else None,
         **({"load_max_lateness_ms": stack.max_lateness_ms} if stack.max_lateness_ms else {}),
         **({"attack": stack.attack_counts} if stack.attacker else {}),
         "latency_ms_by_block": stack.block_latency,
@@ -330,6 +340,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--attack-rate", type=float, default=1000.0, help="the attacker's messages per second")
     ap.add_argument("--attack-kinds", help="only these kinds of hostile message (relnav-attacker --kinds), comma-separated")
     ap.add_argument("--attack-big-every-s", type=float, default=1.0, help="seconds between the attacker's 1 MB payloads (0: none)")
+    ap.add_argument("--attack-prefix", help="the attacker's key prefix (default relnav; another one, which no estimator "
+                    "subscribes, sends the same traffic through the router to nobody: the attacker's cost without the estimator's)")
     ap.add_argument("--out", type=Path, help="write the results as JSON here")
     args = ap.parse_args(argv)
     if args.cmd == "worker":
@@ -396,7 +408,10 @@ def main(argv: list[str] | None = None) -> int:
         results = {"machine": machine(), "targets": args.targets, "rate_hz": args.rate, "block_s": args.block_s, "blocks": blocks,
                    "load": args.load, "sim_procs": args.sim_procs, "secure_transport": args.transport, "batching": args.batching, "block_wait_s": args.block_wait_s,
                    "queue_batches": args.queue_batches, "zenoh_runtime": os.environ.get("ZENOH_RUNTIME"),
-                   "attack": ({"stack": args.attack_stack, "rate_hz": args.attack_rate} if args.attack else None),
+                   # the scheduling priority every process of the stack inherits (`nice -n -10 python ...`)
+                   "niceness": os.nice(0),
+                   "attack": ({"stack": args.attack_stack, "rate_hz": args.attack_rate, "kinds": args.attack_kinds or "all",
+                               "big_every_s": args.attack_big_every_s, "prefix": args.attack_prefix or "relnav"} if args.attack else None),
                    "stacks": {s.name: summary(s) for s in stacks}}
     finally:
         for st in stacks:
