@@ -387,7 +387,7 @@ def test_hole5_a_dropped_link_is_logged(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("config, seed", [("spin_x.toml", 1), ("thruster_manoeuvre.toml", 2)])
+@pytest.mark.parametrize("config, seed", [("spin_x.toml", 1), ("thruster_manoeuvre.toml", 2), ("student_t.toml", 3)])
 def test_hole6_bus_run_table_equals_in_process_on_every_row(tmp_path, config, seed):
     from relnav.runs import run_once, run_table, summary
 
