@@ -65,16 +65,8 @@ const DEFAULT_ZENOH_RUNTIME: &str = "(rx: (handover: app), tx: (handover: app))"
 #[derive(Debug, Parser)]
 #[command(name = "relnav-loadgen", version)]
 struct Args {
-    /// A Zenoh JSON5 configuration to start from (e.g. the camera's mutual-TLS client
-    /// config); the session is always a client that listens on nothing, scouting off.
-    #[arg(long, value_name = "FILE")]
-    zenoh_config: Option<PathBuf>,
-    /// Router endpoint to connect to (repeatable), e.g. `tcp/127.0.0.1:7447`.
-    #[arg(long = "connect", value_name = "ENDPOINT")]
-    connect: Vec<String>,
-    /// Key prefix of the bus.
-    #[arg(long, default_value = "relnav")]
-    prefix: String,
+    #[command(flatten)]
+    bus: tools::BusArgs,
     /// Number of targets.
     #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     targets: u32,
@@ -140,8 +132,8 @@ struct Args {
 
 impl Args {
     fn validate(&self) -> Result<(), String> {
-        if self.prefix.is_empty() || self.prefix.contains(['*', '$', '?', '#']) || self.prefix.ends_with('/') {
-            return Err(format!("--prefix {:?}: must be a plain key expression without wildcards", self.prefix));
+        if self.bus.prefix.is_empty() || self.bus.prefix.contains(['*', '$', '?', '#']) || self.bus.prefix.ends_with('/') {
+            return Err(format!("--prefix {:?}: must be a plain key expression without wildcards", self.bus.prefix));
         }
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 10_000.0) {
             return Err(format!("--rate-hz must be in (0, 10000], got {}", self.rate_hz));
@@ -167,7 +159,7 @@ impl Args {
         if let Some(id) = &self.estimator_id {
             TargetId::new(id).map_err(|e| format!("--estimator-id {id:?}: {e}"))?;
         }
-        if self.zenoh_config.is_none() && self.connect.is_empty() {
+        if self.bus.zenoh_config.is_none() && self.bus.connect.is_empty() {
             return Err("give --connect ENDPOINT or --zenoh-config FILE (the router to go through)".into());
         }
         Ok(())
@@ -178,7 +170,7 @@ impl Args {
     }
 
     fn zenoh_config(&self) -> Result<zenoh::Config, String> {
-        tools::client_config(self.zenoh_config.as_ref(), &self.connect)
+        self.bus.config()
     }
 }
 
@@ -421,9 +413,9 @@ fn run(args: &Args) -> Result<String, String> {
     // 1. The estimator: its process liveliness token, watched for the whole run.
     let live = Arc::new(Mutex::new(Live::default()));
     let want = args.estimator_id.clone();
-    let live_key = format!("{}/estimator/**", args.prefix);
+    let live_key = format!("{}/estimator/**", args.bus.prefix);
     let _live_sub = {
-        let (live, prefix) = (live.clone(), args.prefix.clone());
+        let (live, prefix) = (live.clone(), args.bus.prefix.clone());
         session
             .liveliness()
             .declare_subscriber(&live_key)
@@ -479,7 +471,7 @@ fn run(args: &Args) -> Result<String, String> {
             refused: false,
             finished: None,
         }));
-        let base = format!("{}/{name}", args.prefix);
+        let base = format!("{}/{name}", args.bus.prefix);
         let t2 = track.clone();
         let sub = session
             .declare_subscriber(format!("{base}/estimate/*"))

@@ -1,5 +1,5 @@
-//! What the load generator and the attacker share: the client session they open and the
-//! SPHERES configuration they send.
+//! What the load generator and the attacker share: the bus arguments, the client session
+//! they open and the SPHERES configuration they send.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -12,6 +12,28 @@ use zenoh::{Session, Wait};
 #[path = "../../relnav-core/tests/common/spheres.rs"]
 mod spheres;
 pub use spheres::{SPHERES_INERTIA_KG_M2 as INERTIA_KG_M2, SPHERES_MASS_KG as MASS_KG};
+
+/// The bus arguments of both binaries (`#[command(flatten)]`).
+#[derive(Debug, clap::Args)]
+pub struct BusArgs {
+    /// A Zenoh JSON5 configuration to start from (e.g. the camera's mutual-TLS client
+    /// config); the session is always a client that listens on nothing, scouting off.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Router endpoint to connect to (repeatable), e.g. `tcp/127.0.0.1:7447`.
+    #[arg(long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Key prefix of the bus.
+    #[arg(long, default_value = "relnav")]
+    pub prefix: String,
+}
+
+impl BusArgs {
+    /// The session's configuration ([`client_config`]).
+    pub fn config(&self) -> Result<zenoh::Config, String> {
+        client_config(self.zenoh_config.as_ref(), &self.connect)
+    }
+}
 
 /// A client session's configuration: the file (if any), then client mode, no listening,
 /// the endpoints, no scouting (and without a file a quick reconnection schedule).

@@ -34,15 +34,8 @@ mod tools;
 #[derive(Debug, Parser)]
 #[command(name = "relnav-attacker", version)]
 struct Args {
-    /// A Zenoh JSON5 configuration to start from; the session is a client, scouting off.
-    #[arg(long, value_name = "FILE")]
-    zenoh_config: Option<PathBuf>,
-    /// Router endpoint to connect to (repeatable).
-    #[arg(long = "connect", value_name = "ENDPOINT")]
-    connect: Vec<String>,
-    /// Key prefix of the bus.
-    #[arg(long, default_value = "relnav")]
-    prefix: String,
+    #[command(flatten)]
+    bus: tools::BusArgs,
     /// How long to attack (s).
     #[arg(long, default_value_t = 20.0)]
     seconds: f64,
@@ -126,7 +119,7 @@ fn pose(target: TargetId, seq: u64, t_s: f64) -> CameraPose {
 }
 
 fn session(args: &Args) -> Result<Session, String> {
-    tools::open(tools::client_config(args.zenoh_config.as_ref(), &args.connect)?, Duration::from_secs(10))
+    tools::open(args.bus.config()?, Duration::from_secs(10))
 }
 
 /// The hostile kinds, in the order they take turns.
@@ -146,7 +139,7 @@ const KINDS: [&str; 10] = [
 fn run(args: &Args) -> Result<String, String> {
     let s = session(args)?;
     let put = |key: String, bytes: Vec<u8>| s.put(key, bytes).congestion_control(CongestionControl::Block).wait().is_ok();
-    let p = &args.prefix;
+    let p = &args.bus.prefix;
     let mut rng = Rng(args.seed ^ 0xA77A_C4E5);
     // own targets: configured (repeated a few times; the estimator answers each)
     let own: Vec<TargetId> = (0..args.own_targets).map(|i| id(&format!("evil{i}"))).collect();
@@ -254,7 +247,7 @@ fn main() -> ExitCode {
         eprintln!("relnav-attacker: error: --rate-hz and --seconds must be > 0");
         return ExitCode::from(2);
     }
-    if args.zenoh_config.is_none() && args.connect.is_empty() {
+    if args.bus.zenoh_config.is_none() && args.bus.connect.is_empty() {
         eprintln!("relnav-attacker: error: give --connect ENDPOINT or --zenoh-config FILE");
         return ExitCode::from(2);
     }
