@@ -4,6 +4,7 @@ namespaces itself; it skips (saying why) only where the machine forbids network 
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 
@@ -11,8 +12,10 @@ import numpy as np
 import pytest
 
 from relnav import bus
-from bus_support import bus_command, require_estimator, start_router, stop_process, veth_namespaces, white_pose_stream
-from conftest import SPHERES
+from bus_support import (
+    bus_command, connected_bus, default_setup, require_estimator, running_estimator, start_router, stop_process, veth_namespaces,
+    white_pose_stream,
+)
 
 
 @pytest.fixture
@@ -27,16 +30,17 @@ def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_pa
     require_estimator()
     n = 400
     stream, _ = white_pose_stream(n, seed=5)
-    # the poses as a replay log (docs/data-format.md) and the filter settings as a scenario
-    sig = np.sqrt(np.diagonal(stream.cov, axis1=1, axis2=2))
-    cols = {"t_s": stream.t_s} | {c: stream.r_m[:, i] for i, c in enumerate(("rx", "ry", "rz"))}
-    cols |= {c: stream.q[:, i] for i, c in enumerate(("qw", "qx", "qy", "qz"))}
-    cols |= {f"sigma_{c}": sig[:, i] for i, c in enumerate(("rx", "ry", "rz", "thx", "thy", "thz"))}
-    lines = [",".join(cols)] + [",".join(repr(float(v[k])) for v in cols.values()) for k in range(n)]
-    (tmp_path / "poses.csv").write_text("\n".join(lines) + "\n")
-    (tmp_path / "setup.toml").write_text(
-        f"[body]\nmass_kg = {SPHERES.mass_kg}\ninertia_kg_m2 = {np.asarray(SPHERES.inertia_kg_m2).tolist()}\n"
-        "[filter]\nforce_psd_n2_s = [1e-8, 1e-8, 1e-8]\ntorque_psd_n2m2_s = [1e-10, 1e-10, 1e-10]\n")
+    setup = default_setup()
+    np.savez(tmp_path / "poses.npz", t_s=stream.t_s, r_m=stream.r_m, q=stream.q, cov=stream.cov)
+    cfg = {
+        "mass_kg": setup.mass_kg,
+        "inertia_kg_m2": np.asarray(setup.inertia_kg_m2).tolist(),
+        "force_psd_n2_s": setup.force_psd_n2_s,
+        "torque_psd_n2m2_s": setup.torque_psd_n2m2_s,
+        "x0": np.asarray(setup.x0).tolist(),
+        "p0": np.asarray(setup.p0).tolist(),
+    }
+    (tmp_path / "setup.json").write_text(json.dumps(cfg))
     router_ep = f"tcp/{two_hosts['addr_a']}:7447"
     a, b = two_hosts["a"], two_hosts["b"]
 
@@ -51,8 +55,8 @@ def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_pa
         est.start()
         sim = subprocess.run(
             bus_command(
-                "replay", str(tmp_path / "poses.csv"), "--config", str(tmp_path / "setup.toml"),
-                "--connect", router_ep, "--mode", "client", "--target", "far",
+                "replay", "--connect", router_ep, "--mode", "client", "--target", "far",
+                "--poses", str(tmp_path / "poses.npz"), "--setup", str(tmp_path / "setup.json"),
                 "--out", str(tmp_path / "far.npz"), "--timeout", "30", "--shutdown", netns=b,
             ),
             capture_output=True, text=True, timeout=120, env=env,
@@ -68,14 +72,11 @@ def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_pa
     assert (st["received"], st["rejected"], st["lost"], st["missing"]) == (n, 0, 0, 0), f"status across hosts: {st}"
     assert "far" in est.log_text() and "mode=Client" in est.log_text()
 
-    # The same log replayed in-process (relnav replay's filters) gives the same estimates, bit for bit.
-    from relnav.replay import read_log
-    from relnav.replay_run import replay
-    from relnav.scenario import load_scenario
-
-    local = replay(load_scenario(tmp_path / "setup.toml"), read_log(tmp_path / "poses.csv"))
+    # The same poses through a loopback peer-to-peer bus give the same estimates, bit for bit.
+    with running_estimator(tmp_path, "local") as (_, ep):
+        with connected_bus(ep) as bl:
+            local = bl.run("near", stream, setup)
     for f in ("mekf", "ukf"):
-        assert np.all(np.isfinite(far[f"{f}_states"])), f"{f}: every pose answered"
-        states = np.column_stack([local[f"{f}_{s}"] for s in ("rx", "ry", "rz", "vx", "vy", "vz", "qw", "qx", "qy", "qz",
-                                                              "wx", "wy", "wz")])
-        assert np.array_equal(far[f"{f}_states"], states), f"{f}: states differ across hosts"
+        assert np.array_equal(far[f"{f}_seq"], np.arange(n)), f"{f}: every pose answered once"
+        assert np.array_equal(far[f"{f}_states"], local.tracks[f].states), f"{f}: states differ across hosts"
+        assert np.array_equal(far[f"{f}_covariances"], local.tracks[f].covariances), f"{f}: covariances differ"

@@ -179,8 +179,7 @@ def run_filters_inprocess(scenario: Scenario, fi: FilterInputs) -> dict[str, Fil
     return tracks
 
 
-def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str,
-                    **run_kw: Any) -> tuple[dict[str, FilterTrack], dict[str, Any]]:
+def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str) -> tuple[dict[str, FilterTrack], dict[str, Any]]:
     """Both filters through the Zenoh estimator on ``bus`` (a ready :class:`relnav.bus.Bus`).
 
     The estimator publishes estimates only for measurements; the rows without one hold the
@@ -227,7 +226,7 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str,
         torque_body_nm=np.ascontiguousarray(fi.torque_body_nm[v]),
         attitude_cov_frame=kw["attitude_cov_frame"],
     )
-    run = bus.run(target, stream, setup, **run_kw)  # run_kw: Bus.run's pace, window, speed, timeout_s, shutdown
+    run = bus.run(target, stream, setup)
     n = len(fi.t_s)
     rows = np.flatnonzero(v)
     tracks = {kind: run.on_grid(kind, setup, rows, fi.t_s, fi.force_body_n, fi.torque_body_nm) for kind in fs.kinds}
