@@ -1,8 +1,8 @@
 """The robust MEKF (``"rmekf"``, issue 19) through the bindings: one update against a dense
-numpy form of the variational-Bayes Student-t update, the class against ``run_filter`` bit
-for bit, its settings validated, ν → ∞ as the MEKF, outliers down-weighted, and the filter
-on Student-t noise against the MEKF (a small paired check; the campaigns are in
-docs/results/issue19)."""
+numpy form of the variational-Bayes update (Student-t and the two-component outlier
+mixture), the class against ``run_filter`` bit for bit, its settings validated, ν → ∞ and
+a zero outlier rate as the MEKF, outliers down-weighted, and the filter on Student-t noise
+against the MEKF (a small paired check; the campaigns are in docs/results/issue19)."""
 
 from __future__ import annotations
 
@@ -182,3 +182,169 @@ def test_val_rmekf_beats_the_mekf_on_student_t_noise():
     mean = ratios.mean(axis=0)
     print(f"rmekf/mekf RMS ratio (position, attitude): {mean}")
     assert np.all(mean < 0.9), f"rmekf/mekf RMS ratio (position, attitude) {mean}"
+
+
+def dense_mixture_update(x: np.ndarray, p: np.ndarray, r_m, q, R, rate: float, factor: float, iterations: int, tol: float,
+                         r_is_cov: bool):
+    """The VB update with the two-component mixture prior (lambda = 1 or 1/factor, prior
+    probabilities 1 - rate, rate), the textbook way in 12 dimensions: the discrete q(lambda)
+    from the two Gaussian likelihood weights p(lambda) lambda^(m/2) exp(-lambda beta / 2),
+    then the Joseph form at the posterior-mean noise Sigma E[1/lambda], then the reset."""
+    h = np.zeros((6, 12))
+    h[np.arange(6), POSE] = 1.0
+    qe = x[6:10]
+    q = q if q @ qe >= 0 else -q
+    nu = np.concatenate([r_m - x[:3], grp(quat_mul(quat_conj(qe), q))])
+    sigma = R / (1.0 - rate + rate * factor) if r_is_cov else R
+    si = np.linalg.inv(sigma)
+    lam = np.array([1.0, 1.0 / factor])
+    prior = np.array([1.0 - rate, rate])
+    post_lam = prior
+    w = prior @ lam
+    for _ in range(iterations):
+        s = h @ p @ h.T + sigma / w
+        k = p @ h.T @ np.linalg.inv(s)
+        post = (np.eye(12) - k @ h) @ p
+        e = nu - h @ (k @ nu)
+        beta = e @ si @ e + np.trace(si @ h @ post @ h.T)
+        with np.errstate(divide="ignore"):  # log(0) for rate = 0
+            log_g = np.log(prior) + 3.0 * np.log(lam) - lam * beta / 2.0
+        g = np.exp(log_g - log_g.max())
+        post_lam = g / g.sum()
+        w_new = post_lam @ lam
+        done = abs(w_new - w) <= tol * w_new
+        w = w_new
+        if done:
+            break
+    s = h @ p @ h.T + sigma / w
+    k = p @ h.T @ np.linalg.inv(s)
+    a = np.eye(12) - k @ h
+    p_new = a @ p @ a.T + k @ (sigma * (post_lam @ (1.0 / lam))) @ k.T
+    dx = k @ nu
+    qn = quat_mul(qe, quat_from_grp(dx[6:9]))
+    x_new = np.concatenate([x[:3] + dx[:3], x[3:6] + dx[3:6], qn / np.linalg.norm(qn), x[10:13] + dx[9:12]])
+    return x_new, p_new, post_lam[1]
+
+
+@pytest.mark.parametrize("scale", [0.3, 1.0, 3.0, 8.0, 40.0])
+def test_val_one_mixture_update_matches_a_dense_numpy_vb_update(scale):
+    rng = np.random.default_rng(6)
+    a = rng.normal(size=(12, 12)) * 1e-3
+    p = a @ a.T + np.eye(12) * 1e-5
+    R = np.diag([3e-6, 2e-6, 4e-6, 1e-4, 2e-4, 1e-4])
+    x = PAPER_X0.copy()
+    r_m = x[:3] + np.array([0.002, -0.001, 0.003]) * scale
+    q = quat_mul(x[6:10], quat_from_rotvec(np.array([0.01, -0.005, 0.02]) * scale))
+    outlier_probs = []
+    for rate, factor, r_is_cov in ((0.15, 25.0, False), (0.05, 5.0, False), (0.3, 100.0, True), (0.01, 1.5, True)):
+        f = relnav.Rmekf(x, p, MASS, INERTIA, 0.0, 0.0, rmekf_noise="mixture", rmekf_outlier_rate=rate,
+                         rmekf_outlier_factor=factor, rmekf_r_is_covariance=r_is_cov, rmekf_max_iterations=50,
+                         rmekf_tolerance=1e-9)
+        f.update(r_m, q, R)
+        want_x, want_p, pi = dense_mixture_update(x, p, r_m, q, R, rate, factor, 50, 1e-9, r_is_cov)
+        outlier_probs.append(pi)
+        np.testing.assert_allclose(f.state, want_x, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(f.covariance, want_p, rtol=1e-9, atol=1e-18)
+    # the sweep covers sure ordinary images, sure outliers and ambiguous ones
+    if scale == 0.3:
+        assert max(outlier_probs) < 0.35, outlier_probs
+    if scale == 40.0:
+        assert min(outlier_probs) > 0.999, outlier_probs
+
+
+def test_mixture_limits_zero_rate_is_the_mekf_huge_innovation_gets_one_over_factor():
+    t, truth, r, q = make_run(4, steps=500)
+    mekf = run("mekf", t, r, q, x0=PAPER_X0)
+    zero = run("rmekf", t, r, q, x0=PAPER_X0, rmekf_noise="mixture", rmekf_outlier_rate=0.0, rmekf_outlier_factor=25.0)
+    for key in ("states", "covariances", "nis"):
+        assert np.array_equal(zero[key], mekf[key]), key
+    assert np.all(zero["r_scale"] == 1.0)
+    # a few 1000-sigma position outliers: weight 1/factor (r_scale = factor), ordinary images ~1
+    bad = np.arange(200, 500, 50)
+    r2 = r.copy()
+    r2[bad] += np.array([1000 * SIGMA_R, 0, 0])
+    out = run("rmekf", t, r2, q, x0=PAPER_X0, rmekf_noise="mixture", rmekf_outlier_rate=0.15, rmekf_outlier_factor=25.0)
+    np.testing.assert_allclose(out["r_scale"][bad], 25.0, rtol=1e-9)
+    good = np.setdiff1d(np.arange(150, 500), bad)
+    assert np.median(out["r_scale"][good]) < 1.1, np.median(out["r_scale"][good])
+
+
+def test_mixture_class_equals_run_filter_bit_for_bit():
+    t, truth, r, q = make_run(5, steps=400)
+    settings = dict(rmekf_noise="mixture", rmekf_outlier_rate=0.15, rmekf_outlier_factor=25.0, rmekf_max_iterations=7,
+                    rmekf_tolerance=1e-4)
+    out = run("rmekf", t, r, q, x0=PAPER_X0, gate_probability=0.999, **settings)
+    f = relnav.Rmekf(PAPER_X0, P0, MASS, INERTIA, FORCE_PSD, TORQUE_PSD, gate_probability=0.999, **settings)
+    for k in range(len(t)):
+        nis, acc = f.process(t[k], r[k], q[k], R_WHITE)
+        assert nis == out["nis"][k] and acc == out["accepted"][k]
+        assert np.array_equal(f.state.view(np.uint64), out["states"][k].view(np.uint64)), k
+        assert np.array_equal(f.covariance.view(np.uint64), out["covariances"][k].view(np.uint64)), k
+    # the model matters: the Student-t default gives other numbers
+    other = run("rmekf", t, r, q, x0=PAPER_X0, gate_probability=0.999)
+    assert not np.array_equal(other["states"], out["states"])
+
+
+@pytest.mark.parametrize(
+    "kw, words",
+    [
+        (dict(rmekf_noise="gauss"), ["rmekf_noise", "gauss", "mixture"]),
+        (dict(rmekf_noise="mixture", rmekf_outlier_rate=1.0), ["rmekf_outlier_rate", "[0, 1)"]),
+        (dict(rmekf_noise="mixture", rmekf_outlier_rate=-0.1), ["rmekf_outlier_rate"]),
+        (dict(rmekf_noise="mixture", rmekf_outlier_factor=1.0), ["rmekf_outlier_factor", "> 1"]),
+        (dict(rmekf_noise="mixture", rmekf_outlier_factor=float("inf")), ["rmekf_outlier_factor"]),
+        (dict(rmekf_outlier_factor=0.5), ["rmekf_outlier_factor"]),
+    ],
+)
+def test_bad_mixture_settings_name_the_setting(kw, words):
+    t, _, r, q = make_run(1, steps=5)
+    for call in (
+        lambda: run("rmekf", t, r, q, **kw),
+        lambda: relnav.Rmekf(PAPER_X0, P0, MASS, INERTIA, FORCE_PSD, TORQUE_PSD, **kw),
+    ):
+        with pytest.raises(ValueError) as e:
+            call()
+        assert all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_mixture_keys_load_validate_and_reach_the_filter():
+    """``[filter] rmekf_noise / rmekf_outlier_rate / rmekf_outlier_factor``: read, validated
+    at load time naming the key, and passed to the in-process run (a scenario run with the
+    mixture equals run_filter called with the same settings on the same inputs)."""
+    import re
+    from pathlib import Path
+
+    from relnav import runs
+
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    over = {"filter.kinds": '["rmekf"]', "filter.rmekf_noise": '"mixture"', "filter.rmekf_outlier_rate": "0.15",
+            "filter.rmekf_outlier_factor": "25.0", "scenario.duration_s": "2.0"}
+    sc = relnav.load_scenario(configs / "robust.toml", overrides=over)
+    f = sc.filter
+    assert (f.rmekf_noise, f.rmekf_outlier_rate, f.rmekf_outlier_factor) == ("mixture", 0.15, 25.0)
+    d = relnav.load_scenario(configs / "robust.toml").filter
+    assert (d.rmekf_noise, d.rmekf_outlier_rate, d.rmekf_outlier_factor) == ("student_t", 0.05, 5.0)
+    for key, value, words in [
+        ("filter.rmekf_noise", '"gauss"', "filter.rmekf_noise = 'gauss'"),
+        ("filter.rmekf_outlier_rate", "1.0", "filter.rmekf_outlier_rate = 1.0: expected a probability in [0, 1)"),
+        ("filter.rmekf_outlier_rate", "-0.1", "filter.rmekf_outlier_rate = -0.1"),
+        ("filter.rmekf_outlier_factor", "1.0", "filter.rmekf_outlier_factor = 1.0: expected a finite variance factor > 1"),
+        ("filter.rmekf_outlier_factor", "true", "filter.rmekf_outlier_factor = True: expected a number"),
+    ]:
+        with pytest.raises(relnav.ConfigError, match=re.escape(words)):
+            relnav.load_scenario(configs / "robust.toml", overrides={**over, key: value})
+    truth = runs.simulate_truth(sc, seed=3)
+    meas = runs.simulate_measurements(sc, truth, seed=3)
+    fi = runs.filter_inputs(sc, truth, meas, runs.image_steps(truth, meas))
+    track = runs.run_filters_inprocess(sc, fi)["rmekf"]
+    kw = runs._filter_kwargs(sc)
+    start = runs._first_valid(fi, sc)
+    sl = slice(start, None)
+    direct = relnav.run_filter("rmekf", fi.t_s[sl], fi.r_m[sl], fi.q[sl], fi.cov[sl], force_body_n=fi.force_body_n[sl],
+                               torque_body_nm=fi.torque_body_nm[sl], valid=fi.valid[sl],
+                               omega0_b_rad_s=sc.filter.init_omega_b_rad_s, **kw)
+    student = relnav.run_filter("rmekf", fi.t_s[sl], fi.r_m[sl], fi.q[sl], fi.cov[sl], force_body_n=fi.force_body_n[sl],
+                                torque_body_nm=fi.torque_body_nm[sl], valid=fi.valid[sl],
+                                omega0_b_rad_s=sc.filter.init_omega_b_rad_s, **{**kw, "rmekf_noise": "student_t"})
+    assert np.array_equal(track.states[sl], direct["states"], equal_nan=True)
+    assert not np.array_equal(direct["states"], student["states"]), "the mixture setting reached the filter"

@@ -172,6 +172,9 @@ class Mekf:
         rmekf_r_is_covariance: bool = False,
         rmekf_max_iterations: int = 10,
         rmekf_tolerance: float = 0.001,
+        rmekf_noise: str = "student_t",
+        rmekf_outlier_rate: float = 0.05,
+        rmekf_outlier_factor: float = 5.0,
     ) -> Self:
         """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
         Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
@@ -248,6 +251,9 @@ class Ukf:
         rmekf_r_is_covariance: bool = False,
         rmekf_max_iterations: int = 10,
         rmekf_tolerance: float = 0.001,
+        rmekf_noise: str = "student_t",
+        rmekf_outlier_rate: float = 0.05,
+        rmekf_outlier_factor: float = 5.0,
     ) -> Self:
         """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
         Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
@@ -307,9 +313,11 @@ class Ukf:
 @final
 class Rmekf:
     """The robust MEKF of relnav-core (docs/filters.md): the MEKF's prediction and a
-    variational-Bayes Student-t update (one noise scale per image; ``rmekf_dof`` > 0, > 2
-    with ``rmekf_r_is_covariance``; ``rmekf_max_iterations`` 1..100, ``rmekf_tolerance`` in
-    (0, 1))."""
+    variational-Bayes update for heavy-tailed noise, one noise scale per image:
+    ``rmekf_noise = "student_t"`` (``rmekf_dof`` > 0, > 2 with ``rmekf_r_is_covariance``) or
+    ``"mixture"`` (an outlier of ``rmekf_outlier_factor`` > 1 times the variance with prior
+    probability ``rmekf_outlier_rate`` in [0, 1)); ``rmekf_max_iterations`` 1..100,
+    ``rmekf_tolerance`` in (0, 1)."""
 
     def __new__(
         cls,
@@ -327,6 +335,9 @@ class Rmekf:
         rmekf_r_is_covariance: bool = False,
         rmekf_max_iterations: int = 10,
         rmekf_tolerance: float = 0.001,
+        rmekf_noise: str = "student_t",
+        rmekf_outlier_rate: float = 0.05,
+        rmekf_outlier_factor: float = 5.0,
     ) -> Self:
         """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
         Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
@@ -408,6 +419,9 @@ def run_filter(
     rmekf_r_is_covariance: bool = False,
     rmekf_max_iterations: int = 10,
     rmekf_tolerance: float = 0.001,
+    rmekf_noise: str = "student_t",
+    rmekf_outlier_rate: float = 0.05,
+    rmekf_outlier_factor: float = 5.0,
 ) -> dict[str, Any]:
     """Run ``kind`` ("mekf" | "ukf" | "rmekf") over N measurements (GIL released).
 

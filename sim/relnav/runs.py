@@ -156,6 +156,9 @@ def _filter_kwargs(scenario: Scenario) -> dict[str, Any]:
         rmekf_r_is_covariance=fs.rmekf_r_is_covariance,
         rmekf_max_iterations=fs.rmekf_max_iterations,
         rmekf_tolerance=fs.rmekf_tolerance,
+        rmekf_noise=fs.rmekf_noise,
+        rmekf_outlier_rate=fs.rmekf_outlier_rate,
+        rmekf_outlier_factor=fs.rmekf_outlier_factor,
     )
 
 
@@ -213,6 +216,8 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str)
 
     fs = scenario.filter
     kw = _filter_kwargs(scenario)
+    if "rmekf" in fs.kinds and fs.rmekf_noise != "student_t":
+        raise RunError(f"rmekf_noise = {fs.rmekf_noise!r} is in-process only: the estimator's configure does not carry it yet")
     v = fi.valid
     if not np.any(v):
         raise RunError("the camera produced no valid measurement: the filters cannot start")

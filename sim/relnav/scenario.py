@@ -476,6 +476,13 @@ class FilterSettings:
     rmekf_r_is_covariance: bool = False
     rmekf_max_iterations: int = 10
     rmekf_tolerance: float = 1e-3
+    #: the robust MEKF's noise model: ``"student_t"`` (ν = ``rmekf_dof``) or ``"mixture"``,
+    #: an ordinary image N(0, R) or, with prior probability ``rmekf_outlier_rate`` in [0, 1),
+    #: an outlier of ``rmekf_outlier_factor`` (> 1) times its variance (the camera's Type I
+    #: rate and variance factor match it; docs/filters.md)
+    rmekf_noise: str = "student_t"
+    rmekf_outlier_rate: float = 0.05
+    rmekf_outlier_factor: float = 5.0
 
     @staticmethod
     def default() -> "FilterSettings":
@@ -518,10 +525,18 @@ class FilterSettings:
         tol = t.number("rmekf_tolerance", 1e-3)
         if not 0.0 < tol < 1.0:
             raise t.fail("rmekf_tolerance", tol, "a number strictly between 0 and 1")
+        noise = t.string("rmekf_noise", "student_t", choices=("student_t", "mixture"))
+        rate = t.number("rmekf_outlier_rate", 0.05, unit="")
+        if not 0.0 <= rate < 1.0:
+            raise t.fail("rmekf_outlier_rate", rate, "a probability in [0, 1)")
+        factor = t.number("rmekf_outlier_factor", 5.0, unit="")
+        if not (math.isfinite(factor) and factor > 1.0):
+            raise t.fail("rmekf_outlier_factor", factor, "a finite variance factor > 1")
         t.finish()
         return FilterSettings(tuple(kinds_raw), init, w0, sig["p0_sigma_r_m"], sig["p0_sigma_v_m_s"],
                               sig["p0_sigma_theta_rad"], sig["p0_sigma_omega_rad_s"], f_psd, tau_psd,
-                              f_scale, tau_scale, gate, meas_scale, max_dt, mean_prop, dof, r_is_cov, iters, tol)
+                              f_scale, tau_scale, gate, meas_scale, max_dt, mean_prop, dof, r_is_cov, iters, tol,
+                              noise, rate, factor)
 
     def p0(self) -> np.ndarray:
         """P0 (12, 12), diagonal, on ``[dr, dv, dtheta, domega]``."""

@@ -72,7 +72,7 @@ pub(crate) mod testkit;
 pub use dynamics::{ErrorMatrix, ErrorVector, Inputs, RigidBody, RigidState, StateVector, ERROR_DIM, STATE_DIM};
 pub use error::{FilterError, ModelError};
 pub use filter::any::AnyFilter;
-pub use filter::config::{FilterConfig, MeanPropagation, StudentT};
+pub use filter::config::{FilterConfig, MeanPropagation, OutlierMixture, RmekfNoise, StudentT};
 pub use filter::measurement::{CovFrame, Matrix6, Measurement, Vector6};
 pub use filter::mekf::Mekf;
 pub use filter::rmekf::Rmekf;

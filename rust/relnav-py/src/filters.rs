@@ -8,11 +8,13 @@ use numpy::ndarray::{Array1, Array2};
 use numpy::{IntoPyArray, PyArray1, PyArray2};
 use pyo3::prelude::*;
 use relnav_core::filter::config::{
-    DEFAULT_MAX_DT_S, DEFAULT_STUDENT_T_DOF, DEFAULT_STUDENT_T_MAX_ITERATIONS, DEFAULT_STUDENT_T_TOLERANCE,
-    MAX_STUDENT_T_ITERATIONS,
+    DEFAULT_MAX_DT_S, DEFAULT_OUTLIER_FACTOR, DEFAULT_OUTLIER_RATE, DEFAULT_STUDENT_T_DOF, DEFAULT_STUDENT_T_MAX_ITERATIONS,
+    DEFAULT_STUDENT_T_TOLERANCE, MAX_STUDENT_T_ITERATIONS,
 };
 use relnav_core::stats;
-use relnav_core::{AnyFilter, CovFrame, Filter, FilterConfig, FilterKind, MeanPropagation, Measurement, StudentT};
+use relnav_core::{
+    AnyFilter, CovFrame, Filter, FilterConfig, FilterKind, MeanPropagation, Measurement, OutlierMixture, RmekfNoise, StudentT,
+};
 use relnav_core::{ErrorMatrix, Inputs, RigidBody, RigidState, StateVector, ERROR_DIM, STATE_DIM};
 
 use crate::convert::{matrix3, psd3, square, vector, F64Like};
@@ -41,8 +43,21 @@ pub(crate) fn student_t(dof: f64, r_is_covariance: bool, max_iterations: i64, to
     Ok(StudentT { dof, r_is_covariance, max_iterations, tolerance })
 }
 
+/// The robust MEKF's noise model (`rmekf_noise`, `rmekf_outlier_rate`,
+/// `rmekf_outlier_factor`; relnav-core validates the mixture's two numbers, also when the
+/// model is the Student-t and they are unused, so that a bad value is never silently kept).
+pub(crate) fn rmekf_noise(name: &str, outlier_rate: f64, outlier_factor: f64) -> BindingResult<RmekfNoise> {
+    let mixture = OutlierMixture { rate: outlier_rate, factor: outlier_factor };
+    mixture.validate()?;
+    Ok(RmekfNoise::from_name(name, mixture)?)
+}
+
 /// Defaults of the robust MEKF's settings, for the signatures.
 pub(crate) const DOF: f64 = DEFAULT_STUDENT_T_DOF;
+/// See [`DOF`].
+pub(crate) const OUTLIER_RATE: f64 = DEFAULT_OUTLIER_RATE;
+/// See [`DOF`].
+pub(crate) const OUTLIER_FACTOR: f64 = DEFAULT_OUTLIER_FACTOR;
 /// See [`DOF`].
 pub(crate) const ITERATIONS: i64 = DEFAULT_STUDENT_T_MAX_ITERATIONS as i64;
 /// See [`DOF`].
@@ -89,13 +104,15 @@ pub(crate) fn config(
     max_dt_s: f64,
     mekf_mean_propagation: &str,
     student_t: StudentT,
+    noise: RmekfNoise,
 ) -> BindingResult<FilterConfig> {
     let body = RigidBody::new(mass_kg, matrix3("inertia_kg_m2", inertia_kg_m2)?)?;
     Ok(FilterConfig::new(body, psd3("force_psd_n2_s", force_psd_n2_s)?, psd3("torque_psd_n2m2_s", torque_psd_n2m2_s)?)?
         .with_gate(gate_probability)?
         .with_max_dt(max_dt_s)?
         .with_mean_propagation(mean_propagation(mekf_mean_propagation)?)
-        .with_student_t(student_t)?)
+        .with_student_t(student_t)?
+        .with_rmekf_noise(noise)?)
 }
 
 /// A state as a (13,) array.
@@ -120,8 +137,8 @@ macro_rules! filter_class {
         impl $name {
             #[new]
             #[pyo3(
-                signature = (x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, t0_s=0.0, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
-                text_signature = "(x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=0.01, t0_s=0.0, mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
+                signature = (x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, t0_s=0.0, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE, rmekf_noise="student_t", rmekf_outlier_rate=OUTLIER_RATE, rmekf_outlier_factor=OUTLIER_FACTOR),
+                text_signature = "(x0, P0, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability=None, max_dt_s=0.01, t0_s=0.0, mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001, rmekf_noise='student_t', rmekf_outlier_rate=0.05, rmekf_outlier_factor=5.0)"
             )]
             #[allow(non_snake_case, clippy::too_many_arguments)]
             fn new(
@@ -139,9 +156,13 @@ macro_rules! filter_class {
                 rmekf_r_is_covariance: bool,
                 rmekf_max_iterations: i64,
                 rmekf_tolerance: f64,
+                rmekf_noise: &str,
+                rmekf_outlier_rate: f64,
+                rmekf_outlier_factor: f64,
             ) -> BindingResult<Self> {
                 let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
-                let cfg = config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation, t)?;
+                let noise = self::rmekf_noise(rmekf_noise, rmekf_outlier_rate, rmekf_outlier_factor)?;
+                let cfg = config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation, t, noise)?;
                 let x: StateVector = vector::<STATE_DIM>("x0", &x0)?;
                 let p0 = square::<12>("P0", &P0)?;
                 Ok(Self { inner: AnyFilter::new_kind($kind, &cfg, &RigidState::from_vector(&x), &p0, t0_s)? })
@@ -288,8 +309,9 @@ dtype=float64) takes):
     t0_s: time of x0 (s).
     mekf_mean_propagation: \"rk4\" (default) or \"first_order\" (one Euler step of the full
         model per substep, the paper's eq. 30).
-    rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance: the robust
-        MEKF's Student-t settings (see Rmekf); accepted and ignored here.
+    rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance, rmekf_noise,
+        rmekf_outlier_rate, rmekf_outlier_factor: the robust MEKF's settings (see Rmekf);
+        validated and ignored here.
 
 Raises:
     ValueError: a bad shape or value (a body no physics allows, P0 not positive definite, ...)."
@@ -309,9 +331,10 @@ filter_class!(
     Rmekf,
     FilterKind::Rmekf,
     "The robust MEKF of relnav-core (docs/filters.md): the MEKF's prediction and a
-variational-Bayes update for Student-t measurement noise (v | lambda ~ N(0, S/lambda),
-lambda ~ Gamma(nu/2, nu/2), one lambda per image; scale S = R, or (nu - 2)/nu R when R is
-the covariance of the Student-t noise).
+variational-Bayes update for heavy-tailed measurement noise, v | lambda ~ N(0, S/lambda),
+one lambda per image: Student-t (lambda ~ Gamma(nu/2, nu/2); S = R, or (nu - 2)/nu R when R
+is the covariance of the noise) or a two-component outlier mixture (lambda = 1, or 1/f with
+probability rho; S = R, or R / (1 - rho + rho f) when R is the covariance of the noise).
 
 Arguments as Mekf's (arrays under the module's coercion rule), and:
     rmekf_dof: the degrees of freedom nu, finite and > 0 (default 20).
@@ -321,6 +344,11 @@ Arguments as Mekf's (arrays under the module's coercion rule), and:
     rmekf_max_iterations: most variational iterations per update, 1 to 100 (default 10).
     rmekf_tolerance: stop when E[lambda] changes by at most this fraction, in (0, 1)
         (default 1e-3).
+    rmekf_noise: \"student_t\" (default; rmekf_dof) or \"mixture\" (the next two).
+    rmekf_outlier_rate: the mixture's prior outlier probability rho, in [0, 1) (default
+        0.05; 0 is the MEKF).
+    rmekf_outlier_factor: the mixture's outlier variance factor f, finite and > 1
+        (default 5).
 gate_probability gates on the NIS with the nominal R.
 
 Raises:

@@ -12,7 +12,7 @@ use relnav_core::{Track, TrackStart, TrackStep, ERROR_DIM, STATE_DIM};
 
 use crate::convert::{mask, rows3, square, vector, view1, view2, BoolLike, F64Like};
 use crate::error::{BindingError, BindingResult};
-use crate::filters::{config, cov_frame, student_t, DOF, ITERATIONS, TOLERANCE};
+use crate::filters::{self, config, cov_frame, student_t, DOF, ITERATIONS, OUTLIER_FACTOR, OUTLIER_RATE, TOLERANCE};
 use crate::memory;
 
 /// Run one filter over N measurements (GIL released).
@@ -53,15 +53,17 @@ use crate::memory;
 ///     rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance: the robust
 ///         MEKF's Student-t degrees of freedom (> 0; > 2 when R is taken as the noise's
 ///         covariance rather than its scale), iteration cap (1 to 100) and tolerance (in
-///         (0, 1)); the other filters ignore them.
+///         (0, 1)); rmekf_noise "student_t" (default) or "mixture", the mixture's prior
+///         outlier probability rmekf_outlier_rate in [0, 1) and its variance factor
+///         rmekf_outlier_factor > 1 (defaults 0.05 and 5); the other filters ignore them.
 ///
 /// Returns:
 ///     dict with "states" (N, 13), "covariances" (N, 12, 12), "nis" (N,) (NaN without an
 ///     update), "accepted" (N,) bool (applied, not gated out), "updated" (N,) bool (an
 ///     update was made), "reinit" (N,) bool (restarted at that row), "lost" (N,) bool (no
 ///     valid estimate at that row: NaN), "r_scale" (N,) (the factor the update multiplied R
-///     by: 1 for the MEKF and the UKF, the robust MEKF's 1/E[lambda] (times (nu - 2)/nu when
-///     R is the covariance); NaN
+///     by: 1 for the MEKF and the UKF, the robust MEKF's 1/E[lambda] (times the scale's
+///     share of R, e.g. (nu - 2)/nu, when R is the covariance); NaN
 ///     without an update) and "reinit_count" (int).
 ///
 /// Raises:
@@ -69,8 +71,8 @@ use crate::memory;
 ///     MemoryError: the result would not fit in the memory available.
 #[pyfunction]
 #[pyo3(
-    signature = (kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, attitude_cov_frame="body", mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
-    text_signature = "(kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=0.01, attitude_cov_frame='body', mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
+    signature = (kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, attitude_cov_frame="body", mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE, rmekf_noise="student_t", rmekf_outlier_rate=OUTLIER_RATE, rmekf_outlier_factor=OUTLIER_FACTOR),
+    text_signature = "(kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, x0=None, t0_s=None, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, valid=None, gate_probability=None, max_dt_s=0.01, attitude_cov_frame='body', mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001, rmekf_noise='student_t', rmekf_outlier_rate=0.05, rmekf_outlier_factor=5.0)"
 )]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 pub fn run_filter<'py>(
@@ -99,12 +101,25 @@ pub fn run_filter<'py>(
     rmekf_r_is_covariance: bool,
     rmekf_max_iterations: i64,
     rmekf_tolerance: f64,
+    rmekf_noise: &str,
+    rmekf_outlier_rate: f64,
+    rmekf_outlier_factor: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let kind: FilterKind = kind.parse().map_err(BindingError::from)?;
     let frame = cov_frame(attitude_cov_frame)?;
     let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
-    let cfg =
-        config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation, t)?;
+    let noise = filters::rmekf_noise(rmekf_noise, rmekf_outlier_rate, rmekf_outlier_factor)?;
+    let cfg = config(
+        mass_kg,
+        &inertia_kg_m2,
+        force_psd_n2_s,
+        torque_psd_n2m2_s,
+        gate_probability,
+        max_dt_s,
+        mekf_mean_propagation,
+        t,
+        noise,
+    )?;
     let times = view1("t_s", &t_s, None)?;
     let n = times.len();
     if n == 0 {

@@ -1,6 +1,7 @@
 //! The filter configuration: the model the filter assumes (mass properties, process
 //! noise intensities), the optional chi-square gate, the longest prediction substep, how
-//! the MEKF propagates its mean, and the settings of the robust MEKF's Student-t update.
+//! the MEKF propagates its mean, and the settings of the robust MEKF's update (its noise
+//! model, Student-t or a two-component outlier mixture, and its iterations).
 
 use nalgebra::Matrix3;
 
@@ -121,6 +122,89 @@ impl StudentT {
     }
 }
 
+/// Default prior probability of the robust MEKF's outlier component (the paper's Type I rate).
+pub const DEFAULT_OUTLIER_RATE: f64 = 0.05;
+
+/// Default variance factor of the robust MEKF's outlier component (the paper's Type I factor).
+pub const DEFAULT_OUTLIER_FACTOR: f64 = 5.0;
+
+/// The two-component scale mixture of the robust MEKF (`filter::rmekf`): an image's noise is
+/// `N(0, Σ)` (ordinary) or, with prior probability `rate`, `N(0, factor · Σ)` (an outlier),
+/// one choice per image for all six components; the contaminated normal of Tukey (1960) and
+/// Huber (1964), and the paper's Type I errors when `rate` and `factor` are the camera's.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OutlierMixture {
+    /// Prior probability of an outlier image, in [0, 1); 0 is the MEKF's Gaussian.
+    pub rate: f64,
+    /// Variance factor of an outlier image (dimensionless), finite and > 1.
+    pub factor: f64,
+}
+
+impl Default for OutlierMixture {
+    fn default() -> Self {
+        Self { rate: DEFAULT_OUTLIER_RATE, factor: DEFAULT_OUTLIER_FACTOR }
+    }
+}
+
+impl OutlierMixture {
+    /// `rate` in [0, 1), `factor` finite and > 1.
+    pub fn validate(&self) -> Result<(), FilterError> {
+        if !(self.rate >= 0.0 && self.rate < 1.0) {
+            return Err(FilterError::BadSetting { what: "rmekf_outlier_rate", allowed: "in [0, 1)", value: self.rate });
+        }
+        if !(self.factor.is_finite() && self.factor > 1.0) {
+            return Err(FilterError::BadSetting {
+                what: "rmekf_outlier_factor",
+                allowed: "finite and > 1 (a variance factor)",
+                value: self.factor,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The robust MEKF's prior on an image's noise precision multiplier `λ` (`filter::rmekf`);
+/// the MEKF and the UKF ignore it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum RmekfNoise {
+    /// `λ ~ Gamma(ν/2, ν/2)` with the [`StudentT`] settings' `ν`: Student-t noise (the default).
+    #[default]
+    StudentT,
+    /// `λ ∈ {1, 1/factor}` with probabilities `1 − rate, rate` ([`OutlierMixture`]).
+    Mixture(OutlierMixture),
+}
+
+impl RmekfNoise {
+    /// `"student_t"` or `"mixture"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::StudentT => "student_t",
+            Self::Mixture(_) => "mixture",
+        }
+    }
+
+    /// The model named `name` (`"student_t"` or `"mixture"`, the latter with `mixture`).
+    pub fn from_name(name: &str, mixture: OutlierMixture) -> Result<Self, FilterError> {
+        match name {
+            "student_t" => Ok(Self::StudentT),
+            "mixture" => Ok(Self::Mixture(mixture)),
+            other => Err(FilterError::UnknownOption {
+                what: "rmekf_noise",
+                got: other.to_string(),
+                expected: "\"student_t\" or \"mixture\"",
+            }),
+        }
+    }
+
+    /// The mixture's settings ([`OutlierMixture::validate`]); nothing for the Student-t.
+    pub fn validate(&self) -> Result<(), FilterError> {
+        match self {
+            Self::StudentT => Ok(()),
+            Self::Mixture(m) => m.validate(),
+        }
+    }
+}
+
 /// Everything a filter needs besides its initial state: the model and the noise it assumes.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FilterConfig {
@@ -137,9 +221,12 @@ pub struct FilterConfig {
     /// The MEKF's mean propagation (default RK4). The UKF ignores it: each of its sigma
     /// points goes through RK4, which is what makes it an unscented filter (`filter::ukf`).
     pub mean_propagation: MeanPropagation,
-    /// The robust MEKF's Student-t update (default [`StudentT::default`]); the MEKF and the
-    /// UKF ignore it.
+    /// The robust MEKF's Student-t update (default [`StudentT::default`]; its `ν` is used
+    /// by the Student-t noise model, its R reading and iteration settings by both); the MEKF
+    /// and the UKF ignore it.
     pub student_t: StudentT,
+    /// The robust MEKF's noise model (default [`RmekfNoise::StudentT`]).
+    pub rmekf_noise: RmekfNoise,
 }
 
 impl FilterConfig {
@@ -153,6 +240,7 @@ impl FilterConfig {
             max_dt_s: DEFAULT_MAX_DT_S,
             mean_propagation: MeanPropagation::Rk4,
             student_t: StudentT::default(),
+            rmekf_noise: RmekfNoise::StudentT,
         };
         c.validate()?;
         Ok(c)
@@ -184,8 +272,16 @@ impl FilterConfig {
         Ok(c)
     }
 
+    /// The same configuration with another robust-MEKF noise model (validated).
+    pub fn with_rmekf_noise(self, rmekf_noise: RmekfNoise) -> Result<Self, FilterError> {
+        let c = Self { rmekf_noise, ..self };
+        c.validate()?;
+        Ok(c)
+    }
+
     /// PSDs symmetric positive semi-definite, gate probability in (0, 1), `max_dt_s > 0`,
-    /// the Student-t settings ([`StudentT::validate`]).
+    /// the Student-t settings ([`StudentT::validate`]) and the noise model's
+    /// ([`RmekfNoise::validate`]).
     pub fn validate(&self) -> Result<(), FilterError> {
         check_psd3("force_psd_n2_s", &self.force_psd_n2_s)?;
         check_psd3("torque_psd_n2m2_s", &self.torque_psd_n2m2_s)?;
@@ -197,7 +293,8 @@ impl FilterConfig {
         if !(self.max_dt_s.is_finite() && self.max_dt_s > 0.0) {
             return Err(FilterError::BadMaxDt(self.max_dt_s));
         }
-        self.student_t.validate()
+        self.student_t.validate()?;
+        self.rmekf_noise.validate()
     }
 
     /// The NIS gate `χ²₆(p)` (None without gating).
@@ -260,5 +357,28 @@ mod tests {
         }
         let e = c.with_student_t(StudentT { dof: 2.0, ..ok }).unwrap_err().to_string();
         assert!(e.contains("rmekf_dof") && e.contains("> 2") && e.contains('2'), "{e}");
+    }
+
+    #[test]
+    fn mixture_settings_are_validated() {
+        let c = FilterConfig::new(spheres(), Matrix3::zeros(), Matrix3::zeros()).unwrap();
+        assert_eq!(c.rmekf_noise, RmekfNoise::StudentT);
+        let ok = OutlierMixture { rate: 0.15, factor: 25.0 };
+        assert_eq!(c.with_rmekf_noise(RmekfNoise::Mixture(ok)).unwrap().rmekf_noise, RmekfNoise::Mixture(ok));
+        assert!(c.with_rmekf_noise(RmekfNoise::Mixture(OutlierMixture { rate: 0.0, ..ok })).is_ok(), "rate 0: the MEKF");
+        let bad = |m: OutlierMixture, what: &str| match c.with_rmekf_noise(RmekfNoise::Mixture(m)) {
+            Err(FilterError::BadSetting { what: w, .. }) => assert_eq!(w, what, "{m:?}"),
+            other => panic!("{m:?}: {other:?}"),
+        };
+        for rate in [1.0, -0.01, 1.5, f64::NAN] {
+            bad(OutlierMixture { rate, ..ok }, "rmekf_outlier_rate");
+        }
+        for factor in [1.0, 0.5, 0.0, -2.0, f64::NAN, f64::INFINITY] {
+            bad(OutlierMixture { factor, ..ok }, "rmekf_outlier_factor");
+        }
+        assert_eq!(RmekfNoise::from_name("mixture", ok).unwrap(), RmekfNoise::Mixture(ok));
+        assert_eq!(RmekfNoise::from_name("student_t", ok).unwrap().name(), "student_t");
+        let e = RmekfNoise::from_name("gauss", ok).unwrap_err().to_string();
+        assert!(e.contains("rmekf_noise") && e.contains("gauss") && e.contains("mixture"), "{e}");
     }
 }
