@@ -18,7 +18,16 @@ linear-Gaussian PCRB for the nominal R, and the PCRB of the noise simulated wher
 Each case's combined summary goes to ``docs/results/issue19/<case>.json``, the README-ready
 tables to ``docs/results/issue19/tables.md``; the trial directories to ``runs/issue19/``.
 
-    .venv/bin/python benchmarks/campaigns_issue19.py [--trials 500] [--only CASE ...] [--tables]
+``--mixture`` runs the robust MEKF with the outlier-mixture noise model instead
+(``rmekf_noise = "mixture"``) matched to the case's Type I errors (``rmekf_outlier_rate`` =
+``camera.type1_rate``, ``rmekf_outlier_factor`` = ``camera.type1_variance_factor``, R an
+ordinary image's covariance): campaign ``<case>_mixture``, paired with the same
+``<case>_gated`` MEKF campaign, combined into ``<case>_mixture.json``; ``--outlier RATE
+FACTOR`` gives the mixture other numbers than the camera's (a mismatched model, campaign
+``<case>_mixture_<RATE>x<FACTOR>``).
+
+    .venv/bin/python benchmarks/campaigns_issue19.py [--trials 500] [--only CASE ...] [--mixture [--outlier R F]]
+        [--reuse-gated] [--tables]
 """
 
 from __future__ import annotations
@@ -40,6 +49,7 @@ sys.path.insert(0, str(ROOT / "sim"))
 from relnav.metrics import ERROR_NAMES, STATE_NAMES, chi2_band, mean_confidence, paired_difference  # noqa: E402
 from relnav.montecarlo import load_trials  # noqa: E402
 from relnav.results import json_default, machine_description  # noqa: E402
+from relnav.scenario import load_scenario  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results" / "issue19"
 RUNS = ROOT / "runs" / "issue19"
@@ -57,9 +67,28 @@ FILTERS = ("mekf", "mekf_gated", "ukf", "rmekf")
 GROUPS = {"position": slice(0, 3), "velocity": slice(3, 6), "attitude": slice(6, 9), "rate": slice(9, 12)}
 
 
-def derived_config(case: str, gated: bool) -> Path:
+def mixture_settings(case: str, outlier: tuple[float, float] | None = None) -> str:
+    """The ``[filter]`` lines of the outlier mixture matched to the case's Type I errors (or
+    with ``outlier`` = (rate, factor))."""
+    base, camera_model = CASES[case]
+    overrides = {"camera.model": f'"{camera_model}"'} if camera_model else None
+    cam = load_scenario(ROOT / base, overrides=overrides).camera
+    rate, factor = outlier if outlier else (cam.type1_rate, cam.type1_variance_factor)
+    return (f'rmekf_noise = "mixture"\nrmekf_outlier_rate = {rate!r}\n'
+            f"rmekf_outlier_factor = {factor!r}\nrmekf_r_is_covariance = false\n")
+
+
+def run_name(case: str, mixture: bool, outlier: tuple[float, float] | None = None) -> str:
+    """The ungated campaign's name: ``<case>``, ``<case>_mixture`` or ``<case>_mixture_<r>x<f>``."""
+    if not mixture:
+        return case
+    return f"{case}_mixture" + (f"_{outlier[0]:g}x{outlier[1]:g}" if outlier else "")
+
+
+def derived_config(case: str, gated: bool, mixture: bool = False, outlier: tuple[float, float] | None = None) -> Path:
     """The case's scenario file with its [filter] kinds and gate set (text edits of the base
-    file, so that everything else, comments included, stays as it is)."""
+    file, so that everything else, comments included, stays as it is); with ``mixture`` the
+    robust MEKF's noise model is the Type I-matched mixture (:func:`mixture_settings`)."""
     base, camera_model = CASES[case]
     text = (ROOT / base).read_text(encoding="utf-8")
     text = re.sub(r"(?m)^gate_probability\s*=.*\n", "", text)
@@ -69,7 +98,10 @@ def derived_config(case: str, gated: bool) -> Path:
     text = re.sub(r"(?m)^kinds\s*=.*$", f"kinds = {kinds}", text)
     if gated:
         text = text.replace("[filter]\n", f"[filter]\ngate_probability = {GATE}\n", 1)
-    name = f"{case}_gated" if gated else case
+    elif mixture:
+        text = re.sub(r"(?m)^rmekf_(dof|r_is_covariance)\s*=.*\n", "", text)
+        text = text.replace("[filter]\n", "[filter]\n" + mixture_settings(case, outlier), 1)
+    name = f"{case}_gated" if gated else run_name(case, mixture, outlier)
     text = re.sub(r'(?m)^name\s*=\s*".*"', f'name = "{name}"', text, count=1)
     out = RUNS / "configs" / f"{name}.toml"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -94,9 +126,10 @@ def group_rms(z: dict[str, np.ndarray], key: str) -> dict[str, np.ndarray]:
     return {g: np.sqrt(np.mean(r[:, sl] ** 2, axis=1)) for g, sl in GROUPS.items()}
 
 
-def combine(case: str, trials: int) -> dict[str, Any]:
+def combine(case: str, trials: int, name: str) -> dict[str, Any]:
+    """Combine the campaign ``name`` (the ungated one) with ``<case>_gated``."""
     seeds = list(range(trials))
-    a_dir, g_dir = RUNS / case, RUNS / f"{case}_gated"
+    a_dir, g_dir = RUNS / name, RUNS / f"{case}_gated"
     za, zg = load_trials(a_dir, seeds), load_trials(g_dir, seeds)
     summary_a = json.loads((a_dir / "summary.json").read_text())
     src = {"mekf": (za, "mekf"), "mekf_gated": (zg, "mekf"), "ukf": (za, "ukf"), "rmekf": (za, "rmekf")}
@@ -105,10 +138,11 @@ def combine(case: str, trials: int) -> dict[str, Any]:
     t = za["t_s"][0]
     from_s = float(summary_a["statistics_from_s"])
     out: dict[str, Any] = {
-        "case": case, "trials": trials, "seeds": [0, trials - 1], "statistics_from_s": from_s,
+        "case": name, "rmekf_noise": "mixture" if name != case else "student_t",
+        "trials": trials, "seeds": [0, trials - 1], "statistics_from_s": from_s,
         "camera_model": summary_a["camera_model"], "gate_probability_of_mekf_gated": GATE,
         "campaigns": [str(a_dir.relative_to(ROOT)), str(g_dir.relative_to(ROOT))],
-        "configs": [str((RUNS / "configs" / f"{case}.toml").relative_to(ROOT)),
+        "configs": [str((RUNS / "configs" / f"{name}.toml").relative_to(ROOT)),
                     str((RUNS / "configs" / f"{case}_gated.toml").relative_to(ROOT))],
         "machine": machine_description(), "tables": {},
     }
@@ -216,8 +250,18 @@ def summary_table(results: dict[str, dict[str, Any]]) -> list[str]:
 
 def markdown(results: dict[str, dict[str, Any]]) -> str:
     n = next(iter(results.values()))["trials"] if results else 0
-    lines: list[str] = [f"## Summary ({n} paired trials per case, t >= 5 s; RMS in m and rad, per-trial RMS of the "
-                        "group's three axes, mean over trials)", "", *summary_table(results), "", "## Per case", ""]
+    # the final settings: the noise model matched to each case (the Type I mixture where a run
+    # with it exists, the Student-t of configs/student_t.toml for student_t)
+    picked = [results.get(f"{c}_mixture", results.get(c)) for c in CASES]
+    final = {r["case"]: r for r in picked if r is not None}
+    lines: list[str] = []
+    if any(c.endswith("_mixture") for c in results):
+        lines += [f"## Final settings ({n} paired trials per case, t >= 5 s): the robust MEKF's noise model matched "
+                  "to the case's noise (rows `*_mixture`: the Type I mixture, rate and factor the camera's; "
+                  "`student_t`: Student-t, ν = 3, R the covariance)", "", *summary_table(final), ""]
+    lines += [f"## Summary, all runs ({n} paired trials per case, t >= 5 s; RMS in m and rad, per-trial RMS of the "
+              "group's three axes, mean over trials; rows without `_mixture`: the Student-t model, ν = 20 and R "
+              "the scale except on student_t)", "", *summary_table(results), "", "## Per case", ""]
     for case, r in results.items():
         n = r["trials"]
         w = f"t >= {r['statistics_from_s']:g} s"
@@ -270,18 +314,25 @@ def main() -> None:
     ap.add_argument("--only", nargs="*", help="cases to run (default: all)")
     ap.add_argument("--tables", action="store_true", help="only rebuild the tables from the kept summaries")
     ap.add_argument("--combine", action="store_true", help="only combine the existing campaigns' trial files again")
+    ap.add_argument("--mixture", action="store_true", help="the robust MEKF with the Type I-matched mixture noise model")
+    ap.add_argument("--outlier", nargs=2, type=float, metavar=("RATE", "FACTOR"),
+                    help="with --mixture: the mixture's rate and factor instead of the camera's")
+    ap.add_argument("--reuse-gated", action="store_true", help="do not rerun an existing <case>_gated campaign")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     cases = [c for c in CASES if not args.only or c in args.only]
+    outlier = tuple(args.outlier) if args.outlier else None
     if not args.tables:
         for case in cases:
             for gated in (False, True):
-                cfg = derived_config(case, gated)
-                if not args.combine:
+                cfg = derived_config(case, gated, args.mixture, outlier)
+                reuse = gated and args.reuse_gated and (RUNS / cfg.stem / "summary.json").exists()
+                if not args.combine and not reuse:
                     montecarlo(cfg, RUNS / cfg.stem, args.trials, args.workers)
-            res = combine(case, args.trials)
-            (RESULTS / f"{case}.json").write_text(json.dumps(res, indent=1, default=json_default), encoding="utf-8")
-    results = {c: json.loads((RESULTS / f"{c}.json").read_text()) for c in CASES if (RESULTS / f"{c}.json").exists()}
+            res = combine(case, args.trials, run_name(case, args.mixture, outlier))
+            (RESULTS / f"{res['case']}.json").write_text(json.dumps(res, indent=1, default=json_default), encoding="utf-8")
+    names = [n for c in CASES for n in (c, f"{c}_mixture", *sorted(p.stem for p in RESULTS.glob(f"{c}_mixture_*.json")))]
+    results = {c: json.loads((RESULTS / f"{c}.json").read_text()) for c in names if (RESULTS / f"{c}.json").exists()}
     text = markdown(results)
     (RESULTS / "tables.md").write_text(text, encoding="utf-8")
     print(text)
