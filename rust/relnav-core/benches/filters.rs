@@ -1,14 +1,16 @@
 //! Criterion benchmarks of the filters: one 100 Hz step (predict 10 ms + update) of the
 //! MEKF, the UKF and the robust MEKF (issue 19; also on Student-t measurements, where its
-//! iterations work hardest), and the UKF's irreducible work, 25 bare RK4 steps, side by side; and
-//! the options of issue 14: the update with an observer-frame R (rotated with the predicted
-//! attitude) and the MEKF's first-order mean propagation.
+//! iterations work hardest, and with the outlier-mixture noise model), and the UKF's
+//! irreducible work, 25 bare RK4 steps, side by side; and the options of issue 14: the
+//! update with an observer-frame R (rotated with the predicted attitude) and the MEKF's
+//! first-order mean propagation.
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use relnav_core::propagate::rk4_step;
 use relnav_core::{
-    CovFrame, Filter, FilterConfig, FilterError, Inputs, MeanPropagation, Measurement, Mekf, Rmekf, StateVector, StudentT, Ukf,
+    CovFrame, Filter, FilterConfig, FilterError, Inputs, MeanPropagation, Measurement, Mekf, OutlierMixture, Rmekf, RmekfNoise,
+    StateVector, StudentT, Ukf,
 };
 
 /// The shared test kit (the benchmark fixture).
@@ -82,6 +84,11 @@ fn bench(c: &mut Criterion) {
         .expect("valid settings");
     bench_cycle(c, "mekf_step_100hz_coast_student_t", coast(), Mekf::new, &bench_config(), heavy.clone());
     bench_cycle(c, "rmekf_step_100hz_coast_student_t", coast(), Rmekf::new, &matched, heavy);
+    // the outlier-mixture noise model (robust's Type I: 15 % at x25 variance) on the fixture
+    let mixture = bench_config()
+        .with_rmekf_noise(RmekfNoise::Mixture(OutlierMixture { rate: 0.15, factor: 25.0 }))
+        .expect("valid settings");
+    bench_step_with(c, "rmekf_mixture_step_100hz_coast", coast(), Rmekf::new, &mixture, CovFrame::Body);
     let first_order = bench_config().with_mean_propagation(MeanPropagation::FirstOrder);
     bench_step_with(c, "mekf_step_100hz_coast_observer_r", coast(), Mekf::new, &bench_config(), CovFrame::Observer);
     bench_step_with(c, "ukf_step_100hz_coast_observer_r", coast(), Ukf::new, &bench_config(), CovFrame::Observer);
