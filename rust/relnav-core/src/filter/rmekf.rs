@@ -7,7 +7,7 @@
 //! The pose measurement is the MEKF's, `y = H δx + v` with `H` the row selection of `δr`
 //! and `δθ` ([`POSE_ROWS`](crate::filter::measurement::POSE_ROWS)), but its noise is
 //! conditionally Gaussian with a precision multiplier `λ` drawn once per image,
-//! `v | λ ~ N(0, Σ/λ)`, with one of two priors ([`RmekfNoise`]):
+//! `v | λ ~ N(0, Σ/λ)`, with one of two priors ([`RmekfNoise`](crate::filter::config::RmekfNoise)):
 //!
 //! ```text
 //! student_t:  λ ~ Gamma(ν/2, rate ν/2)                  Σ = R  or  Σ = (ν − 2)/ν · R
