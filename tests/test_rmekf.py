@@ -28,49 +28,73 @@ def quat_from_grp(g: np.ndarray) -> np.ndarray:
     return np.concatenate([[w], g * (1.0 + w) / 4.0])
 
 
-def dense_vb_update(x: np.ndarray, p: np.ndarray, r_m, q, R, dof: float, iterations: int, tol: float, r_is_cov: bool):
-    """The VB Student-t update written the textbook way in 12 dimensions: H formed, S, K and
-    P+ by numpy inverses, beta = e' Sigma^-1 e + tr(Sigma^-1 H P+ H'), the Joseph form at
-    the posterior-mean noise, then the reset."""
+def dense_innovation(x: np.ndarray, r_m, q) -> tuple[np.ndarray, np.ndarray]:
+    """H formed (6, 12) and the innovation [r_m - r, GRP of q_est* q_meas]."""
     h = np.zeros((6, 12))
     h[np.arange(6), POSE] = 1.0
     qe = x[6:10]
     q = q if q @ qe >= 0 else -q
-    nu = np.concatenate([r_m - x[:3], grp(quat_mul(quat_conj(qe), q))])
-    sigma = R * (dof - 2.0) / dof if r_is_cov else R
+    return h, np.concatenate([r_m - x[:3], grp(quat_mul(quat_conj(qe), q))])
+
+
+def dense_fixed_point(p: np.ndarray, h: np.ndarray, nu: np.ndarray, sigma: np.ndarray, w: float, next_w, iterations: int,
+                      tol: float) -> float:
+    """The VB alternation the textbook way: S, K and P+ by numpy inverses at R = sigma / w,
+    beta = e' Sigma^-1 e + tr(Sigma^-1 H P+ H'), w <- next_w(beta), to the tolerance."""
     si = np.linalg.inv(sigma)
-    w = 1.0
     for _ in range(iterations):
         s = h @ p @ h.T + sigma / w
         k = p @ h.T @ np.linalg.inv(s)
         post = (np.eye(12) - k @ h) @ p
         e = nu - h @ (k @ nu)
-        w_new = (dof + 6.0) / (dof + e @ si @ e + np.trace(si @ h @ post @ h.T))
+        w_new = next_w(e @ si @ e + np.trace(si @ h @ post @ h.T))
         done = abs(w_new - w) <= tol * w_new
         w = w_new
         if done:
             break
-    r_eff = sigma / w
-    s = h @ p @ h.T + r_eff
-    k = p @ h.T @ np.linalg.inv(s)
+    return w
+
+
+def dense_joseph_and_reset(x: np.ndarray, p: np.ndarray, h: np.ndarray, nu: np.ndarray, r_gain: np.ndarray,
+                           r_noise: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The gain at R = r_gain, the Joseph form with the noise r_noise, then the reset."""
+    k = p @ h.T @ np.linalg.inv(h @ p @ h.T + r_gain)
     a = np.eye(12) - k @ h
-    # the covariance: the Joseph form at the posterior-mean noise E[Sigma/lambda] = r_eff (nu+6)/(nu+4)
-    p_new = a @ p @ a.T + k @ (r_eff * (dof + 6.0) / (dof + 4.0)) @ k.T
+    p_new = a @ p @ a.T + k @ r_noise @ k.T
     dx = k @ nu
-    qn = quat_mul(qe, quat_from_grp(dx[6:9]))
+    qn = quat_mul(x[6:10], quat_from_grp(dx[6:9]))
     x_new = np.concatenate([x[:3] + dx[:3], x[3:6] + dx[3:6], qn / np.linalg.norm(qn), x[10:13] + dx[9:12]])
+    return x_new, p_new
+
+
+def dense_vb_update(x: np.ndarray, p: np.ndarray, r_m, q, R, dof: float, iterations: int, tol: float, r_is_cov: bool):
+    """The VB Student-t update written the textbook way in 12 dimensions: the fixed point of
+    w = (nu+6)/(nu+beta), the Joseph form at the posterior-mean noise, then the reset."""
+    h, nu = dense_innovation(x, r_m, q)
+    sigma = R * (dof - 2.0) / dof if r_is_cov else R
+    w = dense_fixed_point(p, h, nu, sigma, 1.0, lambda beta: (dof + 6.0) / (dof + beta), iterations, tol)
+    r_eff = sigma / w
+    # the covariance: the Joseph form at the posterior-mean noise E[Sigma/lambda] = r_eff (nu+6)/(nu+4)
+    x_new, p_new = dense_joseph_and_reset(x, p, h, nu, r_eff, r_eff * (dof + 6.0) / (dof + 4.0))
     return x_new, p_new, r_eff[0, 0] / R[0, 0]
 
 
-@pytest.mark.parametrize("scale", [0.3, 1.0, 8.0, 40.0])
-def test_val_one_update_matches_a_dense_numpy_vb_update(scale):
-    rng = np.random.default_rng(5)
+def one_update_case(seed: int, scale: float):
+    """A random P (12, 12), a diagonal R, the paper's x0 and a pose measurement off it by
+    ``scale`` times a fixed (position, rotation) error: ``(x, P, R, r_m, q)``."""
+    rng = np.random.default_rng(seed)
     a = rng.normal(size=(12, 12)) * 1e-3
     p = a @ a.T + np.eye(12) * 1e-5
     R = np.diag([3e-6, 2e-6, 4e-6, 1e-4, 2e-4, 1e-4])
     x = PAPER_X0.copy()
     r_m = x[:3] + np.array([0.002, -0.001, 0.003]) * scale
     q = quat_mul(x[6:10], quat_from_rotvec(np.array([0.01, -0.005, 0.02]) * scale))
+    return x, p, R, r_m, q
+
+
+@pytest.mark.parametrize("scale", [0.3, 1.0, 8.0, 40.0])
+def test_val_one_update_matches_a_dense_numpy_vb_update(scale):
+    x, p, R, r_m, q = one_update_case(5, scale)
     for dof, r_is_cov in ((3.0, True), (6.0, True), (1.5, False), (20.0, False)):
         f = relnav.Rmekf(x, p, MASS, INERTIA, 0.0, 0.0, rmekf_dof=dof, rmekf_r_is_covariance=r_is_cov,
                          rmekf_max_iterations=50, rmekf_tolerance=1e-9)
@@ -85,9 +109,10 @@ def test_val_one_update_matches_a_dense_numpy_vb_update(scale):
     assert moved > (1e-6 if scale > 1 else 1e-9), f"rmekf equals the MEKF at ×{scale} ({moved:.2e})"
 
 
-def test_class_equals_run_filter_bit_for_bit_and_reports_r_scale():
-    t, truth, r, q = make_run(3, steps=400)
-    settings = dict(rmekf_dof=4.0, rmekf_r_is_covariance=True, rmekf_max_iterations=7, rmekf_tolerance=1e-4)
+def class_equals_run_filter(seed: int, settings: dict):
+    """``relnav.Rmekf`` stepped by hand against ``run_filter`` with the same settings (gated
+    at 0.999), every row bit for bit; returns ``(t, r, q, run_filter's output, the class)``."""
+    t, truth, r, q = make_run(seed, steps=400)
     out = run("rmekf", t, r, q, x0=PAPER_X0, gate_probability=0.999, **settings)
     f = relnav.Rmekf(PAPER_X0, P0, MASS, INERTIA, FORCE_PSD, TORQUE_PSD, gate_probability=0.999, **settings)
     for k in range(len(t)):
@@ -95,6 +120,12 @@ def test_class_equals_run_filter_bit_for_bit_and_reports_r_scale():
         assert nis == out["nis"][k] and acc == out["accepted"][k]
         assert np.array_equal(f.state.view(np.uint64), out["states"][k].view(np.uint64)), k
         assert np.array_equal(f.covariance.view(np.uint64), out["covariances"][k].view(np.uint64)), k
+    return t, r, q, out, f
+
+
+def test_class_equals_run_filter_bit_for_bit_and_reports_r_scale():
+    settings = dict(rmekf_dof=4.0, rmekf_r_is_covariance=True, rmekf_max_iterations=7, rmekf_tolerance=1e-4)
+    t, r, q, out, f = class_equals_run_filter(3, settings)
     assert f.kind == "rmekf"
     assert np.all(out["r_scale"] > 0) and np.ptp(out["r_scale"]) > 0.1, "E[λ] follows the innovation"
     # the MEKF and the UKF report R unscaled
@@ -116,6 +147,12 @@ def test_class_equals_run_filter_bit_for_bit_and_reports_r_scale():
         (dict(rmekf_max_iterations=-3), ["rmekf_max_iterations", "-3"]),
         (dict(rmekf_tolerance=0.0), ["rmekf_tolerance", "(0, 1)"]),
         (dict(rmekf_tolerance=1.5), ["rmekf_tolerance"]),
+        (dict(rmekf_noise="gauss"), ["rmekf_noise", "gauss", "mixture"]),
+        (dict(rmekf_noise="mixture", rmekf_outlier_rate=1.0), ["rmekf_outlier_rate", "[0, 1)"]),
+        (dict(rmekf_noise="mixture", rmekf_outlier_rate=-0.1), ["rmekf_outlier_rate"]),
+        (dict(rmekf_noise="mixture", rmekf_outlier_factor=1.0), ["rmekf_outlier_factor", "> 1"]),
+        (dict(rmekf_noise="mixture", rmekf_outlier_factor=float("inf")), ["rmekf_outlier_factor"]),
+        (dict(rmekf_outlier_factor=0.5), ["rmekf_outlier_factor"]),
     ],
 )
 def test_bad_settings_name_the_setting(kw, words):
@@ -190,51 +227,27 @@ def dense_mixture_update(x: np.ndarray, p: np.ndarray, r_m, q, R, rate: float, f
     probabilities 1 - rate, rate), the textbook way in 12 dimensions: the discrete q(lambda)
     from the two Gaussian likelihood weights p(lambda) lambda^(m/2) exp(-lambda beta / 2),
     then the Joseph form at the posterior-mean noise Sigma E[1/lambda], then the reset."""
-    h = np.zeros((6, 12))
-    h[np.arange(6), POSE] = 1.0
-    qe = x[6:10]
-    q = q if q @ qe >= 0 else -q
-    nu = np.concatenate([r_m - x[:3], grp(quat_mul(quat_conj(qe), q))])
+    h, nu = dense_innovation(x, r_m, q)
     sigma = R / (1.0 - rate + rate * factor) if r_is_cov else R
-    si = np.linalg.inv(sigma)
     lam = np.array([1.0, 1.0 / factor])
     prior = np.array([1.0 - rate, rate])
-    post_lam = prior
-    w = prior @ lam
-    for _ in range(iterations):
-        s = h @ p @ h.T + sigma / w
-        k = p @ h.T @ np.linalg.inv(s)
-        post = (np.eye(12) - k @ h) @ p
-        e = nu - h @ (k @ nu)
-        beta = e @ si @ e + np.trace(si @ h @ post @ h.T)
+    post_lam = [prior]
+
+    def next_w(beta: float) -> float:
         with np.errstate(divide="ignore"):  # log(0) for rate = 0
             log_g = np.log(prior) + 3.0 * np.log(lam) - lam * beta / 2.0
         g = np.exp(log_g - log_g.max())
-        post_lam = g / g.sum()
-        w_new = post_lam @ lam
-        done = abs(w_new - w) <= tol * w_new
-        w = w_new
-        if done:
-            break
-    s = h @ p @ h.T + sigma / w
-    k = p @ h.T @ np.linalg.inv(s)
-    a = np.eye(12) - k @ h
-    p_new = a @ p @ a.T + k @ (sigma * (post_lam @ (1.0 / lam))) @ k.T
-    dx = k @ nu
-    qn = quat_mul(qe, quat_from_grp(dx[6:9]))
-    x_new = np.concatenate([x[:3] + dx[:3], x[3:6] + dx[3:6], qn / np.linalg.norm(qn), x[10:13] + dx[9:12]])
-    return x_new, p_new, post_lam[1]
+        post_lam[0] = g / g.sum()
+        return float(post_lam[0] @ lam)
+
+    w = dense_fixed_point(p, h, nu, sigma, float(prior @ lam), next_w, iterations, tol)
+    x_new, p_new = dense_joseph_and_reset(x, p, h, nu, sigma / w, sigma * (post_lam[0] @ (1.0 / lam)))
+    return x_new, p_new, post_lam[0][1]
 
 
 @pytest.mark.parametrize("scale", [0.3, 1.0, 3.0, 8.0, 40.0])
 def test_val_one_mixture_update_matches_a_dense_numpy_vb_update(scale):
-    rng = np.random.default_rng(6)
-    a = rng.normal(size=(12, 12)) * 1e-3
-    p = a @ a.T + np.eye(12) * 1e-5
-    R = np.diag([3e-6, 2e-6, 4e-6, 1e-4, 2e-4, 1e-4])
-    x = PAPER_X0.copy()
-    r_m = x[:3] + np.array([0.002, -0.001, 0.003]) * scale
-    q = quat_mul(x[6:10], quat_from_rotvec(np.array([0.01, -0.005, 0.02]) * scale))
+    x, p, R, r_m, q = one_update_case(6, scale)
     outlier_probs = []
     for rate, factor, r_is_cov in ((0.15, 25.0, False), (0.05, 5.0, False), (0.3, 100.0, True), (0.01, 1.5, True)):
         f = relnav.Rmekf(x, p, MASS, INERTIA, 0.0, 0.0, rmekf_noise="mixture", rmekf_outlier_rate=rate,
@@ -270,41 +283,12 @@ def test_mixture_limits_zero_rate_is_the_mekf_huge_innovation_gets_one_over_fact
 
 
 def test_mixture_class_equals_run_filter_bit_for_bit():
-    t, truth, r, q = make_run(5, steps=400)
     settings = dict(rmekf_noise="mixture", rmekf_outlier_rate=0.15, rmekf_outlier_factor=25.0, rmekf_max_iterations=7,
                     rmekf_tolerance=1e-4)
-    out = run("rmekf", t, r, q, x0=PAPER_X0, gate_probability=0.999, **settings)
-    f = relnav.Rmekf(PAPER_X0, P0, MASS, INERTIA, FORCE_PSD, TORQUE_PSD, gate_probability=0.999, **settings)
-    for k in range(len(t)):
-        nis, acc = f.process(t[k], r[k], q[k], R_WHITE)
-        assert nis == out["nis"][k] and acc == out["accepted"][k]
-        assert np.array_equal(f.state.view(np.uint64), out["states"][k].view(np.uint64)), k
-        assert np.array_equal(f.covariance.view(np.uint64), out["covariances"][k].view(np.uint64)), k
+    t, r, q, out, _ = class_equals_run_filter(5, settings)
     # the model matters: the Student-t default gives other numbers
     other = run("rmekf", t, r, q, x0=PAPER_X0, gate_probability=0.999)
     assert not np.array_equal(other["states"], out["states"])
-
-
-@pytest.mark.parametrize(
-    "kw, words",
-    [
-        (dict(rmekf_noise="gauss"), ["rmekf_noise", "gauss", "mixture"]),
-        (dict(rmekf_noise="mixture", rmekf_outlier_rate=1.0), ["rmekf_outlier_rate", "[0, 1)"]),
-        (dict(rmekf_noise="mixture", rmekf_outlier_rate=-0.1), ["rmekf_outlier_rate"]),
-        (dict(rmekf_noise="mixture", rmekf_outlier_factor=1.0), ["rmekf_outlier_factor", "> 1"]),
-        (dict(rmekf_noise="mixture", rmekf_outlier_factor=float("inf")), ["rmekf_outlier_factor"]),
-        (dict(rmekf_outlier_factor=0.5), ["rmekf_outlier_factor"]),
-    ],
-)
-def test_bad_mixture_settings_name_the_setting(kw, words):
-    t, _, r, q = make_run(1, steps=5)
-    for call in (
-        lambda: run("rmekf", t, r, q, **kw),
-        lambda: relnav.Rmekf(PAPER_X0, P0, MASS, INERTIA, FORCE_PSD, TORQUE_PSD, **kw),
-    ):
-        with pytest.raises(ValueError) as e:
-            call()
-        assert all(w in str(e.value) for w in words), str(e.value)
 
 
 def test_mixture_keys_load_validate_and_reach_the_filter():

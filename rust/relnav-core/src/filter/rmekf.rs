@@ -273,6 +273,34 @@ mod tests {
         FilterConfig::new(spheres(), Matrix3::identity() * 1e-8, Matrix3::identity() * 1e-10).unwrap()
     }
 
+    /// `H`, the selection of the pose rows `δr, δθ` of the error state, formed.
+    fn pose_h() -> SMatrix<f64, 6, 12> {
+        let mut h = SMatrix::<f64, 6, 12>::zeros();
+        for (i, &c) in POSE_ROWS.iter().enumerate() {
+            h[(i, c)] = 1.0;
+        }
+        h
+    }
+
+    /// An MEKF and a robust MEKF of `cfg` run side by side over 300 steps of Gaussian pose
+    /// measurements (seed `seed`), `check` called with each step's two reports.
+    fn paired_with_mekf(
+        cfg: &FilterConfig,
+        seed: u64,
+        mut check: impl FnMut(usize, &UpdateReport, &UpdateReport),
+    ) -> (Mekf, Rmekf) {
+        let cov = pose_cov(0.002, 0.01);
+        let mut rng = Rng::new(seed);
+        let (mut a, mut b) =
+            (Mekf::new(cfg, &paper_x0(), &bench_p0(), 0.0).unwrap(), Rmekf::new(cfg, &paper_x0(), &bench_p0(), 0.0).unwrap());
+        for k in 1..=300 {
+            let m = measure(&paper_x0(), k as f64 * 0.01, &cov, &mut rng);
+            let (ra, rb) = (a.process(&m, &Inputs::default()).unwrap(), b.process(&m, &Inputs::default()).unwrap());
+            check(k, &ra, &rb);
+        }
+        (a, b)
+    }
+
     fn sample_p(seed: usize) -> ErrorMatrix {
         let mut p = ErrorMatrix::from_fn(|i, j| (((i + seed) * 7 + j * 3) as f64).sin() * 1e-3);
         p = p * p.transpose() + ErrorMatrix::identity() * 1e-5;
@@ -283,22 +311,24 @@ mod tests {
     /// error space: `H` formed, `P⁺ = (I − K H) P`, the posterior mean `K ν`, the residual
     /// `ν − H δx̂`, and `β = eᵀ Σ⁻¹ e + tr(Σ⁻¹ H P⁺ Hᵀ)` with `Σ⁻¹` by nalgebra's inverse.
     fn dense_vb(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, t: &StudentT, iterations: u32) -> f64 {
-        let mut h = SMatrix::<f64, 6, 12>::zeros();
-        for (i, &c) in POSE_ROWS.iter().enumerate() {
-            h[(i, c)] = 1.0;
-        }
         let sigma = if t.r_is_covariance { r * ((t.dof - 2.0) / t.dof) } else { *r };
-        let sigma_inv = sigma.try_inverse().unwrap();
         let mut w = 1.0;
         for _ in 0..iterations {
-            let s = h * p * h.transpose() + sigma / w;
-            let k = p * h.transpose() * s.try_inverse().unwrap();
-            let post = (ErrorMatrix::identity() - k * h) * p;
-            let e = nu - h * (k * nu);
-            let beta = e.dot(&(sigma_inv * e)) + (sigma_inv * h * post * h.transpose()).trace();
-            w = (t.dof + 6.0) / (t.dof + beta);
+            w = (t.dof + 6.0) / (t.dof + dense_beta(p, nu, &sigma, w));
         }
         w
+    }
+
+    /// One dense evaluation of `β` at `E[λ] = w`: the Kalman update at `R = Σ/w` with `H`
+    /// formed and 12×12 inverses, the residual `ν − H δx̂` and the spread of `H δx`.
+    fn dense_beta(p: &ErrorMatrix, nu: &Vector6, sigma: &Matrix6, w: f64) -> f64 {
+        let h = pose_h();
+        let sigma_inv = sigma.try_inverse().unwrap();
+        let s = h * p * h.transpose() + sigma / w;
+        let k = p * h.transpose() * s.try_inverse().unwrap();
+        let post = (ErrorMatrix::identity() - k * h) * p;
+        let e = nu - h * (k * nu);
+        e.dot(&(sigma_inv * e)) + (sigma_inv * h * post * h.transpose()).trace()
     }
 
     /// `expected_precision` (6×6 measurement-space algebra) equals the dense 12-state
@@ -347,10 +377,7 @@ mod tests {
         let nu20 = typical * 20.0;
         let same = linear_update(&p, &nu20, &(r * up.r_scale), None).unwrap();
         assert_eq!(same.dx, up.dx);
-        let mut h = SMatrix::<f64, 6, 12>::zeros();
-        for (i, &c) in POSE_ROWS.iter().enumerate() {
-            h[(i, c)] = 1.0;
-        }
+        let h = pose_h();
         let r_eff = r * up.r_scale;
         let k = p * h.transpose() * (h * p * h.transpose() + r_eff).try_inverse().unwrap();
         let i_kh = ErrorMatrix::identity() - k * h;
@@ -362,20 +389,11 @@ mod tests {
     /// The mixture's VB iteration written the dense way: `H` formed, 12×12 inverses, and the
     /// posterior outlier probability from the two Gaussian densities (not the log-odds).
     fn dense_mixture_vb(p: &ErrorMatrix, nu: &Vector6, r: &Matrix6, mx: &OutlierMixture, r_is_cov: bool, iterations: u32) -> f64 {
-        let mut h = SMatrix::<f64, 6, 12>::zeros();
-        for (i, &c) in POSE_ROWS.iter().enumerate() {
-            h[(i, c)] = 1.0;
-        }
         let sigma = if r_is_cov { r / (1.0 - mx.rate + mx.rate * mx.factor) } else { *r };
-        let sigma_inv = sigma.try_inverse().unwrap();
         let (lam_ok, lam_out) = (1.0, 1.0 / mx.factor);
         let mut w = (1.0 - mx.rate) * lam_ok + mx.rate * lam_out;
         for _ in 0..iterations {
-            let s = h * p * h.transpose() + sigma / w;
-            let k = p * h.transpose() * s.try_inverse().unwrap();
-            let post = (ErrorMatrix::identity() - k * h) * p;
-            let e = nu - h * (k * nu);
-            let beta = e.dot(&(sigma_inv * e)) + (sigma_inv * h * post * h.transpose()).trace();
+            let beta = dense_beta(p, nu, &sigma, w);
             // q(λ) ∝ p(λ) λ^{m/2} exp(−λ β/2) at λ = 1 and λ = 1/f
             let g_ok = (1.0 - mx.rate) * lam_ok.powf(3.0) * (-lam_ok * beta / 2.0).exp();
             let g_out = mx.rate * lam_out.powf(3.0) * (-lam_out * beta / 2.0).exp();
@@ -429,10 +447,7 @@ mod tests {
                 .unwrap();
         assert!((w0 - 1.0).abs() < 1e-5, "no innovation, ρ = 1e-6: E[λ] = {w0}");
         // an ambiguous image: find one with π between 0.2 and 0.8
-        let mut h = SMatrix::<f64, 6, 12>::zeros();
-        for (i, &c) in POSE_ROWS.iter().enumerate() {
-            h[(i, c)] = 1.0;
-        }
+        let h = pose_h();
         let mut checked = 0;
         for k in 1..=60 {
             let nu = typical * (0.25 * k as f64);
@@ -457,16 +472,10 @@ mod tests {
     fn zero_outlier_rate_is_the_mekf() {
         let mx = OutlierMixture { rate: 0.0, factor: 25.0 };
         let cfg = config().with_rmekf_noise(RmekfNoise::Mixture(mx)).unwrap();
-        let cov = pose_cov(0.002, 0.01);
-        let mut rng = Rng::new(11);
-        let (mut a, mut b) =
-            (Mekf::new(&cfg, &paper_x0(), &bench_p0(), 0.0).unwrap(), Rmekf::new(&cfg, &paper_x0(), &bench_p0(), 0.0).unwrap());
-        for k in 1..=300 {
-            let m = measure(&paper_x0(), k as f64 * 0.01, &cov, &mut rng);
-            let (ra, rb) = (a.process(&m, &Inputs::default()).unwrap(), b.process(&m, &Inputs::default()).unwrap());
+        let (a, b) = paired_with_mekf(&cfg, 11, |k, ra, rb| {
             assert_eq!(ra.nis, rb.nis, "step {k}");
             assert_eq!(rb.r_scale, 1.0);
-        }
+        });
         assert_eq!(a.state(), b.state());
         assert_eq!(a.covariance(), b.covariance());
     }
@@ -475,16 +484,10 @@ mod tests {
     #[test]
     fn large_dof_is_the_mekf() {
         let cfg = config().with_student_t(StudentT { dof: 1e9, ..StudentT::default() }).unwrap();
-        let cov = pose_cov(0.002, 0.01);
-        let mut rng = Rng::new(7);
-        let (mut a, mut b) =
-            (Mekf::new(&cfg, &paper_x0(), &bench_p0(), 0.0).unwrap(), Rmekf::new(&cfg, &paper_x0(), &bench_p0(), 0.0).unwrap());
-        for k in 1..=300 {
-            let m = measure(&paper_x0(), k as f64 * 0.01, &cov, &mut rng);
-            let (ra, rb) = (a.process(&m, &Inputs::default()).unwrap(), b.process(&m, &Inputs::default()).unwrap());
+        let (a, b) = paired_with_mekf(&cfg, 7, |_, ra, rb| {
             assert!((ra.nis - rb.nis).abs() < 1e-6 * ra.nis.max(1.0));
             assert!((rb.r_scale - 1.0).abs() < 1e-6, "r_scale {}", rb.r_scale);
-        }
+        });
         let d = crate::stats::error_state(&a.state(), &b.state());
         let p = a.covariance();
         for i in 0..12 {
