@@ -299,6 +299,7 @@ def test_mixture_keys_load_validate_and_reach_the_filter():
     from pathlib import Path
 
     from relnav import runs
+    from relnav.filter_settings import filter_kwargs
 
     configs = Path(__file__).resolve().parents[1] / "configs"
     over = {"filter.kinds": '["rmekf"]', "filter.rmekf_noise": '"mixture"', "filter.rmekf_outlier_rate": "0.15",
@@ -321,7 +322,7 @@ def test_mixture_keys_load_validate_and_reach_the_filter():
     meas = runs.simulate_measurements(sc, truth, seed=3)
     fi = runs.filter_inputs(sc, truth, meas, runs.image_steps(truth, meas))
     track = runs.run_filters_inprocess(sc, fi)["rmekf"]
-    kw = runs._filter_kwargs(sc)
+    kw = filter_kwargs(sc)
     start = runs._first_valid(fi, sc)
     sl = slice(start, None)
     direct = relnav.run_filter("rmekf", fi.t_s[sl], fi.r_m[sl], fi.q[sl], fi.cov[sl], force_body_n=fi.force_body_n[sl],
