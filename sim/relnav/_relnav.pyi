@@ -40,6 +40,7 @@ __all__ = [
     "Ukf",
     "Rmekf",
     "run_filter",
+    "predict_from",
     "nees",
     "chi2_quantile",
     "init_from_measurement",
@@ -441,6 +442,30 @@ def run_filter(
     ``rmekf_dof`` (> 0; > 2 with ``rmekf_r_is_covariance``: R is the Student-t noise's
     covariance, not its scale), ``rmekf_max_iterations`` (1..100), ``rmekf_tolerance`` (in
     (0, 1)): the robust MEKF's Student-t settings; the other filters ignore them."""
+
+def predict_from(
+    kind: str,
+    x: npt.ArrayLike,
+    P: npt.ArrayLike,
+    t_s: float,
+    t_out: npt.ArrayLike,
+    mass_kg: float,
+    inertia_kg_m2: npt.ArrayLike,
+    force_psd_n2_s: npt.ArrayLike,
+    torque_psd_n2m2_s: npt.ArrayLike,
+    force_body_n: npt.ArrayLike | None = None,
+    torque_body_nm: npt.ArrayLike | None = None,
+    max_dt_s: float = 0.01,
+    mekf_mean_propagation: str = "rk4",
+    start: bool = False,
+) -> dict[str, Any]:
+    """Predictions of ``kind`` from one estimate ``(x (13,), P (12, 12), t_s)`` to each of
+    ``t_out`` (M,), row k's inputs (M, 3) held, each on a copy (GIL released): what
+    ``run_filter`` reports on rows without a measurement. ``start=False``: an estimate the
+    filter made (taken bit for bit, relnav-core ``AnyFilter::resume``); ``start=True``: a
+    run's initial state (built as ``run_filter(x0=...)`` starts). Returns ``states`` (M, 13),
+    ``covariances`` (M, 12, 12) and ``ok`` (M,) bool (False: the prediction failed its
+    health check, NaN)."""
 
 def nees(
     states: npt.ArrayLike, covariances: npt.ArrayLike, truth: npt.ArrayLike

@@ -87,7 +87,7 @@
 //!
 //! The MEKF's (`filter::mekf`, eqs. 29–30, RK4 or first order as configured).
 
-use crate::dynamics::{ErrorMatrix, Inputs, RigidState};
+use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::error::FilterError;
 use crate::filter::common::Common;
 use crate::filter::config::{FilterConfig, OutlierMixture, RmekfNoise, StudentT};
@@ -111,6 +111,12 @@ impl Rmekf {
     /// settings `config.student_t`. Validates all four arguments.
     pub fn new(config: &FilterConfig, state: &RigidState, p0: &ErrorMatrix, t0_s: f64) -> Result<Self, FilterError> {
         Ok(Self { c: Common::new(config, state, p0, t0_s)? })
+    }
+
+    /// A robust MEKF continuing from an estimate of a robust MEKF, bit for bit
+    /// ([`crate::AnyFilter::resume`]).
+    pub fn resume(config: &FilterConfig, x: &StateVector, p: &ErrorMatrix, t_s: f64) -> Result<Self, FilterError> {
+        Ok(Self { c: Common::resume(config, x, p, t_s)? })
     }
 }
 
