@@ -17,8 +17,12 @@ Row ``k`` of every output is truth step ``k`` (``t = k dt``). The filters see on
 truth step: a camera image at that step is a measurement (``valid``), any other step is
 reported as a prediction made on a copy of the filter, so the filter itself only ever sees
 the measurements, exactly as the estimator process does. A filter holds one thruster input
-over each interval between measurements; it is given the mean of the truth's per-step
-thruster inputs over that interval (``relnav.interval_inputs``): the same impulse.
+over each interval between measurements; it is given the mean of the *known* per-step
+thruster inputs over that interval (``relnav.interval_inputs``): the same impulse. What is
+known is ``[filter] actuator_knowledge``: by default the commanded valve schedule through
+the nominal thruster geometry and forces (:func:`known_thrust`), which is exactly what
+MuJoCo applied unless ``[dispersion]`` gave the trial's truth actuator errors; the filters'
+mass and inertia are the nominal ``[body]`` unless ``[filter]`` gives its own.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from relnav.camera import Measurements, simulate_measurements
 from relnav.metrics import ERROR_NAMES, STATE_NAMES, error_state, nis_window_test, rms
 from relnav.scenario import Scenario
 from relnav.track import FilterTrack
-from relnav.truth import TruthRun, simulate_truth
+from relnav.truth import TruthRun, commanded_thrust, simulate_truth
 
 
 class RunError(RuntimeError):
@@ -116,6 +120,21 @@ class FilterInputs:
     torque_body_nm: np.ndarray
 
 
+def known_thrust(scenario: Scenario, truth: TruthRun) -> tuple[np.ndarray, np.ndarray]:
+    """``(force_body_n, torque_body_nm)`` per truth step, ``(N-1, 3)``: the thrust the
+    filters know (``[filter] actuator_knowledge``): ``"commanded"``, the commanded valve
+    schedule through the nominal geometry (:func:`relnav.truth.commanded_thrust`); or
+    ``"applied"``, what MuJoCo applied (an oracle when the trial is dispersed)."""
+    if scenario.filter.actuator_knowledge == "applied" or not truth.dispersion:
+        return truth.thrust_force_body_n, truth.thrust_torque_body_nm
+    return commanded_thrust(scenario)
+
+
+def true_x0(scenario: Scenario, truth: TruthRun) -> np.ndarray:
+    """The true initial state (the trial's dispersed one when there is a ``[dispersion]``)."""
+    return np.array(truth.x[0]) if truth.dispersion else scenario.initial.x0
+
+
 def filter_inputs(scenario: Scenario, truth: TruthRun, meas: Measurements, steps: np.ndarray) -> FilterInputs:
     n = len(truth.t)
     r = np.full((n, 3), np.nan)
@@ -131,8 +150,9 @@ def filter_inputs(scenario: Scenario, truth: TruthRun, meas: Measurements, steps
     # one input per inter-measurement interval: the mean over it (relnav-core's
     # interval_mean_inputs), which keeps every thruster pulse across missed frames
     t = np.ascontiguousarray(truth.t)
-    f = _relnav.interval_inputs(t, np.ascontiguousarray(truth.thrust_force_body_n), t, valid)
-    tau = _relnav.interval_inputs(t, np.ascontiguousarray(truth.thrust_torque_body_nm), t, valid)
+    f_step, tau_step = known_thrust(scenario, truth)
+    f = _relnav.interval_inputs(t, np.ascontiguousarray(f_step), t, valid)
+    tau = _relnav.interval_inputs(t, np.ascontiguousarray(tau_step), t, valid)
     # rows without a measurement still need finite placeholders for the binding
     r[~valid] = 0.0
     q[~valid] = [1.0, 0.0, 0.0, 0.0]
@@ -142,9 +162,10 @@ def filter_inputs(scenario: Scenario, truth: TruthRun, meas: Measurements, steps
 def _filter_kwargs(scenario: Scenario) -> dict[str, Any]:
     fs = scenario.filter
     f_psd, tau_psd = fs.psds(scenario.disturbance)
+    mass, inertia = scenario.filter_body()
     return dict(
-        mass_kg=scenario.body.mass_kg,
-        inertia_kg_m2=scenario.body.inertia_kg_m2,
+        mass_kg=mass,
+        inertia_kg_m2=inertia,
         force_psd_n2_s=f_psd,
         torque_psd_n2m2_s=tau_psd,
         P0=fs.p0(),
@@ -173,7 +194,9 @@ def _first_valid(fi: FilterInputs, scenario: Scenario) -> int:
     return int(idx[0])
 
 
-def run_filters_inprocess(scenario: Scenario, fi: FilterInputs) -> dict[str, FilterTrack]:
+def run_filters_inprocess(scenario: Scenario, fi: FilterInputs, x0_true: np.ndarray | None = None) -> dict[str, FilterTrack]:
+    """Each filter of ``[filter] kinds`` in-process; ``x0_true``: the true initial state for
+    ``init = "truth"`` (default: the scenario's ``[initial]``)."""
     n = len(fi.t_s)
     start = _first_valid(fi, scenario)
     kw = _filter_kwargs(scenario)
@@ -182,7 +205,7 @@ def run_filters_inprocess(scenario: Scenario, fi: FilterInputs) -> dict[str, Fil
     for kind in fs.kinds:
         extra: dict[str, Any] = {}
         if fs.init == "truth":
-            extra = dict(x0=scenario.initial.x0, t0_s=0.0)
+            extra = dict(x0=scenario.initial.x0 if x0_true is None else x0_true, t0_s=0.0)
         else:
             extra = dict(omega0_b_rad_s=fs.init_omega_b_rad_s)
         sl = slice(start, None)
@@ -203,7 +226,8 @@ def run_filters_inprocess(scenario: Scenario, fi: FilterInputs) -> dict[str, Fil
     return tracks
 
 
-def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str) -> tuple[dict[str, FilterTrack], dict[str, Any]]:
+def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str,
+                    x0_true: np.ndarray | None = None) -> tuple[dict[str, FilterTrack], dict[str, Any]]:
     """Both filters through the Zenoh estimator on ``bus`` (a ready :class:`relnav.bus.Bus`).
 
     The estimator publishes estimates only for measurements, so rows without a measurement
@@ -217,7 +241,7 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str)
     if not np.any(v):
         raise RunError("the camera produced no valid measurement: the filters cannot start")
     if fs.init == "truth":
-        x0, init, t0 = scenario.initial.x0, "given", 0.0
+        x0, init, t0 = (scenario.initial.x0 if x0_true is None else x0_true), "given", 0.0
     else:
         x0 = np.r_[np.zeros(10), fs.init_omega_b_rad_s]
         x0[6] = 1.0
@@ -256,14 +280,14 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str)
     return tracks, dict(run.status)
 
 
-def propagator_start(scenario: Scenario, fi: FilterInputs) -> tuple[int, np.ndarray]:
+def propagator_start(scenario: Scenario, fi: FilterInputs, x0_true: np.ndarray | None = None) -> tuple[int, np.ndarray]:
     """Where the bare propagator starts: ``(step, x)``. ``[statistics] propagator_start =
     "filter"``: the filters' own initial estimate at their first step (``init =
     "measurement"``: the first valid measurement's ``r``, ``q``, ``v = 0``, ``ω =
     init_omega_b_rad_s``; ``init = "truth"``: the true ``x0`` at 0). ``"truth"``: the true
     initial state at step 0, an oracle."""
     if scenario.statistics.propagator_start == "truth" or scenario.filter.init == "truth":
-        return 0, scenario.initial.x0
+        return 0, scenario.initial.x0 if x0_true is None else x0_true
     k = _first_valid(fi, scenario)
     x = _relnav.init_from_measurement(np.ascontiguousarray(fi.r_m[k]), np.ascontiguousarray(fi.q[k]),
                                       np.ascontiguousarray(scenario.filter.init_omega_b_rad_s))
@@ -272,8 +296,10 @@ def propagator_start(scenario: Scenario, fi: FilterInputs) -> tuple[int, np.ndar
 
 def run_propagator(scenario: Scenario, truth: TruthRun, fi: FilterInputs) -> np.ndarray:
     """(N, 13) dead reckoning from :func:`propagator_start` with the known thruster inputs
-    (NaN before the start)."""
-    k, x0 = propagator_start(scenario, fi)
+    and the filters' mass and inertia (NaN before the start)."""
+    k, x0 = propagator_start(scenario, fi, true_x0(scenario, truth))
+    mass, inertia = scenario.filter_body()
+    f_step, tau_step = known_thrust(scenario, truth)
     n = len(truth.t)
     out = np.full((n, 13), np.nan)
     if k == n - 1:
@@ -283,10 +309,10 @@ def run_propagator(scenario: Scenario, truth: TruthRun, fi: FilterInputs) -> np.
         np.ascontiguousarray(x0),
         truth.dt_s,
         n - 1 - k,
-        truth.mass_kg,
-        truth.inertia_kg_m2,
-        force_body_n=np.ascontiguousarray(truth.thrust_force_body_n[k:]),
-        torque_body_nm=np.ascontiguousarray(truth.thrust_torque_body_nm[k:]),
+        mass,
+        inertia,
+        force_body_n=np.ascontiguousarray(f_step[k:]),
+        torque_body_nm=np.ascontiguousarray(tau_step[k:]),
     )
     return out
 
@@ -298,10 +324,11 @@ def run_once(scenario: Scenario, seed: int = 0, *, bus: Any = None, target: str 
     steps = image_steps(truth, meas)
     fi = filter_inputs(scenario, truth, meas, steps)
     status: dict[str, Any] = {}
+    x0 = true_x0(scenario, truth)
     if bus is None:
-        tracks = run_filters_inprocess(scenario, fi)
+        tracks = run_filters_inprocess(scenario, fi, x0)
     else:
-        tracks, status = run_filters_bus(scenario, fi, bus, target)
+        tracks, status = run_filters_bus(scenario, fi, bus, target, x0)
     prop = run_propagator(scenario, truth, fi)
     start = "truth" if scenario.statistics.propagator_start == "truth" else "filter"
     return RunResult(scenario, seed, truth, meas, steps, prop, tracks, status, prop_start=start)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -25,7 +25,8 @@ from relnav import thrusters as _thr
 from relnav.psd import psd3
 
 
-from relnav.config_table import ConfigError, Table
+from relnav.config_table import ConfigError as ConfigError, Table as Table  # re-exported: relnav.scenario.ConfigError
+from relnav.dispersion import Dispersion, check_body
 
 
 # ---------------------------------------------------------------------------------------
@@ -154,6 +155,11 @@ class Thrusters:
     manoeuvres: tuple[_thr.Manoeuvre, ...]
     #: every pulse the valves see: the explicit firings, then the mixer's pulses
     pulses: tuple[_thr.Firing, ...]
+    #: (n,) valve opening/closing delay, s, and (n,) minimum impulse bit, N s, of the
+    #: truth's valves (:func:`relnav.thrusters.actuated_on`); set only by ``[dispersion]``
+    #: on a trial's truth, None: ideal valves
+    valve_delay_s: np.ndarray | None = None
+    min_impulse_bit_n_s: np.ndarray | None = None
 
     @staticmethod
     def read(t: Table, timing: Timing) -> "Thrusters":
@@ -493,6 +499,14 @@ class FilterSettings:
     rmekf_r_is_covariance: bool = False
     rmekf_max_iterations: int = 10
     rmekf_tolerance: float = 1e-3
+    #: what the filters (and the bare propagator) know of the thrust: ``"commanded"`` (the
+    #: commanded valve schedule through the nominal ``[thrusters]`` geometry and forces: what
+    #: a flight filter has) or ``"applied"`` (what MuJoCo applied, dispersions included: an
+    #: oracle). The same numbers when nothing is dispersed.
+    actuator_knowledge: str = "commanded"
+    #: the mass and inertia the filters assume; None: the nominal ``[body]``
+    mass_kg: float | None = None
+    inertia_kg_m2: np.ndarray | None = None
 
     @staticmethod
     def default() -> "FilterSettings":
@@ -535,10 +549,19 @@ class FilterSettings:
         tol = t.number("rmekf_tolerance", 1e-3)
         if not 0.0 < tol < 1.0:
             raise t.fail("rmekf_tolerance", tol, "a number strictly between 0 and 1")
+        knowledge = t.string("actuator_knowledge", "commanded", choices=("commanded", "applied"))
+        f_mass = None
+        if "mass_kg" in t._data:
+            f_mass = t.number("mass_kg", unit="kg", positive=True)
+        f_inertia = None
+        if "inertia_kg_m2" in t._data:
+            f_inertia = t.array("inertia_kg_m2", (3, 3), unit="kg m^2")
+            check_inertia(f_inertia, t, "inertia_kg_m2")
         t.finish()
         return FilterSettings(tuple(kinds_raw), init, w0, sig["p0_sigma_r_m"], sig["p0_sigma_v_m_s"],
                               sig["p0_sigma_theta_rad"], sig["p0_sigma_omega_rad_s"], f_psd, tau_psd,
-                              f_scale, tau_scale, gate, meas_scale, max_dt, mean_prop, dof, r_is_cov, iters, tol)
+                              f_scale, tau_scale, gate, meas_scale, max_dt, mean_prop, dof, r_is_cov, iters, tol,
+                              knowledge, f_mass, f_inertia)
 
     def p0(self) -> np.ndarray:
         """P0 (12, 12), diagonal, on ``[dr, dv, dtheta, domega]``."""
@@ -603,6 +626,17 @@ class Scenario:
     filter: FilterSettings = field(default_factory=lambda: FilterSettings.default())
     #: the summaries (``[statistics]``, all keys optional)
     statistics: Statistics = field(default_factory=lambda: Statistics(5.0, "filter"))
+    #: how each trial's truth departs from this nominal scenario (``[dispersion]``,
+    #: :mod:`relnav.dispersion`); empty: none
+    dispersion: Dispersion = field(default_factory=lambda: Dispersion.none())
+
+    def filter_body(self) -> tuple[float, np.ndarray]:
+        """``(mass_kg, inertia_kg_m2)`` the filters assume: ``[filter]``'s, else the nominal
+        ``[body]`` (never a trial's dispersed truth)."""
+        fs = self.filter
+        mass = fs.mass_kg if fs.mass_kg is not None else self.body.mass_kg
+        inertia = fs.inertia_kg_m2 if fs.inertia_kg_m2 is not None else self.body.inertia_kg_m2
+        return mass, inertia
 
 
 def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any] | None, source: str) -> dict[str, Any]:
@@ -680,8 +714,9 @@ def scenario_from_dict(
     camera = Camera.read(top.table("camera"))
     filter_settings = FilterSettings.read(top.table("filter"))
     statistics = Statistics.read(top.table("statistics"), timing)
+    dispersion = Dispersion.read(top.table("dispersion"), thrusters.geometry.count)
     top.finish()
-    return Scenario(
+    sc = Scenario(
         name=name,
         description=description,
         source=source,
@@ -695,3 +730,7 @@ def scenario_from_dict(
         filter=filter_settings,
         statistics=statistics,
     )
+    if dispersion.active:
+        check_body(dispersion, body.mass_kg, body.inertia_kg_m2, source, MUJOCO_MIN_MASS_KG, MUJOCO_MIN_INERTIA_KG_M2)
+        sc = replace(sc, dispersion=dispersion)
+    return sc

@@ -195,3 +195,41 @@ def schedule_on(firings: list[Firing] | tuple[Firing, ...], n_thrusters: int, st
             raise ValueError(f"firing {f} is not a whole number of steps inside the run")
         on[k0 : k0 + n, list(f.thrusters)] = 1.0
     return on
+
+
+def actuated_on(
+    on: np.ndarray,
+    dt_s: float,
+    force_n: np.ndarray,
+    valve_delay_s: np.ndarray | None = None,
+    min_impulse_bit_n_s: np.ndarray | None = None,
+) -> np.ndarray:
+    """What the valves do with the commanded schedule ``on`` (``(steps, n)`` of 0/1, from
+    :func:`schedule_on`): ``(steps, n)`` on-fractions in ``[0, 1]``.
+
+    Each commanded pulse (a run of open steps of one thruster) whose impulse ``F_i t`` is
+    below ``min_impulse_bit_n_s[i]`` does not fire; every other pulse opens and closes
+    ``valve_delay_s[i]`` late (the same duration), and a step the valve is open for part of
+    holds the open fraction (MuJoCo's ``ctrl``: the mean thrust over the step, the same
+    impulse). A pulse delayed past the end of the run is cut there.
+    """
+    steps, n = on.shape
+    if valve_delay_s is None and min_impulse_bit_n_s is None:
+        return on
+    delay = np.zeros(n) if valve_delay_s is None else np.asarray(valve_delay_s, float)
+    mib = np.zeros(n) if min_impulse_bit_n_s is None else np.asarray(min_impulse_bit_n_s, float)
+    out = np.zeros((steps, n))
+    edges = np.arange(steps + 1) * dt_s
+    for i in range(n):
+        col = on[:, i] > 0.5
+        if not np.any(col):
+            continue
+        d = np.diff(np.r_[0, col.astype(np.int8), 0])
+        starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+        for k0, k1 in zip(starts, ends):
+            if force_n[i] * (k1 - k0) * dt_s < mib[i]:
+                continue
+            a, b = k0 * dt_s + delay[i], k1 * dt_s + delay[i]
+            overlap = np.clip(np.minimum(edges[1:], b) - np.maximum(edges[:-1], a), 0.0, None) / dt_s
+            out[:, i] += overlap
+    return np.clip(out, 0.0, 1.0)

@@ -27,15 +27,16 @@ What acted on the body is returned per step in two forms:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Sequence
 
 import numpy as np
 
 from relnav import mjcf
-from relnav.quat import rotation_matrix
+from relnav.dispersion import TrialDraws, draw
+from relnav.quat import quat_from_rotvec, quat_mul, rotation_matrix
 from relnav.scenario import Scenario
-from relnav.thrusters import schedule_on
+from relnav.thrusters import ThrusterGeometry, actuated_on, schedule_on
 
 #: ``spawn_key`` of the air-draft random stream: the drafts of seed ``s`` come from
 #: ``numpy.random.default_rng(SeedSequence(s, spawn_key=(DRAFT_STREAM,)))``, so other users
@@ -67,7 +68,9 @@ class TruthRun:
     disturbance_force_obs_n: np.ndarray
     #: (N-1, 3) air-draft torque as written to ``xfrc_applied``, observer axes, N m
     disturbance_torque_obs_nm: np.ndarray
-    #: (N-1, n_thrusters) valve commands (0 closed, 1 open) over each step
+    #: (N-1, n_thrusters) what the valves did: the open fraction of each step (the
+    #: commands, 0 or 1, unless ``[dispersion]`` gave the trial valve delays or minimum
+    #: impulse bits)
     thruster_on: np.ndarray
     mass_kg: float
     #: (3, 3) the inertia tensor given to MuJoCo (matrix of eq. 10)
@@ -75,6 +78,10 @@ class TruthRun:
     dt_s: float
     seed: int
     scenario_name: str
+    #: the trial's ``[dispersion]`` draws (item key -> array; empty: the nominal truth)
+    dispersion: dict[str, np.ndarray] = field(default_factory=dict)
+    #: (N-1, n_thrusters) the valve commands (0 closed, 1 open) over each step
+    commanded_on: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -116,7 +123,9 @@ class _Plan:
         m = self.model
         self.body_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, mjcf.BODY_NAME)
         steps, dt = scenario.timing.steps, scenario.timing.dt_s
-        self.on = schedule_on(scenario.thrusters.pulses, m.nu, steps, dt)
+        th = scenario.thrusters
+        self.commanded = schedule_on(th.pulses, m.nu, steps, dt)
+        self.on = actuated_on(self.commanded, dt, th.geometry.force_n, th.valve_delay_s, th.min_impulse_bit_n_s)
         a = mjcf.thruster_wrench_matrix(m)
         self.thrust_force_body = self.on @ a[:3].T
         self.thrust_torque_body = self.on @ a[3:].T
@@ -148,7 +157,8 @@ class _Plan:
         p, v = self.qpos_at, self.qvel_at
         return np.concatenate([s[..., p : p + 3], s[..., v : v + 3], s[..., p + 3 : p + 7], s[..., v + 3 : v + 6]], axis=-1)
 
-    def run(self, x: np.ndarray, force_obs: np.ndarray, torque_obs: np.ndarray, seed: int) -> TruthRun:
+    def run(self, x: np.ndarray, force_obs: np.ndarray, torque_obs: np.ndarray, seed: int,
+            draws: dict[str, np.ndarray] | None = None) -> TruthRun:
         sc = self.scenario
         steps, dt = sc.timing.steps, sc.timing.dt_s
         q = x[:, 6:10]
@@ -172,6 +182,8 @@ class _Plan:
             dt_s=dt,
             seed=seed,
             scenario_name=sc.name,
+            dispersion=dict(draws or {}),
+            commanded_on=self.commanded.copy(),
         )
 
 
@@ -196,25 +208,107 @@ def _rollout(plan: _Plan, controls: np.ndarray, nthread: int) -> np.ndarray:
     return state
 
 
-#: The plan of the last scenario simulated (``Scenario`` is frozen, so a plan built for the
-#: same object stays valid): a Monte Carlo worker compiles the model once, not per trial.
-_last_plan: tuple[Scenario, _Plan] | None = None
+#: The plans of the last two scenarios simulated (``Scenario`` is frozen, so a plan built
+#: for the same object stays valid): a Monte Carlo worker compiles the nominal model once,
+#: not per trial (a dispersed trial compiles its own truth model).
+_plans: list[tuple[Scenario, _Plan]] = []
 
 
 def _plan_for(scenario: Scenario) -> _Plan:
-    global _last_plan
-    if _last_plan is None or _last_plan[0] is not scenario:
-        _last_plan = (scenario, _Plan(scenario))
-    return _last_plan[1]
+    for sc, plan in _plans:
+        if sc is scenario:
+            return plan
+    plan = _Plan(scenario)
+    _plans.insert(0, (scenario, plan))
+    del _plans[2:]
+    return plan
+
+
+def trial_scenario(scenario: Scenario, seed: int) -> tuple[Scenario, dict[str, np.ndarray]]:
+    """The scenario MuJoCo simulates in trial ``seed`` and the draws that made it: the
+    nominal ``scenario`` itself unless it has a ``[dispersion]`` (:mod:`relnav.dispersion`)."""
+    d = scenario.dispersion
+    if not d.active:
+        return scenario, {}
+    draws = draw(d, seed, scenario.thrusters.geometry.count)
+    return dispersed_scenario(scenario, draws), draws.values
+
+
+def dispersed_scenario(scenario: Scenario, draws: TrialDraws) -> Scenario:
+    """The nominal ``scenario`` with ``draws`` applied: what MuJoCo simulates in the trial
+    (:mod:`relnav.dispersion` says what each item means)."""
+
+    v = draws.values
+    if not v:
+        return scenario
+    ini = scenario.initial
+    q = ini.q
+    if "initial.attitude_rad" in v:
+        q = quat_mul(q, quat_from_rotvec(v["initial.attitude_rad"]))
+        q = q / np.linalg.norm(q)
+    initial = replace(ini, r_m=ini.r_m + v.get("initial.r_m", 0.0), v_m_s=ini.v_m_s + v.get("initial.v_m_s", 0.0), q=q,
+                      omega_b_rad_s=ini.omega_b_rad_s + v.get("initial.omega_b_rad_s", 0.0))
+    body = scenario.body
+    mass = body.mass_kg + float(v.get("body.mass_kg", np.zeros(1))[0])
+    j = body.inertia_kg_m2
+    if "body.principal_moments_kg_m2" in v or "body.principal_axes_rad" in v:
+        eig, axes = np.linalg.eigh(0.5 * (j + j.T))
+        eig = eig + v.get("body.principal_moments_kg_m2", 0.0)
+        if "body.principal_axes_rad" in v:
+            axes = rotation_matrix(quat_from_rotvec(v["body.principal_axes_rad"])) @ axes
+        j = axes @ np.diag(eig) @ axes.T
+        j = 0.5 * (j + j.T)
+    body = replace(body, mass_kg=mass, inertia_kg_m2=j)
+    th = scenario.thrusters
+    geo = th.geometry
+    force = geo.force_n.copy()
+    dirs = geo.directions.copy()
+    if "thrusters.force_scale" in v:
+        force = force * (1.0 + v["thrusters.force_scale"][:, 0])
+    if "thrusters.misalignment_rad" in v:
+        tilt = v["thrusters.misalignment_rad"]
+        for i in range(geo.count):
+            e1, e2 = _perpendicular_axes(dirs[i])
+            rv = tilt[i, 0] * e1 + tilt[i, 1] * e2
+            dirs[i] = rotation_matrix(quat_from_rotvec(rv)) @ dirs[i]
+            dirs[i] /= np.linalg.norm(dirs[i])
+    geometry = ThrusterGeometry(geo.positions_m.copy(), dirs, force)
+    delay = v["thrusters.valve_delay_s"][:, 0] if "thrusters.valve_delay_s" in v else None
+    mib = v["thrusters.min_impulse_bit_n_s"][:, 0] if "thrusters.min_impulse_bit_n_s" in v else None
+    thrusters = replace(th, geometry=geometry, valve_delay_s=delay, min_impulse_bit_n_s=mib)
+    return replace(scenario, initial=initial, body=body, thrusters=thrusters)
+
+
+def _perpendicular_axes(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors perpendicular to ``d`` and to each other (fixed by ``d`` alone)."""
+    helper = np.eye(3)[int(np.argmin(np.abs(d)))]
+    e1 = np.cross(d, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(d, e1)
+
+
+def commanded_thrust(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """``(force_body_n, torque_body_nm)``, each ``(steps, 3)``: the commanded valve schedule
+    through the nominal geometry and forces (what the filters know with ``[filter]
+    actuator_knowledge = "commanded"``); exactly the truth's thrust when nothing is
+    dispersed."""
+    plan = _plan_for(scenario)
+    a = mjcf.thruster_wrench_matrix(plan.model)
+    if plan.on is plan.commanded:
+        return plan.thrust_force_body, plan.thrust_torque_body
+    return plan.commanded @ a[:3].T, plan.commanded @ a[3:].T
 
 
 def simulate_truth(scenario: Scenario, seed: int = 0) -> TruthRun:
-    """Run MuJoCo over ``scenario`` (its thruster schedule, its drafts drawn with ``seed``)."""
+    """Run MuJoCo over ``scenario`` (its thruster schedule, its drafts drawn with ``seed``;
+    with a ``[dispersion]``, the truth of trial ``seed``: :func:`trial_scenario`)."""
     seed = _check_seed(seed)
-    plan = _plan_for(scenario)
+    truth_sc, draws = trial_scenario(scenario, seed)
+    # a trial's own model is not cached: the nominal plan stays (commanded_thrust)
+    plan = _Plan(truth_sc) if draws else _plan_for(scenario)
     f_obs, tau_obs = draft_wrench_obs(scenario, seed)
     state = _rollout(plan, plan.controls(f_obs, tau_obs)[None], 0)
-    return plan.run(plan.states(state[0]), f_obs, tau_obs, seed)
+    return plan.run(plan.states(state[0]), f_obs, tau_obs, seed, draws)
 
 
 def simulate_truth_batch(scenario: Scenario, seeds: Sequence[int], nthread: int = 0) -> list[TruthRun]:
@@ -224,6 +318,8 @@ def simulate_truth_batch(scenario: Scenario, seeds: Sequence[int], nthread: int 
     seeds = [_check_seed(s) for s in seeds]
     if not seeds:
         return []
+    if scenario.dispersion.active:  # one model per trial: no shared rollout
+        return [simulate_truth(scenario, s) for s in seeds]
     plan = _plan_for(scenario)
     drafts = [draft_wrench_obs(scenario, s) for s in seeds]
     controls = np.stack([plan.controls(f, tau) for f, tau in drafts])
