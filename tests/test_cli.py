@@ -186,8 +186,9 @@ def test_montecarlo_runs_resumes_and_aggregates(tmp_path: Path):
         assert t.stat().st_mtime_ns == mtimes[t.name], f"{t.name} was rerun"
     s = json.loads((out / "summary.json").read_text())
     assert s["trials"] == 6
-    rows = next(v for k, v in s["tables"].items() if k.startswith("RMS error per state"))
-    assert [r["state"] for r in rows] == [f"{i + 1} {n}" for i, n in enumerate(STATE_NAMES)]
+    rows = s["tables"]["rms_per_state_steady"]
+    assert s["headings"]["rms_per_state_steady"].startswith("RMS error per state")
+    assert [(r["state_number"], r["state"]) for r in rows] == [(i + 1, n) for i, n in enumerate(STATE_NAMES)]
     assert all(r["ukf_rms"] > 0 for r in rows)
     for n in ("mc_rms_per_state", "mc_nees", "mc_nis", "mc_pcrb"):
         assert (out / f"{n}.png").stat().st_size > 10_000

@@ -119,15 +119,20 @@ def test_a_trial_file_of_another_layout_is_not_kept(tmp_path: Path):
     sc = scenario_from_dict({"scenario": {"duration_s": 2.0}}, source="<test>")
     (tmp_path / "trials").mkdir()
     n = sc.timing.steps // 5 + 1
-    ok = {"t_s": np.zeros(n), "valid_images": np.array(1), "outliers": np.array(0)}
+    from relnav.dataset import dispersion_variable
+    from relnav.dispersion import zero_draws
+
+    ok = {"t_s": np.zeros(n), "valid_images": np.array(1), "outliers": np.array(0), "firing": np.zeros(n, np.int8)}
+    ok |= {dispersion_variable(k): v for k, v in zero_draws(12).items()}
     for k in ("mekf", "ukf"):
-        ok |= {f"{k}_rms13": np.zeros(13), f"{k}_rms12": np.zeros(12), f"{k}_sq12": np.zeros((n, 12), np.float32),
+        ok |= {f"{k}_rms13": np.zeros(13), f"{k}_rms12": np.zeros(12), f"{k}_err12": np.zeros((n, 12), np.float32),
+               f"{k}_sig12": np.zeros((n, 12), np.float32), f"{k}_gated": np.zeros(n, np.int8),
                f"{k}_nees": np.zeros(n, np.float32), f"{k}_nis": np.zeros(n, np.float32)}
     np.savez(trial_path(tmp_path, 0), **ok)
-    np.savez(trial_path(tmp_path, 1), **{**ok, "ukf_sq12": np.zeros((n - 1, 12))})
+    np.savez(trial_path(tmp_path, 1), **{**ok, "ukf_err12": np.zeros((n - 1, 12))})
     np.savez(trial_path(tmp_path, 2), **{k: v for k, v in ok.items() if k != "mekf_nis"})
     assert _trial_problem(trial_path(tmp_path, 0), sc) is None
-    assert "ukf_sq12 has shape" in str(_trial_problem(trial_path(tmp_path, 1), sc))
+    assert "ukf_err12 has shape" in str(_trial_problem(trial_path(tmp_path, 1), sc))
     assert "lacks mekf_nis" in str(_trial_problem(trial_path(tmp_path, 2), sc))
     assert _trials_to_run(tmp_path, sc, [0, 1, 2, 3]) == [1, 2, 3]
     assert trial_path(tmp_path, 0).exists() and not trial_path(tmp_path, 1).exists()

@@ -27,6 +27,7 @@ from relnav.scenario import ConfigError, load_scenario
 
 if TYPE_CHECKING:
     from relnav.camera import Measurements, simulate_measurements
+    from relnav.dataset import open_campaign
     from relnav.truth import TruthRun, simulate_truth, simulate_truth_batch
 
 #: Names imported on first use: the camera (OpenCV) and truth (MuJoCo) modules take ~40 MB
@@ -37,6 +38,7 @@ _LAZY = {
     "TruthRun": "relnav.truth",
     "simulate_truth": "relnav.truth",
     "simulate_truth_batch": "relnav.truth",
+    "open_campaign": "relnav.dataset",
 }
 
 
@@ -66,4 +68,5 @@ __all__ = [
     "TruthRun",
     "simulate_truth",
     "simulate_truth_batch",
+    "open_campaign",
 ]

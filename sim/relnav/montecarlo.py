@@ -31,6 +31,7 @@ import json
 import logging
 import os
 import signal
+import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -41,6 +42,8 @@ import numpy as np
 
 from relnav.metrics import (ERROR_NAMES, STATE_NAMES, chi2_band, error_state, mean_confidence, nis_window_test,
                             paired_difference, rms, state_difference)
+from relnav.dataset import ERROR_UNITS, campaign_dataset, dispersion_variable, write_campaign
+from relnav.dispersion import describe, zero_draws
 from relnav.results import json_default, machine_description
 from relnav.scenario import Scenario, scenario_from_dict
 
@@ -85,6 +88,8 @@ def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict
     t_conv = convergence_time_s(scenario)
     sel = res.t_s >= t_conv
     rec = slice(0, None, RECORD_EVERY)
+    n = len(res.t_s)
+    windows = np.arange(0, n, RECORD_EVERY)  # recorded row j stands for steps [j R, (j + 1) R)
     arrays: dict[str, np.ndarray] = {"t_s": res.t_s[rec]}
     for kind, tr in res.tracks.items():
         e12 = res.errors(kind)
@@ -93,9 +98,12 @@ def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict
         arrays[f"{kind}_rms12"] = rms(e12[sel], axis=0)
         arrays[f"{kind}_rms13_all"] = rms(d13, axis=0)
         arrays[f"{kind}_rms12_all"] = rms(e12, axis=0)
-        arrays[f"{kind}_sq12"] = np.square(e12[rec]).astype(np.float32)
+        arrays[f"{kind}_err12"] = e12[rec].astype(np.float32)
+        arrays[f"{kind}_sig12"] = tr.sigma[rec].astype(np.float32)
         arrays[f"{kind}_nees"] = res.nees(kind)[rec].astype(np.float32)
         arrays[f"{kind}_nis"] = tr.nis[rec].astype(np.float32)
+        refused = (np.asarray(tr.updated, bool) & ~np.asarray(tr.accepted, bool)).astype(np.int16)
+        arrays[f"{kind}_gated"] = np.add.reduceat(refused, windows).astype(np.int8)
         arrays[f"{kind}_reinit"] = np.array(tr.reinit_count)
         arrays[f"{kind}_diverged"] = np.array(nis_window_test(res.t_s, tr.nis).diverged)
     e_prop = error_state(res.prop, res.truth.x)
@@ -103,6 +111,11 @@ def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict
     arrays["prop_rms12_all"] = rms(e_prop, axis=0)
     arrays["valid_images"] = np.array(int(np.sum(res.meas.valid)))
     arrays["outliers"] = np.array(int(np.sum(res.meas.outlier)))
+    open_rows = np.r_[np.any(res.truth.thruster_on > 0, axis=1), False].astype(np.int16)
+    arrays["firing"] = (np.add.reduceat(open_rows, windows) > 0).astype(np.int8)
+    draws = zero_draws(scenario.thrusters.geometry.count) | res.truth.dispersion
+    for key, value in draws.items():
+        arrays[dispersion_variable(key)] = np.asarray(value, dtype=float)
     path = trial_path(Path(out_dir), seed)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
     np.savez(tmp, allow_pickle=False, **arrays)
@@ -149,7 +162,11 @@ def run_campaign(
     if todo:
         from dask.distributed import as_completed
 
+        _stage(progress, f"connecting to the scheduler {scheduler}" if scheduler
+               else f"starting a local cluster of {workers} worker process(es)")
         with _dask_client(scheduler, workers) as client:
+            _stage(progress, f"cluster up ({len(client.scheduler_info().get('workers', {}))} worker(s)); "
+                   f"{len(todo)} trial(s) to run, {trials - len(todo)} reused")
             (out / "trials").mkdir(parents=True, exist_ok=True)
             _check_same_scenario(out, scenario, write=True)
             futures = [client.submit(run_trial, scenario.raw, scenario.source, s, str(out.resolve()), pure=False, key=f"trial-{s}")
@@ -162,7 +179,7 @@ def run_campaign(
             finally:
                 bar(0, close=True)
     seconds = time.perf_counter() - t0
-    summary = aggregate(scenario, out, seeds, figures=figures, command=command)
+    summary = aggregate(scenario, out, seeds, figures=figures, command=command, progress=progress)
     summary["campaign"] = {
         "trials": trials,
         "ran_now": len(todo),
@@ -230,10 +247,12 @@ def _trial_problem(path: Path, scenario: Scenario) -> str | None:
     """Why the trial file ``path`` cannot be used (None: it can): every array is read back
     whole (the zip CRCs are checked) and has the layout :func:`run_trial` writes."""
     n_rec = scenario.timing.steps // RECORD_EVERY + 1
-    want: dict[str, tuple[int, ...]] = {"t_s": (n_rec,), "valid_images": (), "outliers": ()}
+    want: dict[str, tuple[int, ...]] = {"t_s": (n_rec,), "valid_images": (), "outliers": (), "firing": (n_rec,)}
     for k in scenario.filter.kinds:
-        want |= {f"{k}_rms13": (13,), f"{k}_rms12": (12,), f"{k}_sq12": (n_rec, 12), f"{k}_nees": (n_rec,),
-                 f"{k}_nis": (n_rec,)}
+        want |= {f"{k}_rms13": (13,), f"{k}_rms12": (12,), f"{k}_err12": (n_rec, 12), f"{k}_sig12": (n_rec, 12),
+                 f"{k}_nees": (n_rec,), f"{k}_nis": (n_rec,), f"{k}_gated": (n_rec,)}
+    for key, value in zero_draws(scenario.thrusters.geometry.count).items():
+        want[dispersion_variable(key)] = value.shape
     try:
         with np.load(path, allow_pickle=False) as z:
             missing = sorted(set(want) - set(z.files))
@@ -284,6 +303,16 @@ def _check_same_scenario(out: Path, scenario: Scenario, *, write: bool = True) -
         tmp = marker.with_name(f".{marker.name}.tmp")
         tmp.write_text(text, encoding="utf-8")
         os.replace(tmp, marker)
+
+
+def _stage(enabled: bool, message: str) -> None:
+    """One progress line for a long step: on stderr (beside the trials' bar) when
+    ``enabled``, and always in the log (``-v``)."""
+    _log.info(message)
+    if enabled:
+        from tqdm import tqdm
+
+        tqdm.write(f"montecarlo: {message}", file=sys.stderr)
 
 
 def _progress(total: int, enabled: bool, unit: str) -> Callable[..., None]:
@@ -342,14 +371,14 @@ def _rms_rows(z: dict[str, np.ndarray], kinds: list[str], suffix: str) -> tuple[
     both = "mekf" in kinds and "ukf" in kinds
     diff = paired_difference(z[f"mekf_rms13{suffix}"], z[f"ukf_rms13{suffix}"]) if both else None
     for i, s in enumerate(STATE_NAMES):
-        row: dict[str, Any] = {"state": f"{i + 1} {s}"}
+        row: dict[str, Any] = {"state_number": i + 1, "state": s}
         for k in kinds:
             row[f"{k}_rms"] = float(mean13[k][i])
         if diff is not None:
-            row["mekf-ukf"] = float(diff.mean[i])
-            row["95% CI low"] = float(diff.low[i])
-            row["95% CI high"] = float(diff.high[i])
-            row["relative (%)"] = float(100 * diff.mean[i] / mean13["ukf"][i])
+            row["mekf_minus_ukf"] = float(diff.mean[i])
+            row["ci95_low"] = float(diff.low[i])
+            row["ci95_high"] = float(diff.high[i])
+            row["relative_pct"] = float(100 * diff.mean[i] / mean13["ukf"][i])
             row["verdict"] = verdict(diff.low[i], diff.high[i], diff.mean[i], mean13["ukf"][i])
         rows.append(row)
     return rows, {"mean": mean13, "low": low13, "high": high13}
@@ -360,7 +389,7 @@ def _error_state_rows(z: dict[str, np.ndarray], kinds: list[str], suffix: str, p
     ``prop_oracle`` from the true x0), mean over trials."""
     rows = []
     for i, e in enumerate(ERROR_NAMES):
-        row: dict[str, Any] = {"error state": e}
+        row: dict[str, Any] = {"state": e, "unit": ERROR_UNITS[i]}
         for k in kinds + ["prop"]:
             key = f"{k}_rms12{suffix}"
             if key in z:
@@ -369,17 +398,27 @@ def _error_state_rows(z: dict[str, np.ndarray], kinds: list[str], suffix: str, p
     return rows
 
 
-def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: bool = True, command: str = "") -> dict[str, Any]:
-    """Campaign statistics from the trial files; writes ``campaign.npz`` and figures."""
+def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: bool = True, command: str = "",
+              progress: bool = False) -> dict[str, Any]:
+    """Campaign statistics from the trial files; writes ``campaign.npz``, ``campaign.nc``
+    and figures (``progress``: a line on stderr for each stage)."""
     from relnav import plots
     from relnav.bounds import bound_names, pcrb_sigma
 
+    _stage(progress, f"aggregating: reading {len(seeds)} trial files")
     z = load_trials(out, seeds)
     n = len(seeds)
     kinds = [k for k in ("mekf", "ukf", "rmekf") if f"{k}_rms13" in z]
     t = z["t_s"][0]
     t_conv = convergence_time_s(scenario)
     windows = [(f"t >= {t_conv:g} s", "", t >= t_conv), ("whole run", "_all", np.ones(t.shape, bool))]
+    wkey = {"": "steady", "_all": "whole"}
+    headings: dict[str, str] = {}
+
+    def put(key: str, heading: str, rows: Any) -> None:
+        tables[key] = rows
+        headings[key] = heading
+
     prop = ("propagator from the TRUE x0: an oracle" if scenario.statistics.propagator_start == "truth"
             else "propagator from the filters' initial estimate")
     tables: dict[str, Any] = {}
@@ -390,9 +429,11 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
         rows13, ci = _rms_rows(z, kinds, suffix)
         if suffix == "":
             mean13, low13, high13 = ci["mean"], ci["low"], ci["high"]
-        tables[f"RMS error per state, {label}, mean over trials, and the paired MEKF - UKF difference"] = rows13
+        put(f"rms_per_state_{wkey[suffix]}",
+            f"RMS error per state, {label}, mean over trials, and the paired MEKF - UKF difference", rows13)
         prop_label = "prop_oracle" if scenario.statistics.propagator_start == "truth" else "prop"
-        tables[f"error-state RMS, {label} ({prop})"] = _error_state_rows(z, kinds, suffix, prop_label)
+        put(f"error_state_rms_{wkey[suffix]}", f"error-state RMS, {label} ({prop})",
+            _error_state_rows(z, kinds, suffix, prop_label))
     # consistency: average NEES / NIS over trials at each recorded step
     nees_band = chi2_band(12, n)
     nis_band = chi2_band(6, n)
@@ -403,7 +444,7 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
             warnings.simplefilter("ignore", category=RuntimeWarning)
             avg_nees[k] = np.nanmean(z[f"{k}_nees"].astype(float), axis=0)
             avg_nis[k] = np.nanmean(z[f"{k}_nis"].astype(float), axis=0)
-    for label, _, sel in windows:
+    for label, suffix, sel in windows:
         cons = []
         for k in kinds:
             a = avg_nees[k][sel]
@@ -411,49 +452,52 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
             fa, fb = np.isfinite(a), np.isfinite(b)
             cons.append({
                 "filter": k,
-                "mean NEES": float(np.nanmean(a)),
-                "steps in NEES band (%)": float(100 * np.mean(((a >= nees_band[0]) & (a <= nees_band[1]))[fa])),
-                "mean NIS": float(np.nanmean(b)),
-                "steps in NIS band (%)": float(100 * np.mean(((b >= nis_band[0]) & (b <= nis_band[1]))[fb])),
+                "mean_nees": float(np.nanmean(a)),
+                "nees_in_band_pct": float(100 * np.mean(((a >= nees_band[0]) & (a <= nees_band[1]))[fa])),
+                "mean_nis": float(np.nanmean(b)),
+                "nis_in_band_pct": float(100 * np.mean(((b >= nis_band[0]) & (b <= nis_band[1]))[fb])),
             })
-        tables[f"consistency, {label} (NEES band {nees_band[0]:.2f}..{nees_band[1]:.2f}, "
-               f"NIS band {nis_band[0]:.2f}..{nis_band[1]:.2f})"] = cons
+        put(f"consistency_{wkey[suffix]}", f"consistency, {label} (NEES band {nees_band[0]:.2f}..{nees_band[1]:.2f}, "
+            f"NIS band {nis_band[0]:.2f}..{nis_band[1]:.2f})", cons)
     health = []
     for k in kinds:
         r = z.get(f"{k}_reinit")
         d = z.get(f"{k}_diverged")
         health.append({
             "filter": k,
-            "trials re-initialised": int(np.sum(r > 0)) if r is not None else 0,
-            "re-initialisations": int(np.sum(r)) if r is not None else 0,
-            "trials flagged diverged (windowed NIS)": int(np.sum(d)) if d is not None else 0,
+            "trials_reinitialised": int(np.sum(r > 0)) if r is not None else 0,
+            "reinitialisations": int(np.sum(r)) if r is not None else 0,
+            "trials_diverged": int(np.sum(d)) if d is not None else 0,
         })
-    tables["filter health (re-initialisations after a failed covariance check; windowed NIS divergence)"] = health
+    put("filter_health", "filter health (re-initialisations after a failed covariance check; trials flagged diverged "
+        "by the windowed NIS test)", health)
     # RMS against time and the bounds
-    rms_t = {k: np.sqrt(np.nanmean(z[f"{k}_sq12"].astype(float), axis=0)) for k in kinds}
+    rms_t = {k: np.sqrt(np.nanmean(np.square(z[f"{k}_err12"].astype(float)), axis=0)) for k in kinds}
     n_bound = min(PCRB_TRIALS, n)
+    _stage(progress, f"aggregating: the bounds from {n_bound} truth trajectories")
     sigs: dict[str, np.ndarray] = {}
     for bkind, bname in bound_names(scenario).items():
         _, sig_full = pcrb_sigma(scenario, list(seeds[:n_bound]), bkind)
         _, sig_traj = pcrb_sigma(scenario, list(seeds[:n_bound]), bkind, average="trajectory")
         sigs[bkind] = sig_full[::RECORD_EVERY]
         sigs[f"{bkind}_trajectory"] = sig_traj[::RECORD_EVERY]
-        for label, _, sel in windows:
+        for label, suffix, sel in windows:
             rows = []
             for i, e in enumerate(ERROR_NAMES):
-                row: dict[str, Any] = {"error state": e}
-                for avg, name in (("", "inv(mean J)"), ("_trajectory", "mean(inv J)")):
+                row: dict[str, Any] = {"state": e, "unit": ERROR_UNITS[i]}
+                for avg, name in (("", "information_avg"), ("_trajectory", "trajectory_avg")):
                     sig = sigs[bkind + avg]
                     ok = sel & np.isfinite(sig[:, i])
                     # medians over the window: the first rows hold the diffuse prior's bound
-                    row[f"sqrt bound {name}"] = float(np.median(sig[ok, i]))
+                    row[f"sqrt_bound_{name}"] = float(np.median(sig[ok, i]))
                     for k in kinds:
-                        row[f"{k} RMS / sqrt bound {name}"] = float(np.nanmedian(rms_t[k][ok, i] / sig[ok, i]))
+                        row[f"{k}_rms_over_bound_{name}"] = float(np.nanmedian(rms_t[k][ok, i] / sig[ok, i]))
                 rows.append(row)
-            tables[f"RMS error against the {bname}, {label} ({n_bound} truth trajectories; information averaged, "
-                   f"and per-trajectory bounds averaged; medians over the window)"] = rows
+            put(f"bound_{bkind}_{wkey[suffix]}", f"RMS error against the {bname}, {label} ({n_bound} truth trajectories; "
+                "information_avg: inv(mean J), trajectory_avg: mean(inv J); medians over the window)", rows)
     if "simulated" not in sigs:
-        tables["PCRB of the simulated noise"] = [{"note": f"not finite for camera.model = {scenario.camera.model!r}: the "
+        headings["bound_simulated_note"] = "PCRB of the simulated noise"
+        tables["bound_simulated_note"] = [{"note": f"not finite for camera.model = {scenario.camera.model!r}: the "
                                                   "pixel law's tilt density |t| exp(-d^2 t^4 / 8 s^2) has unbounded Fisher "
                                                   "information (docs/camera.md); only the nominal bound is given"}]
     summary = {
@@ -468,7 +512,10 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
         "camera_model": scenario.camera.model,
         "camera_covariance_frame": scenario.camera.covariance_frame,
         "mekf_mean_propagation": scenario.filter.mekf_mean_propagation,
+        "actuator_knowledge": scenario.filter.actuator_knowledge,
+        "dispersion": describe(scenario.dispersion),
         "tables": tables,
+        "headings": headings,
     }
     tmp = out / ".campaign.tmp.npz"
     np.savez(tmp, allow_pickle=False, t_s=t, pcrb_sigma=sigs["nominal"], nees_band=np.array(nees_band),
@@ -477,7 +524,10 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
              **{f"{k}_avg_nis": avg_nis[k] for k in kinds}, **{f"{k}_rms13": z[f"{k}_rms13"] for k in kinds},
              **{f"{k}_rms13_all": z[f"{k}_rms13_all"] for k in kinds if f"{k}_rms13_all" in z})
     os.replace(tmp, out / "campaign.npz")
+    _stage(progress, "aggregating: writing campaign.nc")
+    write_campaign(campaign_dataset(scenario, z, seeds, RECORD_EVERY), out)
     if figures and mean13 is not None and low13 is not None and high13 is not None:
+        _stage(progress, "aggregating: figures")
         plots.mc_rms_per_state(mean13, low13, high13, out)
         plots.mc_consistency(t, avg_nees, nees_band, out, name="NEES", dof=12)
         plots.mc_consistency(t, avg_nis, nis_band, out, name="NIS", dof=6)

@@ -360,6 +360,14 @@ def run_table(res: RunResult) -> dict[str, np.ndarray]:
     cols["meas_valid"] = valid
     cols["meas_outlier"] = outl
     cols["meas_eta2"] = eta2
+    # the camera's reported R (6 x 6 on [dr, dtheta]; the filters use meas_cov_scale x R),
+    # upper triangle, NaN without a valid image
+    r_cov = np.full((n, 6, 6), np.nan)
+    r_cov[res.meas_step[v]] = res.meas.cov[v]
+    for a in range(6):
+        for b in range(a, 6):
+            cols[f"meas_cov_{MEAS_AXES[a]}_{MEAS_AXES[b]}"] = r_cov[:, a, b]
+    cols |= actuation_columns(res)
     for i, s in enumerate(STATE_NAMES):
         cols[f"prop_{s}"] = res.prop[:, i]
     for kind, tr in res.tracks.items():
@@ -378,6 +386,65 @@ def run_table(res: RunResult) -> dict[str, np.ndarray]:
         cols[f"{kind}_lost"] = _flags(tr.lost, n)
         cols[f"{kind}_nis_alarm"] = nis_window_test(res.t_s, tr.nis).alarm
     return cols
+
+
+#: the measurement's error axes, in the order of its covariance
+MEAS_AXES = ("rx", "ry", "rz", "thx", "thy", "thz")
+
+
+def actuation_columns(res: RunResult) -> dict[str, np.ndarray]:
+    """Per-step inputs as run.parquet columns (row k: held over [t_k, t_k+1); the last row
+    NaN): each thruster's open fraction as applied (``thruster_<i>_on``) and as commanded
+    (``thruster_<i>_cmd``), the applied thrust (``thrust_*``), the thrust the filters knew
+    (``known_*``, :func:`known_thrust`) and the air drafts (``draft_*``)."""
+    tr = res.truth
+    n = len(tr.t)
+
+    def pad(a: np.ndarray) -> np.ndarray:
+        out = np.full((n,) + a.shape[1:], np.nan)
+        out[: n - 1] = a
+        return out
+
+    cols: dict[str, np.ndarray] = {}
+    on = pad(tr.thruster_on)
+    cmd = pad(tr.commanded_on if tr.commanded_on is not None else tr.thruster_on)
+    for i in range(on.shape[1]):
+        cols[f"thruster_{i:02d}_on"] = on[:, i]
+        cols[f"thruster_{i:02d}_cmd"] = cmd[:, i]
+    f_known, tau_known = known_thrust(res.scenario, tr)
+    for name, arr in (("thrust_force_body_n", tr.thrust_force_body_n), ("thrust_torque_body_nm", tr.thrust_torque_body_nm),
+                      ("known_force_body_n", f_known), ("known_torque_body_nm", tau_known),
+                      ("draft_force_obs_n", tr.disturbance_force_obs_n), ("draft_torque_obs_nm", tr.disturbance_torque_obs_nm)):
+        full = pad(arr)
+        for j, ax in enumerate("xyz"):
+            cols[f"{name}_{ax}"] = full[:, j]
+    return cols
+
+
+def column_units(cols: Mapping[str, np.ndarray]) -> dict[str, str]:
+    """The unit of each run.parquet column (``""``: dimensionless or a flag)."""
+    state_units = dict(zip(STATE_NAMES, ["m"] * 3 + ["m/s"] * 3 + [""] * 4 + ["rad/s"] * 3))
+    err_units = dict(zip(ERROR_NAMES, ["m"] * 3 + ["m/s"] * 3 + ["rad"] * 3 + ["rad/s"] * 3))
+    out = {}
+    for c in cols:
+        unit = ""
+        last = c.rsplit("_", 1)[-1]
+        if c == "t_s":
+            unit = "s"
+        elif "_sig_" in c or "_err_" in c:
+            unit = err_units.get(last, "")
+        elif c.startswith(("truth_", "meas_", "prop_", "mekf_", "ukf_", "rmekf_")) and last in state_units:
+            unit = state_units[last]
+        if c.startswith("meas_cov_"):
+            a, b = c[len("meas_cov_"):].split("_")
+            ua, ub = ("m" if x.startswith("r") else "rad" for x in (a, b))
+            unit = f"{ua}^2" if ua == ub else f"{ua} {ub}"
+        for prefix, u in (("thrust_force", "N"), ("known_force", "N"), ("draft_force", "N"),
+                          ("thrust_torque", "N m"), ("known_torque", "N m"), ("draft_torque", "N m")):
+            if c.startswith(prefix):
+                unit = u
+        out[c] = unit
+    return out
 
 
 def _flags(v: np.ndarray, n: int) -> np.ndarray:
@@ -429,12 +496,17 @@ def summary(res: RunResult, command: str = "") -> dict[str, Any]:
             "valid": int(np.sum(res.meas.valid)),
             "outliers_injected": int(np.sum(res.meas.outlier)),
         },
+        "actuator_knowledge": res.scenario.filter.actuator_knowledge,
+        "dispersion": {k: np.asarray(v).tolist() for k, v in res.truth.dispersion.items()},
         "tables": {},
+        "headings": {},
     }
-    for label, t0 in window_names(res):
-        out["tables"][f"RMS error, {label} ({_prop_note(res)})"] = rms_table(res, after_s=t0)
+    keys = ("steady", "whole")
+    for (label, t0), w in zip(window_names(res), keys):
+        out["tables"][f"rms_{w}"] = rms_table(res, after_s=t0)
+        out["headings"][f"rms_{w}"] = f"RMS error, {label} ({_prop_note(res)})"
     health: dict[str, Any] = {}
-    for label, t0 in window_names(res):
+    for (label, t0), w in zip(window_names(res), keys):
         cons = []
         sel = res.t_s >= t0
         for k, tr in res.tracks.items():
@@ -448,7 +520,8 @@ def summary(res: RunResult, command: str = "") -> dict[str, Any]:
                     "rejected_by_gate": int(np.sum((tr.updated & ~tr.accepted)[sel])),
                 }
             )
-        out["tables"][f"consistency, {label} (NEES: 12 dof, NIS: 6 dof when consistent)"] = cons
+        out["tables"][f"consistency_{w}"] = cons
+        out["headings"][f"consistency_{w}"] = f"consistency, {label} (NEES: 12 dof, NIS: 6 dof when consistent)"
     for k, tr in res.tracks.items():
         test = nis_window_test(res.t_s, tr.nis)
         reinit = _flags(tr.reinit, len(res.t_s))
@@ -472,8 +545,9 @@ def print_summary(s: Mapping[str, Any], file: Any = None) -> None:
     f = file or sys.stdout
     print(f"{s['title']}  ({s['measurements']['valid']}/{s['measurements']['images']} valid images, "
           f"{s['measurements']['outliers_injected']} outliers injected, camera model {s['camera_model']})", file=f)
+    headings = s.get("headings", {})
     for name, rows in s["tables"].items():
-        print(f"\n{name}", file=f)
+        print(f"\n{headings.get(name, name)}", file=f)
         if not rows:
             continue
         cols = list(rows[0].keys())
@@ -507,12 +581,39 @@ def health_lines(s: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def write_parquet(cols: Mapping[str, np.ndarray], path: Path) -> None:
+def write_parquet(cols: Mapping[str, np.ndarray], path: Path, metadata: Mapping[str, str] | None = None) -> None:
+    """Write ``cols`` to ``path``; ``metadata``: the file's key-value metadata (strings)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     table = pa.table({k: np.asarray(v) for k, v in cols.items()})
+    if metadata:
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}), **{k: str(v) for k, v in metadata.items()}})
     pq.write_table(table, path)
+
+
+def read_parquet_metadata(path: Path) -> dict[str, str]:
+    """The key-value metadata of a parquet file (pandas' own ``pandas`` key left out)."""
+    import pyarrow.parquet as pq
+
+    md = pq.read_schema(path).metadata or {}
+    return {k.decode(): v.decode() for k, v in md.items() if k != b"pandas"}
+
+
+def run_metadata(res: RunResult, cols: Mapping[str, np.ndarray]) -> dict[str, str]:
+    """run.parquet's key-value metadata: provenance, units, the seed and the trial's draws."""
+    from relnav.dataset import provenance
+    from relnav.results import json_default
+
+    return {
+        **provenance(res.scenario),
+        "seed": str(res.seed),
+        "units": json.dumps(column_units(cols)),
+        "dispersion_draws": json.dumps(res.truth.dispersion, default=json_default),
+        "actuator_knowledge": res.scenario.filter.actuator_knowledge,
+        "meas_cov_scale": repr(res.scenario.filter.meas_cov_scale),
+        "meas_cov_frame": res.meas.cov_frame,
+    }
 
 
 def read_parquet(path: Path) -> dict[str, np.ndarray]:
@@ -531,7 +632,7 @@ def write_run(res: RunResult, out_dir: Path, *, command: str = "", figures: bool
     cols = run_table(res)
     s = summary(res, command)
     with atomic_output_dir(Path(out_dir)) as tmp:
-        write_parquet(cols, tmp / "run.parquet")
+        write_parquet(cols, tmp / "run.parquet", run_metadata(res, cols))
         (tmp / "summary.json").write_text(json.dumps(s, indent=1, default=json_default), encoding="utf-8")
         (tmp / "scenario.json").write_text(json.dumps(res.scenario.raw, indent=1, default=json_default), encoding="utf-8")
         np.savetxt(tmp / "fiducials_body_m.csv", res.scenario.camera.layout.markers_b_m, delimiter=",",
