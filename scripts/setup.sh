@@ -17,4 +17,6 @@ fi
 if [ -d rust/relnav-estimator ]; then
   cargo build --release --locked -p relnav-estimator -p relnav-loadgen
 fi
+# Debian's chromium, headless, for the report's browser test (scripts/install_chromium.sh).
+bash scripts/install_chromium.sh
 echo "relnav installed in $(pwd)/.venv"

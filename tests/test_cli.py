@@ -61,15 +61,17 @@ def test_run_figures_exist_and_report_references_them(run_dir: Path):
     figs = sorted(run_dir.glob("*.png"))
     names = {f.stem for f in figs}
     for n in ("tracking_position", "tracking_velocity", "tracking_quaternion", "tracking_rate",
-              "errors_position", "errors_attitude", "mekf_minus_ukf", "nis"):
+              "errors_position", "errors_attitude", "mekf_minus_ukf", "nis", "nees"):
         assert n in names, f"missing figure {n}.png"
     assert all(f.stat().st_size > 10_000 for f in figs), "figures should not be empty"
     p = relnav("report", str(run_dir))
     assert p.returncode == 0, p.stderr
     html = (run_dir / "report.html").read_text()
-    for f in figs:
-        assert f"src='{f.name}'" in html, f"report.html does not show {f.name}"
-    assert "RMS error" in html
+    import base64
+
+    for f in figs:  # embedded, byte for byte: a copied report.html shows every figure
+        assert f"src='data:image/png;base64,{base64.b64encode(f.read_bytes()).decode()}'" in html, f.name
+    assert "RMS error" in html and "<nav>" in html and "id='scenario'" in html
 
 
 @pytest.mark.slow
@@ -190,7 +192,8 @@ def test_montecarlo_runs_resumes_and_aggregates(tmp_path: Path):
     assert s["headings"]["rms_per_state_steady"].startswith("RMS error per state")
     assert [(r["state_number"], r["state"]) for r in rows] == [(i + 1, n) for i, n in enumerate(STATE_NAMES)]
     assert all(r["ukf_rms"] > 0 for r in rows)
-    for n in ("mc_rms_per_state", "mc_nees", "mc_nis", "mc_pcrb"):
+    for n in ("mc_rms_per_state", "mc_nees", "mc_nis", "mc_pcrb", "mc_spaghetti_position", "mc_spaghetti_attitude",
+              "mc_attitude_angle", "mc_mean_error", "mc_rms_vs_sigma", "mc_rms_groups"):
         assert (out / f"{n}.png").stat().st_size > 10_000
     z = np.load(out / "campaign.npz")
     assert z["ukf_rms13"].shape == (6, 13)

@@ -8,6 +8,7 @@ GIF (Pillow, always available) or MP4 (ffmpeg from ``imageio-ffmpeg``) by file e
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,8 @@ import numpy as np  # noqa: E402
 from matplotlib import animation  # noqa: E402
 
 from relnav.quat import rotation_matrix  # noqa: E402
+
+_log = logging.getLogger(__name__)
 
 #: SPHERES is roughly a 0.2 m cube-like polyhedron; a box of that size stands in for it.
 HALF_SIZE_M = 0.1
@@ -40,10 +43,12 @@ def animate(
     fiducials_body_m: np.ndarray | None = None,
     fps: int = 15,
     max_frames: int = 150,
+    progress: bool = False,
 ) -> Path:
     """Write the animation to ``out_path`` (``.gif`` or ``.mp4``) and return it.
 
-    ``estimates`` maps a filter name to its ``(r_m (N, 3), q (N, 4))``.
+    ``estimates`` maps a filter name to its ``(r_m (N, 3), q (N, 4))``; ``progress``: a
+    bar of the frames rendered on stderr (and a log line every 10 %).
     """
     out_path = Path(out_path)
     if out_path.suffix.lower() not in (".gif", ".mp4"):
@@ -112,12 +117,26 @@ def animate(
 
         matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
         writer = animation.FFMpegWriter(fps=fps, codec="libx264")
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(frames), unit="frame", desc="animation", mininterval=0.5, dynamic_ncols=True)
+
+    def rendered(i: int, total: int) -> None:
+        if bar is not None:
+            bar.update(1)
+        if total >= 10 and (i + 1) % max(1, total // 10) == 0:
+            _log.info(f"animation: {i + 1}/{total} frames")
+
     try:
-        anim.save(str(tmp), writer=writer, dpi=80)
+        anim.save(str(tmp), writer=writer, dpi=80, progress_callback=rendered)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     finally:
         plt.close(fig)
+        if bar is not None:
+            bar.close()
     tmp.replace(out_path)
     return out_path

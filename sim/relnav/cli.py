@@ -265,7 +265,8 @@ def cmd_animate(args: argparse.Namespace) -> int:
             r[:first], q[:first] = r[first], q[first]
             est[f] = (r, q)
     r_true, q_true = st("truth")
-    animate(cols["t_s"], r_true, q_true, est, out, fiducials_body_m=fid, fps=args.fps, max_frames=args.frames)
+    animate(cols["t_s"], r_true, q_true, est, out, fiducials_body_m=fid, fps=args.fps, max_frames=args.frames,
+            progress=sys.stderr.isatty())
     if out.parent.resolve() == d.resolve():
         register_file(d, out.name)
     print(f"wrote {out}")

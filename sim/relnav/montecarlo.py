@@ -525,13 +525,17 @@ def aggregate(scenario: Scenario, out: Path, seeds: Sequence[int], *, figures: b
              **{f"{k}_rms13_all": z[f"{k}_rms13_all"] for k in kinds if f"{k}_rms13_all" in z})
     os.replace(tmp, out / "campaign.npz")
     _stage(progress, "aggregating: writing campaign.nc")
-    write_campaign(campaign_dataset(scenario, z, seeds, RECORD_EVERY), out)
+    ds = campaign_dataset(scenario, z, seeds, RECORD_EVERY)
+    write_campaign(ds, out)
     if figures and mean13 is not None and low13 is not None and high13 is not None:
         _stage(progress, "aggregating: figures")
         plots.mc_rms_per_state(mean13, low13, high13, out)
         plots.mc_consistency(t, avg_nees, nees_band, out, name="NEES", dof=12)
         plots.mc_consistency(t, avg_nis, nis_band, out, name="NIS", dof=6)
         plots.mc_pcrb(t, rms_t, sigs["nominal"], out)
+        from relnav.campaign_plots import campaign_figures
+
+        campaign_figures(ds, out)
     _write_json(out / "summary.json", summary)
     return summary
 
