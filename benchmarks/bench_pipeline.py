@@ -9,7 +9,14 @@ counts so that machine noise hits both alike. Reports the median trials/s per wo
 and the 2-worker / 1-worker ratio. Cluster start-up is excluded (it is paid once per
 campaign, ~2-3 s).
 
+In the same run, the per-trial compute floor: the MuJoCo rollout, the camera and both
+filters (and the propagator) of a trial, each timed alone in this process (median over
+``--floor-trials`` seeds); ``2 / floor`` is what 2 workers could reach with no glue at all
+(no statistics, no trial file, no scheduling). ``--profile`` prints the top of a cProfile
+of whole trials (where the rest goes).
+
     .venv/bin/python benchmarks/bench_pipeline.py [--config configs/spin_x.toml] [--trials 60] [--rounds 3]
+        [--floor-trials 20] [--profile]
 """
 
 from __future__ import annotations
@@ -35,6 +42,54 @@ def timed_round(client, scenario, out: str, seeds: list[int]) -> float:
     return len(seeds) / (time.perf_counter() - t0)
 
 
+def compute_floor(sc, seeds: list[int]) -> dict[str, float]:
+    """Median seconds per trial of each compute stage, timed alone (module doc)."""
+    from relnav.camera import simulate_measurements
+    from relnav.runs import filter_inputs, image_steps, run_filters_inprocess, run_propagator, true_x0
+    from relnav.truth import simulate_truth
+
+    parts: dict[str, list[float]] = {"mujoco": [], "camera": [], "filters": [], "propagator": [], "trial": []}
+    simulate_truth(sc, seeds[0])  # compile the model once, as a worker does
+    for s in seeds:
+        t0 = time.perf_counter()
+        truth = simulate_truth(sc, s)
+        t1 = time.perf_counter()
+        meas = simulate_measurements(sc, truth, s)
+        t2 = time.perf_counter()
+        fi = filter_inputs(sc, truth, meas, image_steps(truth, meas))
+        t3 = time.perf_counter()
+        run_filters_inprocess(sc, fi, true_x0(sc, truth))
+        t4 = time.perf_counter()
+        run_propagator(sc, truth, fi)
+        t5 = time.perf_counter()
+        parts["mujoco"].append(t1 - t0)
+        parts["camera"].append(t2 - t1)
+        parts["filters"].append(t4 - t3)
+        parts["propagator"].append(t5 - t4)
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "trials").mkdir()
+        for s in seeds:
+            t0 = time.perf_counter()
+            run_trial(sc.raw, sc.source, s, tmp)
+            parts["trial"].append(time.perf_counter() - t0)
+    return {k: statistics.median(v) for k, v in parts.items()}
+
+
+def profile_trials(sc, seeds: list[int], top: int = 25) -> None:
+    import cProfile
+    import pstats
+
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "trials").mkdir()
+        run_trial(sc.raw, sc.source, seeds[0], tmp)
+        prof = cProfile.Profile()
+        prof.enable()
+        for s in seeds[1:]:
+            run_trial(sc.raw, sc.source, s, tmp)
+        prof.disable()
+    pstats.Stats(prof).sort_stats("cumulative").print_stats(top)
+
+
 def main() -> None:
     from dask.distributed import Client, LocalCluster
 
@@ -42,8 +97,13 @@ def main() -> None:
     ap.add_argument("--config", default="configs/spin_x.toml")
     ap.add_argument("--trials", type=int, default=60)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--floor-trials", type=int, default=20)
+    ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
     sc = relnav.load_scenario(args.config)
+    floor = compute_floor(sc, list(range(50_000, 50_000 + args.floor_trials)))
+    if args.profile:
+        profile_trials(sc, list(range(60_000, 60_011)))
     clusters = {}
     try:
         for w in (1, 2):
@@ -70,6 +130,14 @@ def main() -> None:
     for w in (1, 2):
         print(f"  {w} worker(s): median {med[w]:.1f} trials/s  (rounds: {', '.join(f'{r:.1f}' for r in rates[w])})")
     print(f"  2 workers / 1 worker: {med[2] / med[1]:.2f}x")
+    compute = floor["mujoco"] + floor["camera"] + floor["filters"]
+    print("per-trial compute, each stage alone in one process (median over "
+          f"{args.floor_trials} seeds): MuJoCo {1e3 * floor['mujoco']:.1f} ms, camera {1e3 * floor['camera']:.1f} ms, "
+          f"filters {1e3 * floor['filters']:.1f} ms (propagator {1e3 * floor['propagator']:.1f} ms); "
+          f"whole run_trial {1e3 * floor['trial']:.1f} ms")
+    print(f"  compute floor {1e3 * compute:.1f} ms/trial -> {2 / compute:.1f} trials/s on 2 workers; "
+          f"measured {med[2]:.1f} trials/s = {100 * med[2] * compute / 2:.0f} % of the floor")
+    print(f"  glue in run_trial (statistics, trial file, propagator): {1e3 * (floor['trial'] - compute):.1f} ms/trial")
 
 
 if __name__ == "__main__":

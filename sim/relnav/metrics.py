@@ -16,6 +16,7 @@ Statistics used, each with its reference distribution:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,12 +104,38 @@ NIS_WINDOW_MIN_UPDATES = 10
 NIS_DIVERGENCE_S = 2.0
 
 
+@functools.lru_cache(maxsize=4096)  # two scipy ppf calls: half a trial's time when recomputed per run
 def median_nis_limit(m: int, dof: int = 6, alpha: float = NIS_WINDOW_ALPHA) -> float:
     """Upper limit of the median of ``m`` independent χ²(dof) values: exceeded with
     probability ``alpha`` by a consistent filter. The median is the order statistic
     ``k = ceil(m / 2)``, whose law is exact: ``P(X_(k) <= x) = I_{F(x)}(k, m - k + 1)``."""
     k = (m + 1) // 2
     return float(stats.chi2.ppf(stats.beta.ppf(1.0 - alpha, k, m - k + 1), dof))
+
+
+def _window_median_alarm(x: np.ndarray, lo: np.ndarray, dof: int, alpha: float, min_updates: int) -> np.ndarray:
+    """For each ``j``: the ``ceil(m / 2)``-th smallest of ``x[lo[j] : j + 1]`` (``m`` values)
+    above :func:`median_nis_limit` ``(m)``, for ``m >= min_updates``. Vectorised: the windows
+    as rows padded with +inf, sorted, in chunks of at most ~1e6 numbers (bounded memory)."""
+    n = x.size
+    alarm = np.zeros(n, bool)
+    if n == 0:
+        return alarm
+    m_all = np.arange(n) + 1 - lo
+    width = int(m_all.max())
+    # row j of the view: x[j - width + 1 .. j]; the part before lo[j] is masked to +inf
+    view = np.lib.stride_tricks.sliding_window_view(np.r_[np.full(width - 1, np.inf), x], width)
+    chunk = max(1, 1_000_000 // width)
+    offsets = np.arange(width)
+    for start in range(0, n, chunk):
+        m = m_all[start:start + chunk]
+        rows = np.where(offsets[None, :] < (width - m)[:, None], np.inf, view[start:start + chunk])
+        rows.sort(axis=1)
+        median = rows[np.arange(m.size), (m + 1) // 2 - 1]  # the +inf pads sort last
+        ok = m >= min_updates
+        limits = np.array([median_nis_limit(int(v), dof, alpha) if o else np.inf for v, o in zip(m, ok)])
+        alarm[start:start + chunk] = ok & (median > limits)
+    return alarm
 
 
 @dataclass(frozen=True)
@@ -143,18 +170,8 @@ def nis_window_test(t_s: np.ndarray, nis: np.ndarray, dof: int = 6, *, window_s:
     have = np.isfinite(x) & np.isfinite(t)
     idx = np.flatnonzero(have)
     tu, xu = t[idx], x[idx]
-    alarm_u = np.zeros(idx.size, bool)
     lo = np.searchsorted(tu, tu - window_s, side="right")
-    limits: dict[int, float] = {}
-    for j in range(idx.size):
-        m = j + 1 - int(lo[j])
-        if m < min_updates:
-            continue
-        if m not in limits:
-            limits[m] = median_nis_limit(m, dof, alpha)
-        w = xu[lo[j]: j + 1]
-        k = (m + 1) // 2
-        alarm_u[j] = float(np.partition(w, k - 1)[k - 1]) > limits[m]
+    alarm_u = _window_median_alarm(xu, lo, dof, alpha, min_updates)
     alarm = np.zeros(t.shape, bool)
     alarm[idx] = alarm_u
     spans: list[tuple[float, float]] = []
