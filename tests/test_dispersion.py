@@ -228,7 +228,7 @@ def test_valve_delay_reaches_mujoco_and_delays_the_spin_up():
 
 def test_filters_keep_the_nominal_mass_unless_configured():
     sc = _with({"body": {"mass_kg": {"range": [0.5, 0.6]}}})
-    from relnav.runs import _filter_kwargs
+    from relnav.filter_settings import filter_kwargs as _filter_kwargs
 
     assert _filter_kwargs(sc)["mass_kg"] == sc.body.mass_kg
     sc2 = _with({"body": {"mass_kg": {"range": [0.5, 0.6]}}}, mass_kg=5.0,
