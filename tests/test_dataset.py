@@ -47,6 +47,7 @@ def campaign(tmp_path_factory):
     return sc, out, summary
 
 
+@pytest.mark.slow  # the module's campaign takes ~3 s
 def test_open_campaign_has_the_documented_layout_and_provenance(campaign):
     sc, out, _ = campaign
     ds = open_campaign(out)
@@ -75,6 +76,7 @@ def test_open_campaign_has_the_documented_layout_and_provenance(campaign):
 DISP_KEYS = ("thrusters.force_scale", "thrusters.misalignment_rad", "initial.r_m")
 
 
+@pytest.mark.slow  # the module's campaign takes ~3 s
 def test_the_dataset_holds_each_trials_own_errors_sigmas_and_draws(campaign):
     """Recomputed independently: the same trial run again in-process, its errors, its
     covariance diagonal and its NEES from e^T P^-1 e with numpy's solver."""
@@ -105,6 +107,7 @@ def test_the_dataset_holds_each_trials_own_errors_sigmas_and_draws(campaign):
     assert int(ds.gated.sum()) >= 0 and ds.gated.dtype == np.int8
 
 
+@pytest.mark.slow  # the module's campaign takes ~3 s
 def test_summary_json_has_stable_keys_and_separate_headings(campaign):
     sc, out, summary = campaign
     s = json.loads((out / "summary.json").read_text())
@@ -133,6 +136,7 @@ def test_summary_json_has_stable_keys_and_separate_headings(campaign):
         assert row["mekf_rms"] == pytest.approx(float(ds.rms_steady.sel(filter="mekf", state=name).mean()), rel=1e-12)
 
 
+@pytest.mark.slow  # the module's campaign takes ~3 s
 def test_a_trial_file_is_written_once_and_read_back_whole(campaign):
     sc, out, _ = campaign
     with np.load(trial_path(out, SEEDS[0])) as z:
