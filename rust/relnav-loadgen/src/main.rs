@@ -1,5 +1,5 @@
 //! relnav-loadgen: the soak benchmark's load generator, a simulator stand-in that speaks the
-//! real v1 bus protocol (docs/wire.md) for many targets at a camera rate.
+//! real bus protocol (docs/wire.md) for many targets at a camera rate.
 //!
 //! Per target, exactly as `relnav.bus.Bus.run_many` does it: wait for the estimator's
 //! liveliness token and for its subscribers to match our publishers; `Configure` on
@@ -39,17 +39,15 @@ use nalgebra::{Matrix3, Vector3};
 use relnav_core::attitude::{quat_from_rotvec, quat_mul};
 use relnav_core::propagate::rk4_step;
 use relnav_core::{Inputs, RigidBody, RigidState, StateVector};
-use relnav_wire::{CameraPose, Configure, EndOfRun, InitMode, Kind, MeanPropagation, Message, RunPhase, Status, TargetId};
+use relnav_wire::{CameraPose, Configure, EndOfRun, Kind, Message, RunPhase, Status, TargetId};
 use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Session, Wait};
 
-/// The SPHERES satellite the soak flies (the Rust test kit's fixture, the same numbers as
-/// tests/bus_support.py `default_setup`).
-#[path = "../../relnav-core/tests/common/spheres.rs"]
-mod spheres;
-use spheres::{SPHERES_INERTIA_KG_M2 as INERTIA_KG_M2, SPHERES_MASS_KG as MASS_KG};
+/// The client session and the SPHERES configuration, shared with relnav-attacker.
+mod tools;
+use tools::{INERTIA_KG_M2, MASS_KG};
 
 /// Pose noise (1 σ): position (m) and attitude (rad), white; the covariance says the same.
 const SIGMA_R_M: f64 = 1e-3;
@@ -67,16 +65,8 @@ const DEFAULT_ZENOH_RUNTIME: &str = "(rx: (handover: app), tx: (handover: app))"
 #[derive(Debug, Parser)]
 #[command(name = "relnav-loadgen", version)]
 struct Args {
-    /// A Zenoh JSON5 configuration to start from (e.g. the camera's mutual-TLS client
-    /// config); the session is always a client that listens on nothing, scouting off.
-    #[arg(long, value_name = "FILE")]
-    zenoh_config: Option<PathBuf>,
-    /// Router endpoint to connect to (repeatable), e.g. `tcp/127.0.0.1:7447`.
-    #[arg(long = "connect", value_name = "ENDPOINT")]
-    connect: Vec<String>,
-    /// Key prefix of the bus.
-    #[arg(long, default_value = "relnav")]
-    prefix: String,
+    #[command(flatten)]
+    bus: tools::BusArgs,
     /// Number of targets.
     #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     targets: u32,
@@ -142,8 +132,8 @@ struct Args {
 
 impl Args {
     fn validate(&self) -> Result<(), String> {
-        if self.prefix.is_empty() || self.prefix.contains(['*', '$', '?', '#']) || self.prefix.ends_with('/') {
-            return Err(format!("--prefix {:?}: must be a plain key expression without wildcards", self.prefix));
+        if self.bus.prefix.is_empty() || self.bus.prefix.contains(['*', '$', '?', '#']) || self.bus.prefix.ends_with('/') {
+            return Err(format!("--prefix {:?}: must be a plain key expression without wildcards", self.bus.prefix));
         }
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 10_000.0) {
             return Err(format!("--rate-hz must be in (0, 10000], got {}", self.rate_hz));
@@ -169,7 +159,7 @@ impl Args {
         if let Some(id) = &self.estimator_id {
             TargetId::new(id).map_err(|e| format!("--estimator-id {id:?}: {e}"))?;
         }
-        if self.zenoh_config.is_none() && self.connect.is_empty() {
+        if self.bus.zenoh_config.is_none() && self.bus.connect.is_empty() {
             return Err("give --connect ENDPOINT or --zenoh-config FILE (the router to go through)".into());
         }
         Ok(())
@@ -179,27 +169,8 @@ impl Args {
         (self.rate_hz * self.seconds).round() as u64
     }
 
-    /// The session's configuration: the file (if any), then client mode, no listening, the
-    /// endpoints, no scouting (and without a file a quick reconnection schedule).
     fn zenoh_config(&self) -> Result<zenoh::Config, String> {
-        let mut c = match &self.zenoh_config {
-            Some(p) => zenoh::Config::from_file(p).map_err(|e| format!("--zenoh-config {}: {e}", p.display()))?,
-            None => zenoh::Config::default(),
-        };
-        let mut set =
-            |key: &str, value: String| c.insert_json5(key, &value).map_err(|e| format!("zenoh config {key} = {value}: {e}"));
-        set("mode", "\"client\"".into())?;
-        set("listen/endpoints", "[]".into())?;
-        if !self.connect.is_empty() {
-            let list: Vec<String> = self.connect.iter().map(|e| format!("{e:?}")).collect();
-            set("connect/endpoints", format!("[{}]", list.join(",")))?;
-        }
-        if self.zenoh_config.is_none() {
-            set("connect/retry", r#"{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}"#.into())?;
-        }
-        set("scouting/multicast/enabled", "false".into())?;
-        set("scouting/gossip/enabled", "false".into())?;
-        Ok(c)
+        self.bus.config()
     }
 }
 
@@ -335,6 +306,7 @@ fn on_estimate(track: &Mutex<Track>, epoch: Instant, at: Offsets, s: &Sample) {
                 RunPhase::Configured => t.configured = true,
                 RunPhase::ConfigRefused => t.refused = true,
                 RunPhase::Finished => t.finished = Some(st),
+                RunPhase::Refused => t.unexpected += 1, // a control message of ours refused
             },
             Ok(Message::Status(_)) => {} // an earlier run of the same target name
             _ => t.unexpected += 1,
@@ -359,33 +331,9 @@ fn initial_state(noise: &mut Noise) -> StateVector {
 }
 
 fn configure(name: TargetId, run_id: u64, x0: &StateVector) -> Configure {
-    let d3 = |v: f64| [v, 0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, v];
-    let mut p0 = [0.0; 144];
-    for (i, v) in [1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-4, 1e-4, 1e-4].into_iter().enumerate() {
-        p0[i * 13] = v;
-    }
     let mut x = [0.0; 13];
     x.copy_from_slice(x0.as_slice());
-    Configure {
-        target: name,
-        run_id,
-        filters: 3,
-        init: InitMode::Given,
-        mean_propagation: MeanPropagation::Rk4,
-        mass_kg: MASS_KG,
-        inertia_kg_m2: INERTIA_KG_M2,
-        force_psd_n2_s: d3(1e-8),
-        torque_psd_n2m2_s: d3(1e-10),
-        gate_probability: 0.0,
-        max_substep_s: 0.01,
-        t0_s: 0.0,
-        x0: x,
-        p0_12x12: p0,
-        rmekf_dof: relnav_core::filter::config::DEFAULT_STUDENT_T_DOF,
-        rmekf_r_is_covariance: false,
-        rmekf_max_iterations: relnav_core::filter::config::DEFAULT_STUDENT_T_MAX_ITERATIONS as u8,
-        rmekf_tolerance: relnav_core::filter::config::DEFAULT_STUDENT_T_TOLERANCE,
-    }
+    tools::configure(name, run_id, x, [1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-4, 1e-4, 1e-4])
 }
 
 fn pose_covariance() -> [f64; 36] {
@@ -439,14 +387,7 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), String> {
 
 /// Open the session, retrying while the router does not answer yet.
 fn open(args: &Args) -> Result<Session, String> {
-    let deadline = Instant::now() + Duration::from_secs_f64(args.open_timeout_s);
-    loop {
-        match zenoh::open(args.zenoh_config()?).wait() {
-            Ok(s) => return Ok(s),
-            Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(200)),
-            Err(e) => return Err(format!("cannot open the Zenoh session within {} s: {e}", args.open_timeout_s)),
-        }
-    }
+    tools::open(args.zenoh_config()?, Duration::from_secs_f64(args.open_timeout_s))
 }
 
 /// Everything the run measured.
@@ -472,9 +413,9 @@ fn run(args: &Args) -> Result<String, String> {
     // 1. The estimator: its process liveliness token, watched for the whole run.
     let live = Arc::new(Mutex::new(Live::default()));
     let want = args.estimator_id.clone();
-    let live_key = format!("{}/estimator/**", args.prefix);
+    let live_key = format!("{}/estimator/**", args.bus.prefix);
     let _live_sub = {
-        let (live, prefix) = (live.clone(), args.prefix.clone());
+        let (live, prefix) = (live.clone(), args.bus.prefix.clone());
         session
             .liveliness()
             .declare_subscriber(&live_key)
@@ -530,7 +471,7 @@ fn run(args: &Args) -> Result<String, String> {
             refused: false,
             finished: None,
         }));
-        let base = format!("{}/{name}", args.prefix);
+        let base = format!("{}/{name}", args.bus.prefix);
         let t2 = track.clone();
         let sub = session
             .declare_subscriber(format!("{base}/estimate/*"))
