@@ -202,7 +202,7 @@ def combine(case: str, trials: int, name: str) -> dict[str, Any]:
     # RMS against the bounds (the bounds of campaign A; the same truth as the gated one)
     with np.load(a_dir / "campaign.npz") as c:
         bounds = {b: c[f"pcrb_sigma_{b}"] for b in ("nominal", "simulated") if f"pcrb_sigma_{b}" in c.files}
-    rms_t = {f: np.sqrt(np.nanmean(z[f"{k}_sq12"].astype(float), axis=0)) for f, (z, k) in src.items()}
+    rms_t = {f: np.sqrt(np.nanmean(np.square(z[f"{k}_err12"].astype(float)), axis=0)) for f, (z, k) in src.items()}
     names = {"nominal": "linear-Gaussian PCRB for the nominal R", "simulated": "PCRB of the noise simulated"}
     rows = []
     for b, sig in bounds.items():
