@@ -23,9 +23,10 @@ def filter_kwargs(scenario: "Scenario") -> dict[str, Any]:
     """Every ``relnav.run_filter`` setting that comes from the scenario."""
     fs = scenario.filter
     f_psd, tau_psd = fs.psds(scenario.disturbance)
+    mass, inertia = scenario.filter_body()  # [filter] mass_kg / inertia_kg_m2, else the nominal [body]
     return dict(
-        mass_kg=scenario.body.mass_kg,
-        inertia_kg_m2=scenario.body.inertia_kg_m2,
+        mass_kg=mass,
+        inertia_kg_m2=inertia,
         force_psd_n2_s=f_psd,
         torque_psd_n2m2_s=tau_psd,
         P0=fs.p0(),
@@ -37,4 +38,7 @@ def filter_kwargs(scenario: "Scenario") -> dict[str, Any]:
         rmekf_r_is_covariance=fs.rmekf_r_is_covariance,
         rmekf_max_iterations=fs.rmekf_max_iterations,
         rmekf_tolerance=fs.rmekf_tolerance,
+        rmekf_noise=fs.rmekf_noise,
+        rmekf_outlier_rate=fs.rmekf_outlier_rate,
+        rmekf_outlier_factor=fs.rmekf_outlier_factor,
     )

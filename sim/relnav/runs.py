@@ -17,8 +17,12 @@ Row ``k`` of every output is truth step ``k`` (``t = k dt``). The filters see on
 truth step: a camera image at that step is a measurement (``valid``), any other step is
 reported as a prediction made on a copy of the filter, so the filter itself only ever sees
 the measurements, exactly as the estimator process does. A filter holds one thruster input
-over each interval between measurements; it is given the mean of the truth's per-step
-thruster inputs over that interval (``relnav.interval_inputs``): the same impulse.
+over each interval between measurements; it is given the mean of the *known* per-step
+thruster inputs over that interval (``relnav.interval_inputs``): the same impulse. What is
+known is ``[filter] actuator_knowledge``: by default the commanded valve schedule through
+the nominal thruster geometry and forces (:func:`known_thrust`), which is exactly what
+MuJoCo applied unless ``[dispersion]`` gave the trial's truth actuator errors; the filters'
+mass and inertia are the nominal ``[body]`` unless ``[filter]`` gives its own.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ from relnav.filter_settings import filter_kwargs
 from relnav.metrics import ERROR_NAMES, STATE_NAMES, error_state, nis_window_test, rms
 from relnav.scenario import Scenario
 from relnav.track import FilterTrack
-from relnav.truth import TruthRun, simulate_truth
+from relnav.truth import TruthRun, commanded_thrust, simulate_truth
 
 
 class RunError(RuntimeError):
@@ -117,6 +121,21 @@ class FilterInputs:
     torque_body_nm: np.ndarray
 
 
+def known_thrust(scenario: Scenario, truth: TruthRun) -> tuple[np.ndarray, np.ndarray]:
+    """``(force_body_n, torque_body_nm)`` per truth step, ``(N-1, 3)``: the thrust the
+    filters know (``[filter] actuator_knowledge``): ``"commanded"``, the commanded valve
+    schedule through the nominal geometry (:func:`relnav.truth.commanded_thrust`); or
+    ``"applied"``, what MuJoCo applied (an oracle when the trial is dispersed)."""
+    if scenario.filter.actuator_knowledge == "applied" or not truth.dispersion:
+        return truth.thrust_force_body_n, truth.thrust_torque_body_nm
+    return commanded_thrust(scenario)
+
+
+def true_x0(scenario: Scenario, truth: TruthRun) -> np.ndarray:
+    """The true initial state (the trial's dispersed one when there is a ``[dispersion]``)."""
+    return np.array(truth.x[0]) if truth.dispersion else scenario.initial.x0
+
+
 def filter_inputs(scenario: Scenario, truth: TruthRun, meas: Measurements, steps: np.ndarray) -> FilterInputs:
     n = len(truth.t)
     r = np.full((n, 3), np.nan)
@@ -132,8 +151,9 @@ def filter_inputs(scenario: Scenario, truth: TruthRun, meas: Measurements, steps
     # one input per inter-measurement interval: the mean over it (relnav-core's
     # interval_mean_inputs), which keeps every thruster pulse across missed frames
     t = np.ascontiguousarray(truth.t)
-    f = _relnav.interval_inputs(t, np.ascontiguousarray(truth.thrust_force_body_n), t, valid)
-    tau = _relnav.interval_inputs(t, np.ascontiguousarray(truth.thrust_torque_body_nm), t, valid)
+    f_step, tau_step = known_thrust(scenario, truth)
+    f = _relnav.interval_inputs(t, np.ascontiguousarray(f_step), t, valid)
+    tau = _relnav.interval_inputs(t, np.ascontiguousarray(tau_step), t, valid)
     # rows without a measurement still need finite placeholders for the binding
     r[~valid] = 0.0
     q[~valid] = [1.0, 0.0, 0.0, 0.0]
@@ -149,7 +169,9 @@ def _first_valid(fi: FilterInputs, scenario: Scenario) -> int:
     return int(idx[0])
 
 
-def run_filters_inprocess(scenario: Scenario, fi: FilterInputs) -> dict[str, FilterTrack]:
+def run_filters_inprocess(scenario: Scenario, fi: FilterInputs, x0_true: np.ndarray | None = None) -> dict[str, FilterTrack]:
+    """Each filter of ``[filter] kinds`` in-process; ``x0_true``: the true initial state for
+    ``init = "truth"`` (default: the scenario's ``[initial]``)."""
     n = len(fi.t_s)
     start = _first_valid(fi, scenario)
     kw = filter_kwargs(scenario)
@@ -158,7 +180,7 @@ def run_filters_inprocess(scenario: Scenario, fi: FilterInputs) -> dict[str, Fil
     for kind in fs.kinds:
         extra: dict[str, Any] = {}
         if fs.init == "truth":
-            extra = dict(x0=scenario.initial.x0, t0_s=0.0)
+            extra = dict(x0=scenario.initial.x0 if x0_true is None else x0_true, t0_s=0.0)
         else:
             extra = dict(omega0_b_rad_s=fs.init_omega_b_rad_s)
         sl = slice(start, None)
@@ -179,7 +201,8 @@ def run_filters_inprocess(scenario: Scenario, fi: FilterInputs) -> dict[str, Fil
     return tracks
 
 
-def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str) -> tuple[dict[str, FilterTrack], dict[str, Any]]:
+def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str,
+                    x0_true: np.ndarray | None = None) -> tuple[dict[str, FilterTrack], dict[str, Any]]:
     """Both filters through the Zenoh estimator on ``bus`` (a ready :class:`relnav.bus.Bus`).
 
     The estimator publishes estimates only for measurements; the rows without one hold the
@@ -190,11 +213,13 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str)
 
     fs = scenario.filter
     kw = filter_kwargs(scenario)
+    if "rmekf" in fs.kinds and fs.rmekf_noise != "student_t":
+        raise RunError(f"rmekf_noise = {fs.rmekf_noise!r} is in-process only: the estimator's configure does not carry it yet")
     v = fi.valid
     if not np.any(v):
         raise RunError("the camera produced no valid measurement: the filters cannot start")
     if fs.init == "truth":
-        x0, init, t0 = scenario.initial.x0, "given", 0.0
+        x0, init, t0 = (scenario.initial.x0 if x0_true is None else x0_true), "given", 0.0
     else:
         x0 = np.r_[np.zeros(10), fs.init_omega_b_rad_s]
         x0[6] = 1.0
@@ -233,14 +258,14 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str)
     return tracks, dict(run.status)
 
 
-def propagator_start(scenario: Scenario, fi: FilterInputs) -> tuple[int, np.ndarray]:
+def propagator_start(scenario: Scenario, fi: FilterInputs, x0_true: np.ndarray | None = None) -> tuple[int, np.ndarray]:
     """Where the bare propagator starts: ``(step, x)``. ``[statistics] propagator_start =
     "filter"``: the filters' own initial estimate at their first step (``init =
     "measurement"``: the first valid measurement's ``r``, ``q``, ``v = 0``, ``ω =
     init_omega_b_rad_s``; ``init = "truth"``: the true ``x0`` at 0). ``"truth"``: the true
     initial state at step 0, an oracle."""
     if scenario.statistics.propagator_start == "truth" or scenario.filter.init == "truth":
-        return 0, scenario.initial.x0
+        return 0, scenario.initial.x0 if x0_true is None else x0_true
     k = _first_valid(fi, scenario)
     x = _relnav.init_from_measurement(np.ascontiguousarray(fi.r_m[k]), np.ascontiguousarray(fi.q[k]),
                                       np.ascontiguousarray(scenario.filter.init_omega_b_rad_s))
@@ -249,8 +274,10 @@ def propagator_start(scenario: Scenario, fi: FilterInputs) -> tuple[int, np.ndar
 
 def run_propagator(scenario: Scenario, truth: TruthRun, fi: FilterInputs) -> np.ndarray:
     """(N, 13) dead reckoning from :func:`propagator_start` with the known thruster inputs
-    (NaN before the start)."""
-    k, x0 = propagator_start(scenario, fi)
+    and the filters' mass and inertia (NaN before the start)."""
+    k, x0 = propagator_start(scenario, fi, true_x0(scenario, truth))
+    mass, inertia = scenario.filter_body()
+    f_step, tau_step = known_thrust(scenario, truth)
     n = len(truth.t)
     out = np.full((n, 13), np.nan)
     if k == n - 1:
@@ -260,10 +287,10 @@ def run_propagator(scenario: Scenario, truth: TruthRun, fi: FilterInputs) -> np.
         np.ascontiguousarray(x0),
         truth.dt_s,
         n - 1 - k,
-        truth.mass_kg,
-        truth.inertia_kg_m2,
-        force_body_n=np.ascontiguousarray(truth.thrust_force_body_n[k:]),
-        torque_body_nm=np.ascontiguousarray(truth.thrust_torque_body_nm[k:]),
+        mass,
+        inertia,
+        force_body_n=np.ascontiguousarray(f_step[k:]),
+        torque_body_nm=np.ascontiguousarray(tau_step[k:]),
     )
     return out
 
@@ -275,10 +302,11 @@ def run_once(scenario: Scenario, seed: int = 0, *, bus: Any = None, target: str 
     steps = image_steps(truth, meas)
     fi = filter_inputs(scenario, truth, meas, steps)
     status: dict[str, Any] = {}
+    x0 = true_x0(scenario, truth)
     if bus is None:
-        tracks = run_filters_inprocess(scenario, fi)
+        tracks = run_filters_inprocess(scenario, fi, x0)
     else:
-        tracks, status = run_filters_bus(scenario, fi, bus, target)
+        tracks, status = run_filters_bus(scenario, fi, bus, target, x0)
     prop = run_propagator(scenario, truth, fi)
     start = "truth" if scenario.statistics.propagator_start == "truth" else "filter"
     return RunResult(scenario, seed, truth, meas, steps, prop, tracks, status, prop_start=start)
@@ -310,6 +338,14 @@ def run_table(res: RunResult) -> dict[str, np.ndarray]:
     cols["meas_valid"] = valid
     cols["meas_outlier"] = outl
     cols["meas_eta2"] = eta2
+    # the camera's reported R (6 x 6 on [dr, dtheta]; the filters use meas_cov_scale x R),
+    # upper triangle, NaN without a valid image
+    r_cov = np.full((n, 6, 6), np.nan)
+    r_cov[res.meas_step[v]] = res.meas.cov[v]
+    for a in range(6):
+        for b in range(a, 6):
+            cols[f"meas_cov_{MEAS_AXES[a]}_{MEAS_AXES[b]}"] = r_cov[:, a, b]
+    cols |= actuation_columns(res)
     for i, s in enumerate(STATE_NAMES):
         cols[f"prop_{s}"] = res.prop[:, i]
     for kind, tr in res.tracks.items():
@@ -328,6 +364,65 @@ def run_table(res: RunResult) -> dict[str, np.ndarray]:
         cols[f"{kind}_lost"] = _flags(tr.lost, n)
         cols[f"{kind}_nis_alarm"] = nis_window_test(res.t_s, tr.nis).alarm
     return cols
+
+
+#: the measurement's error axes, in the order of its covariance
+MEAS_AXES = ("rx", "ry", "rz", "thx", "thy", "thz")
+
+
+def actuation_columns(res: RunResult) -> dict[str, np.ndarray]:
+    """Per-step inputs as run.parquet columns (row k: held over [t_k, t_k+1); the last row
+    NaN): each thruster's open fraction as applied (``thruster_<i>_on``) and as commanded
+    (``thruster_<i>_cmd``), the applied thrust (``thrust_*``), the thrust the filters knew
+    (``known_*``, :func:`known_thrust`) and the air drafts (``draft_*``)."""
+    tr = res.truth
+    n = len(tr.t)
+
+    def pad(a: np.ndarray) -> np.ndarray:
+        out = np.full((n,) + a.shape[1:], np.nan)
+        out[: n - 1] = a
+        return out
+
+    cols: dict[str, np.ndarray] = {}
+    on = pad(tr.thruster_on)
+    cmd = pad(tr.commanded_on if tr.commanded_on is not None else tr.thruster_on)
+    for i in range(on.shape[1]):
+        cols[f"thruster_{i:02d}_on"] = on[:, i]
+        cols[f"thruster_{i:02d}_cmd"] = cmd[:, i]
+    f_known, tau_known = known_thrust(res.scenario, tr)
+    for name, arr in (("thrust_force_body_n", tr.thrust_force_body_n), ("thrust_torque_body_nm", tr.thrust_torque_body_nm),
+                      ("known_force_body_n", f_known), ("known_torque_body_nm", tau_known),
+                      ("draft_force_obs_n", tr.disturbance_force_obs_n), ("draft_torque_obs_nm", tr.disturbance_torque_obs_nm)):
+        full = pad(arr)
+        for j, ax in enumerate("xyz"):
+            cols[f"{name}_{ax}"] = full[:, j]
+    return cols
+
+
+def column_units(cols: Mapping[str, np.ndarray]) -> dict[str, str]:
+    """The unit of each run.parquet column (``""``: dimensionless or a flag)."""
+    state_units = dict(zip(STATE_NAMES, ["m"] * 3 + ["m/s"] * 3 + [""] * 4 + ["rad/s"] * 3))
+    err_units = dict(zip(ERROR_NAMES, ["m"] * 3 + ["m/s"] * 3 + ["rad"] * 3 + ["rad/s"] * 3))
+    out = {}
+    for c in cols:
+        unit = ""
+        last = c.rsplit("_", 1)[-1]
+        if c == "t_s":
+            unit = "s"
+        elif "_sig_" in c or "_err_" in c:
+            unit = err_units.get(last, "")
+        elif c.startswith(("truth_", "meas_", "prop_", "mekf_", "ukf_", "rmekf_")) and last in state_units:
+            unit = state_units[last]
+        if c.startswith("meas_cov_"):
+            a, b = c[len("meas_cov_"):].split("_")
+            ua, ub = ("m" if x.startswith("r") else "rad" for x in (a, b))
+            unit = f"{ua}^2" if ua == ub else f"{ua} {ub}"
+        for prefix, u in (("thrust_force", "N"), ("known_force", "N"), ("draft_force", "N"),
+                          ("thrust_torque", "N m"), ("known_torque", "N m"), ("draft_torque", "N m")):
+            if c.startswith(prefix):
+                unit = u
+        out[c] = unit
+    return out
 
 
 def _flags(v: np.ndarray, n: int) -> np.ndarray:
@@ -379,12 +474,17 @@ def summary(res: RunResult, command: str = "") -> dict[str, Any]:
             "valid": int(np.sum(res.meas.valid)),
             "outliers_injected": int(np.sum(res.meas.outlier)),
         },
+        "actuator_knowledge": res.scenario.filter.actuator_knowledge,
+        "dispersion": {k: np.asarray(v).tolist() for k, v in res.truth.dispersion.items()},
         "tables": {},
+        "headings": {},
     }
-    for label, t0 in window_names(res):
-        out["tables"][f"RMS error, {label} ({_prop_note(res)})"] = rms_table(res, after_s=t0)
+    keys = ("steady", "whole")
+    for (label, t0), w in zip(window_names(res), keys):
+        out["tables"][f"rms_{w}"] = rms_table(res, after_s=t0)
+        out["headings"][f"rms_{w}"] = f"RMS error, {label} ({_prop_note(res)})"
     health: dict[str, Any] = {}
-    for label, t0 in window_names(res):
+    for (label, t0), w in zip(window_names(res), keys):
         cons = []
         sel = res.t_s >= t0
         for k, tr in res.tracks.items():
@@ -398,7 +498,8 @@ def summary(res: RunResult, command: str = "") -> dict[str, Any]:
                     "rejected_by_gate": int(np.sum((tr.updated & ~tr.accepted)[sel])),
                 }
             )
-        out["tables"][f"consistency, {label} (NEES: 12 dof, NIS: 6 dof when consistent)"] = cons
+        out["tables"][f"consistency_{w}"] = cons
+        out["headings"][f"consistency_{w}"] = f"consistency, {label} (NEES: 12 dof, NIS: 6 dof when consistent)"
     for k, tr in res.tracks.items():
         test = nis_window_test(res.t_s, tr.nis)
         reinit = _flags(tr.reinit, len(res.t_s))
@@ -422,8 +523,9 @@ def print_summary(s: Mapping[str, Any], file: Any = None) -> None:
     f = file or sys.stdout
     print(f"{s['title']}  ({s['measurements']['valid']}/{s['measurements']['images']} valid images, "
           f"{s['measurements']['outliers_injected']} outliers injected, camera model {s['camera_model']})", file=f)
+    headings = s.get("headings", {})
     for name, rows in s["tables"].items():
-        print(f"\n{name}", file=f)
+        print(f"\n{headings.get(name, name)}", file=f)
         if not rows:
             continue
         cols = list(rows[0].keys())
@@ -457,12 +559,39 @@ def health_lines(s: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def write_parquet(cols: Mapping[str, np.ndarray], path: Path) -> None:
+def write_parquet(cols: Mapping[str, np.ndarray], path: Path, metadata: Mapping[str, str] | None = None) -> None:
+    """Write ``cols`` to ``path``; ``metadata``: the file's key-value metadata (strings)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     table = pa.table({k: np.asarray(v) for k, v in cols.items()})
+    if metadata:
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}), **{k: str(v) for k, v in metadata.items()}})
     pq.write_table(table, path)
+
+
+def read_parquet_metadata(path: Path) -> dict[str, str]:
+    """The key-value metadata of a parquet file (pandas' own ``pandas`` key left out)."""
+    import pyarrow.parquet as pq
+
+    md = pq.read_schema(path).metadata or {}
+    return {k.decode(): v.decode() for k, v in md.items() if k != b"pandas"}
+
+
+def run_metadata(res: RunResult, cols: Mapping[str, np.ndarray]) -> dict[str, str]:
+    """run.parquet's key-value metadata: provenance, units, the seed and the trial's draws."""
+    from relnav.dataset import provenance
+    from relnav.results import json_default
+
+    return {
+        **provenance(res.scenario),
+        "seed": str(res.seed),
+        "units": json.dumps(column_units(cols)),
+        "dispersion_draws": json.dumps(res.truth.dispersion, default=json_default),
+        "actuator_knowledge": res.scenario.filter.actuator_knowledge,
+        "meas_cov_scale": repr(res.scenario.filter.meas_cov_scale),
+        "meas_cov_frame": res.meas.cov_frame,
+    }
 
 
 def read_parquet(path: Path) -> dict[str, np.ndarray]:
@@ -481,7 +610,7 @@ def write_run(res: RunResult, out_dir: Path, *, command: str = "", figures: bool
     cols = run_table(res)
     s = summary(res, command)
     with atomic_output_dir(Path(out_dir)) as tmp:
-        write_parquet(cols, tmp / "run.parquet")
+        write_parquet(cols, tmp / "run.parquet", run_metadata(res, cols))
         (tmp / "summary.json").write_text(json.dumps(s, indent=1, default=json_default), encoding="utf-8")
         (tmp / "scenario.json").write_text(json.dumps(res.scenario.raw, indent=1, default=json_default), encoding="utf-8")
         np.savetxt(tmp / "fiducials_body_m.csv", res.scenario.camera.layout.markers_b_m, delimiter=",",

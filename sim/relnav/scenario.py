@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -27,6 +27,7 @@ from relnav.psd import psd3
 
 from relnav.config_table import ConfigError as ConfigError  # re-exported: the error users catch
 from relnav.config_table import Table
+from relnav.dispersion import Dispersion, check_body
 
 
 # ---------------------------------------------------------------------------------------
@@ -155,6 +156,11 @@ class Thrusters:
     manoeuvres: tuple[_thr.Manoeuvre, ...]
     #: every pulse the valves see: the explicit firings, then the mixer's pulses
     pulses: tuple[_thr.Firing, ...]
+    #: (n,) valve opening/closing delay, s, and (n,) minimum impulse bit, N s, of the
+    #: truth's valves (:func:`relnav.thrusters.actuated_on`); set only by ``[dispersion]``
+    #: on a trial's truth, None: ideal valves
+    valve_delay_s: np.ndarray | None = None
+    min_impulse_bit_n_s: np.ndarray | None = None
 
     @staticmethod
     def read(t: Table, timing: Timing) -> "Thrusters":
@@ -498,6 +504,21 @@ class FilterSettings:
     rmekf_r_is_covariance: bool = False
     rmekf_max_iterations: int = 10
     rmekf_tolerance: float = 1e-3
+    #: the robust MEKF's noise model: ``"student_t"`` (ν = ``rmekf_dof``) or ``"mixture"``,
+    #: an ordinary image N(0, R) or, with prior probability ``rmekf_outlier_rate`` in [0, 1),
+    #: an outlier of ``rmekf_outlier_factor`` (> 1) times its variance (the camera's Type I
+    #: rate and variance factor match it; docs/filters.md)
+    rmekf_noise: str = "student_t"
+    rmekf_outlier_rate: float = 0.05
+    rmekf_outlier_factor: float = 5.0
+    #: what the filters (and the bare propagator) know of the thrust: ``"commanded"`` (the
+    #: commanded valve schedule through the nominal ``[thrusters]`` geometry and forces: what
+    #: a flight filter has) or ``"applied"`` (what MuJoCo applied, dispersions included: an
+    #: oracle). The same numbers when nothing is dispersed.
+    actuator_knowledge: str = "commanded"
+    #: the mass and inertia the filters assume; None: the nominal ``[body]``
+    mass_kg: float | None = None
+    inertia_kg_m2: np.ndarray | None = None
     #: further scales of R's position and attitude blocks (``R -> D R D``, ``D = diag(√s_r
     #: I3, √s_θ I3)``, on top of ``meas_cov_scale``): what ``relnav tune`` estimates
     meas_cov_scale_position: float = 1.0
@@ -544,13 +565,28 @@ class FilterSettings:
         tol = t.number("rmekf_tolerance", 1e-3)
         if not 0.0 < tol < 1.0:
             raise t.fail("rmekf_tolerance", tol, "a number strictly between 0 and 1")
+        noise = t.string("rmekf_noise", "student_t", choices=("student_t", "mixture"))
+        rate = t.number("rmekf_outlier_rate", 0.05, unit="")
+        if not 0.0 <= rate < 1.0:
+            raise t.fail("rmekf_outlier_rate", rate, "a probability in [0, 1)")
+        factor = t.number("rmekf_outlier_factor", 5.0, unit="")
+        if not (math.isfinite(factor) and factor > 1.0):
+            raise t.fail("rmekf_outlier_factor", factor, "a finite variance factor > 1")
+        knowledge = t.string("actuator_knowledge", "commanded", choices=("commanded", "applied"))
+        f_mass = None
+        if "mass_kg" in t._data:
+            f_mass = t.number("mass_kg", unit="kg", positive=True)
+        f_inertia = None
+        if "inertia_kg_m2" in t._data:
+            f_inertia = t.array("inertia_kg_m2", (3, 3), unit="kg m^2")
+            check_inertia(f_inertia, t, "inertia_kg_m2")
         s_pos = t.number("meas_cov_scale_position", 1.0, positive=True)
         s_att = t.number("meas_cov_scale_attitude", 1.0, positive=True)
         t.finish()
         return FilterSettings(tuple(kinds_raw), init, w0, sig["p0_sigma_r_m"], sig["p0_sigma_v_m_s"],
                               sig["p0_sigma_theta_rad"], sig["p0_sigma_omega_rad_s"], f_psd, tau_psd,
                               f_scale, tau_scale, gate, meas_scale, max_dt, mean_prop, dof, r_is_cov, iters, tol,
-                              s_pos, s_att)
+                              noise, rate, factor, knowledge, f_mass, f_inertia, s_pos, s_att)
 
     def meas_cov_factors(self) -> np.ndarray:
         """(6, 6) elementwise factors of the camera's R: ``meas_cov_scale · d dᵀ``, ``d = [√s_r
@@ -621,6 +657,17 @@ class Scenario:
     filter: FilterSettings = field(default_factory=lambda: FilterSettings.default())
     #: the summaries (``[statistics]``, all keys optional)
     statistics: Statistics = field(default_factory=lambda: Statistics(5.0, "filter"))
+    #: how each trial's truth departs from this nominal scenario (``[dispersion]``,
+    #: :mod:`relnav.dispersion`); empty: none
+    dispersion: Dispersion = field(default_factory=lambda: Dispersion.none())
+
+    def filter_body(self) -> tuple[float, np.ndarray]:
+        """``(mass_kg, inertia_kg_m2)`` the filters assume: ``[filter]``'s, else the nominal
+        ``[body]`` (never a trial's dispersed truth)."""
+        fs = self.filter
+        mass = fs.mass_kg if fs.mass_kg is not None else self.body.mass_kg
+        inertia = fs.inertia_kg_m2 if fs.inertia_kg_m2 is not None else self.body.inertia_kg_m2
+        return mass, inertia
 
 
 def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any] | None, source: str) -> dict[str, Any]:
@@ -698,8 +745,9 @@ def scenario_from_dict(
     camera = Camera.read(top.table("camera"))
     filter_settings = FilterSettings.read(top.table("filter"))
     statistics = Statistics.read(top.table("statistics"), timing)
+    dispersion = Dispersion.read(top.table("dispersion"), thrusters.geometry.count)
     top.finish()
-    return Scenario(
+    sc = Scenario(
         name=name,
         description=description,
         source=source,
@@ -713,3 +761,7 @@ def scenario_from_dict(
         filter=filter_settings,
         statistics=statistics,
     )
+    if dispersion.active:
+        check_body(dispersion, body.mass_kg, body.inertia_kg_m2, source, MUJOCO_MIN_MASS_KG, MUJOCO_MIN_INERTIA_KG_M2)
+        sc = replace(sc, dispersion=dispersion)
+    return sc
