@@ -492,6 +492,9 @@ def run_filter_late(
     rmekf_r_is_covariance: bool = False,
     rmekf_max_iterations: int = 10,
     rmekf_tolerance: float = 0.001,
+    rmekf_noise: str = "student_t",
+    rmekf_outlier_rate: float = 0.05,
+    rmekf_outlier_factor: float = 5.0,
 ) -> dict[str, Any]:
     """Run ``kind`` over N measurements (rows in image-time order) that arrive in the order
     ``arrival`` (a permutation of 0..N), GIL released: a late row is inserted at its image

@@ -13,7 +13,7 @@ use relnav_core::{Filter, FilterKind, Inputs, Track, TrackStart, TrackStep, ERRO
 
 use crate::convert::{rows3, square, vector, view1, view2, F64Like};
 use crate::error::{BindingError, BindingResult};
-use crate::filters::{config, cov_frame, student_t, DOF, ITERATIONS, TOLERANCE};
+use crate::filters::{self, config, cov_frame, student_t, DOF, ITERATIONS, OUTLIER_FACTOR, OUTLIER_RATE, TOLERANCE};
 use crate::memory;
 use crate::run::measurements;
 
@@ -43,8 +43,8 @@ use crate::run::measurements;
 ///     ValueError: a bad shape or value, or a bad measurement (naming the row).
 #[pyfunction]
 #[pyo3(
-    signature = (kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, arrival, history_len, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, attitude_cov_frame="body", mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
-    text_signature = "(kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, arrival, history_len, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, gate_probability=None, max_dt_s=0.01, attitude_cov_frame='body', mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
+    signature = (kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, arrival, history_len, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, gate_probability=None, max_dt_s=DEFAULT_MAX_DT_S, attitude_cov_frame="body", mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE, rmekf_noise="student_t", rmekf_outlier_rate=OUTLIER_RATE, rmekf_outlier_factor=OUTLIER_FACTOR),
+    text_signature = "(kind, t_s, r_m, q, R, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, P0, arrival, history_len, omega0_b_rad_s=None, force_body_n=None, torque_body_nm=None, gate_probability=None, max_dt_s=0.01, attitude_cov_frame='body', mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001, rmekf_noise='student_t', rmekf_outlier_rate=0.05, rmekf_outlier_factor=5.0)"
 )]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 pub fn run_filter_late<'py>(
@@ -72,12 +72,25 @@ pub fn run_filter_late<'py>(
     rmekf_r_is_covariance: bool,
     rmekf_max_iterations: i64,
     rmekf_tolerance: f64,
+    rmekf_noise: &str,
+    rmekf_outlier_rate: f64,
+    rmekf_outlier_factor: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let kind: FilterKind = kind.parse().map_err(BindingError::from)?;
     let frame = cov_frame(attitude_cov_frame)?;
     let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
-    let cfg =
-        config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation, t)?;
+    let noise = filters::rmekf_noise(rmekf_noise, rmekf_outlier_rate, rmekf_outlier_factor)?;
+    let cfg = config(
+        mass_kg,
+        &inertia_kg_m2,
+        force_psd_n2_s,
+        torque_psd_n2m2_s,
+        gate_probability,
+        max_dt_s,
+        mekf_mean_propagation,
+        t,
+        noise,
+    )?;
     let times = view1("t_s", &t_s, None)?;
     let n = times.len();
     if n == 0 {
