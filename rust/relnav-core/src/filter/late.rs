@@ -1,13 +1,13 @@
-//! Late measurements: a [`Track`] with a bounded history, so that a pose whose image time
+//! Late measurements: a [`Track`](crate::filter::track::Track) with a bounded history, so that a pose whose image time
 //! is before the filter's current time (a camera computer that is not real-time, images
 //! delivered late and out of order) is filtered exactly as if it had come in order.
 //!
 //! # Method (buffer and re-filter)
 //!
-//! [`LateTrack`] keeps, for each of the last `capacity` measurements in image-time order,
+//! [`LateTrack`](crate::filter::late::LateTrack) keeps, for each of the last `capacity` measurements in image-time order,
 //! the measurement, its inputs, and the whole track as it was *before* that measurement
 //! was processed. A measurement at or after the newest image time is processed as usual
-//! ([`Track::process`]) and appended. A late one (image time before the newest) is
+//! ([`Track::process`](crate::filter::track::Track::process)) and appended. A late one (image time before the newest) is
 //! inserted in time order: the track is restored from the snapshot of the first entry
 //! after it, the late measurement is processed, and then every later entry again, in
 //! order, each refreshing its snapshot. Every filter step is a pure function of the track
@@ -25,7 +25,7 @@
 //! The history holds at most `capacity` entries; the oldest is dropped when a new one
 //! comes, and its estimate is then final. A measurement older than the oldest entry still
 //! held (or than the last dropped one) cannot be re-filtered and is refused
-//! ([`LateError::TooOld`]), leaving everything unchanged. The cost of a late measurement
+//! ([`LateError::TooOld`](crate::filter::late::LateError::TooOld)), leaving everything unchanged. The cost of a late measurement
 //! is one step per entry after it (the benchmark `late` in `benches/filters.rs`); memory is
 //! `capacity` copies of the track.
 
