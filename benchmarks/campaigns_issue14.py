@@ -87,6 +87,11 @@ def run(name: str, config: str, sets: list[str], trials: int, workers: int) -> d
 
 
 def _table(summary: dict, prefix: str) -> list[dict]:
+    if "headings" in summary:
+        # summary.json of relnav >= issue 17: stable keys and snake_case columns; the README
+        # tables below read the kept summaries of docs/results/issue14 (prose keys)
+        raise SystemExit("campaigns_issue14: this summary has the stable-key layout of issue 17; the tables of "
+                         "this script read the kept issue-14 summaries only (not ported to the new layout yet)")
     return next(v for k, v in summary["tables"].items() if k.startswith(prefix))
 
 

@@ -3,7 +3,7 @@
 # (cargo) and the Python suite (pytest). Installs first (scripts/setup.sh), so it works
 # from a clean clone. Any failing step fails the script.
 #
-# Fast loop while editing Python: `.venv/bin/python -m pytest -m "not slow"` (under a minute).
+# Fast loop while editing Python: `.venv/bin/python -m pytest -m "not slow"` (about 80 s).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
