@@ -34,7 +34,7 @@ from relnav.logformat import (S_COV, S_ETA2, S_Q, S_R, S_T, S_TRUTH, S_U, SPOOL_
 if TYPE_CHECKING:
     from relnav.scenario import Scenario
 
-__all__ = ["LogError", "LogInfo", "PoseLog", "scan_log", "read_log", "measurement_covariances"]
+__all__ = ["LogError", "LogInfo", "PoseLog", "scan_log", "read_log", "spooled_log", "measurement_covariances"]
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,18 @@ class PoseLog:
                        cov, u[:, 0:3], u[:, 3:6], block[:, S_TRUTH] if lay.has_truth else None, info.attitude_cov_frame)
 
 
+    def filter_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(r_m, q, force_body_n, torque_body_nm)`` as ``relnav.run_filter`` takes them: a
+        missed frame's pose as finite placeholders (the filter does not see it), zero
+        inputs for a log without input columns. Both replay paths send these."""
+        r = np.where(self.valid[:, None], self.r_m, 0.0)
+        q = np.where(self.valid[:, None], self.q, np.array([1.0, 0.0, 0.0, 0.0]))
+        zeros = np.zeros((len(self.t_s), 3))
+        force = self.force_body_n if self.force_body_n is not None else zeros
+        torque = self.torque_body_nm if self.torque_body_nm is not None else zeros
+        return r, q, force, torque
+
+
 def read_log(path: str | Path, thruster_wrench: np.ndarray | None = None) -> PoseLog:
     """The whole log in memory (for small logs and the API; ``relnav replay`` streams it);
     ``thruster_wrench`` as :func:`relnav.logformat.scan_log`'s."""
@@ -79,10 +91,16 @@ def read_log(path: str | Path, thruster_wrench: np.ndarray | None = None) -> Pos
     os.close(fd)
     spool = Path(name)
     try:
-        info = scan_log(path, spool, thruster_wrench)
-        block = np.fromfile(spool, dtype=np.float64).reshape(info.rows, SPOOL_COLUMNS)
+        return spooled_log(scan_log(path, spool, thruster_wrench))
     finally:
         spool.unlink(missing_ok=True)
+
+
+def spooled_log(info: LogInfo) -> PoseLog:
+    """The whole of a log scanned with a spool, in memory."""
+    if info.spool is None:
+        raise ValueError("this log was scanned without a spool")
+    block = np.fromfile(info.spool, dtype=np.float64).reshape(info.rows, SPOOL_COLUMNS)
     return PoseLog.from_spool(block, info)
 
 

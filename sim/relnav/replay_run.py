@@ -252,9 +252,44 @@ def log_filter_kwargs(scenario: "Scenario", log: PoseLog) -> dict[str, Any]:
     return kw
 
 
-def _filter_chunk(scenario: "Scenario", kind: str, log: PoseLog, cov: np.ndarray, carry: _Carry) -> dict[str, np.ndarray] | None:
+#: Where a chunk's filter results come from: ``(scenario, kind, first row, chunk, R, carry)``
+#: -> the :func:`_empty` fields for the chunk's rows, or None before the filter's first pose.
+#: In-process: :func:`_filter_chunk`; the bus replay (:mod:`relnav.replay_bus`) hands in
+#: the estimator's estimates instead, so both paths write the same files the same way.
+ChunkFilter = Callable[["Scenario", str, int, PoseLog, np.ndarray, _Carry], "dict[str, np.ndarray] | None"]
+
+
+def _nees_rows(states: np.ndarray, covs: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """NEES per row against ``truth`` (NaN where the estimate or the truth is missing)."""
+    from relnav import _relnav
+
+    c = np.ascontiguousarray
+    ok = np.all(np.isfinite(states), axis=1) & np.all(np.isfinite(truth), axis=1)
+    nees = np.full(len(states), np.nan)
+    if np.any(ok):
+        nees[ok] = _relnav.nees(c(states[ok]), c(covs[ok]), c(truth[ok]))
+    return nees
+
+
+def track_rows(track: Any, rows: slice, truth: np.ndarray | None) -> dict[str, np.ndarray]:
+    """Rows ``rows`` of a :class:`relnav.track.FilterTrack` (one row per log row) as the
+    fields :func:`_filter_chunk` gives."""
+    states, covs = track.states[rows], track.covariances[rows]
+    updated = np.asarray(track.updated[rows], dtype=bool)
+    res = {"states": states, "sigma": np.sqrt(np.diagonal(covs, axis1=1, axis2=2)), "nis": track.nis[rows],
+           "updated": updated, "accepted": np.asarray(track.accepted[rows], dtype=bool) & updated,
+           "reinit": np.asarray(track.reinit[rows], dtype=bool), "lost": np.asarray(track.lost[rows], dtype=bool),
+           "nees": np.full(len(states), np.nan)}
+    if truth is not None:
+        res["nees"] = _nees_rows(states, covs, truth)
+    return res
+
+
+def _filter_chunk(scenario: "Scenario", kind: str, first_row: int, log: PoseLog, cov: np.ndarray,
+                  carry: _Carry) -> dict[str, np.ndarray] | None:
     """``relnav.run_filter`` over one chunk, continuing ``carry``; None before the first pose."""
     from relnav import _relnav
+    from relnav.track import FilterTrack
 
     n = len(log.t_s)
     kw = log_filter_kwargs(scenario, log)
@@ -270,15 +305,11 @@ def _filter_chunk(scenario: "Scenario", kind: str, log: PoseLog, cov: np.ndarray
         kw["P0"] = carry.p
         extra = dict(x0=carry.x, t0_s=carry.t_s)
     sl = slice(start, None)
-    r = np.where(log.valid[:, None], log.r_m, 0.0)[sl]
-    q = np.where(log.valid[:, None], log.q, np.array([1.0, 0.0, 0.0, 0.0]))[sl]
-    zeros = np.zeros((n, 3))
-    force = log.force_body_n if log.force_body_n is not None else zeros
-    torque = log.torque_body_nm if log.torque_body_nm is not None else zeros
+    r, q, force, torque = (a[sl] for a in log.filter_arrays())
     c = np.ascontiguousarray
     try:
-        out = _relnav.run_filter(kind, c(log.t_s[sl]), c(r), c(q), c(cov[sl]), force_body_n=c(force[sl]),
-                                 torque_body_nm=c(torque[sl]), valid=c(log.valid[sl]), **kw, **extra)
+        out = _relnav.run_filter(kind, c(log.t_s[sl]), c(r), c(q), c(cov[sl]), force_body_n=c(force),
+                                 torque_body_nm=c(torque), valid=c(log.valid[sl]), **kw, **extra)
     except ValueError as e:
         raise LogError(f"{kind.upper()} failed on the log: {e}") from None
     last = int(np.flatnonzero(log.valid[sl])[-1]) if np.any(log.valid[sl]) else -1
@@ -286,21 +317,11 @@ def _filter_chunk(scenario: "Scenario", kind: str, log: PoseLog, cov: np.ndarray
         carry.x = out["states"][last].copy()
         carry.p = out["covariances"][last].copy()
         carry.t_s = float(log.t_s[sl][last])
+    got = track_rows(FilterTrack.from_run_filter(log.t_s[sl], out), slice(None),
+                     None if log.truth is None else log.truth[sl])
     res = _empty(n)
-    res["states"][sl] = out["states"]
-    res["sigma"][sl] = np.sqrt(np.diagonal(out["covariances"], axis1=1, axis2=2))
-    res["nis"][sl] = out["nis"]
-    updated = np.asarray(out["updated"], dtype=bool)
-    res["updated"][sl] = updated
-    res["accepted"][sl] = np.asarray(out["accepted"], dtype=bool) & updated
-    res["reinit"][sl] = np.asarray(out["reinit"], dtype=bool)
-    res["lost"][sl] = np.asarray(out["lost"], dtype=bool)
-    if log.truth is not None:
-        ok = np.all(np.isfinite(out["states"]), axis=1) & np.all(np.isfinite(log.truth[sl]), axis=1)
-        nees = np.full(n - start, np.nan)
-        if np.any(ok):
-            nees[ok] = _relnav.nees(c(out["states"][ok]), c(out["covariances"][ok]), c(log.truth[sl][ok]))
-        res["nees"][sl] = nees
+    for name, v in got.items():
+        res[name][sl] = v
     return res
 
 
@@ -310,15 +331,17 @@ def _empty(n: int) -> dict[str, np.ndarray]:
             "lost": np.zeros(n, dtype=bool), "nees": np.full(n, np.nan)}
 
 
-def chunk_columns(scenario: "Scenario", log: PoseLog, state: ReplayState) -> dict[str, np.ndarray]:
-    """The ``run.parquet`` columns of one chunk; the sums and counts go into ``state``."""
+def chunk_columns(scenario: "Scenario", log: PoseLog, state: ReplayState, first_row: int = 0,
+                  filters: ChunkFilter = _filter_chunk) -> dict[str, np.ndarray]:
+    """The ``run.parquet`` columns of one chunk (log rows ``first_row`` on), its filter
+    results from ``filters``; the sums and counts go into ``state``."""
     from relnav.metrics import error_state
 
     n = len(log.t_s)
     cov = measurement_covariances(scenario, log)
     cols = measurement_columns(log)
     for kind in scenario.filter.kinds:
-        res = _filter_chunk(scenario, kind, log, cov, state.carry[kind])
+        res = filters(scenario, kind, first_row, log, cov, state.carry[kind])
         if res is None:
             res = _empty(n)
         acceptance = np.where(res["updated"], res["accepted"].astype(float), np.nan)
@@ -387,8 +410,11 @@ class ReplayResult:
 
 
 def replay_to(scenario: "Scenario", info: LogInfo, out_dir: Path, *, figures: bool = True,
-              command: str = "") -> ReplayResult:
-    """Replay the scanned log into ``out_dir`` (``run.parquet``, ``summary.json``, figures)."""
+              command: str = "", filters: ChunkFilter = _filter_chunk,
+              extra_summary: dict[str, Any] | None = None) -> ReplayResult:
+    """Replay the scanned log into ``out_dir`` (``run.parquet``, ``summary.json``, figures);
+    ``filters``: where the estimates come from (:data:`ChunkFilter`, in-process by default),
+    ``extra_summary``: keys added to ``summary.json``."""
     import json
 
     import pyarrow as pa
@@ -406,7 +432,7 @@ def replay_to(scenario: "Scenario", info: LogInfo, out_dir: Path, *, figures: bo
     try:
         for start, block in info.chunks(CHUNK_ROWS):
             log = PoseLog.from_spool(block, info)
-            cols = chunk_columns(scenario, log, state)
+            cols = chunk_columns(scenario, log, state, start, filters)
             table = pa.table({k: np.asarray(v) for k, v in cols.items()})
             if writer is None:
                 writer = pq.ParquetWriter(out_dir / "run.parquet", table.schema)
@@ -451,6 +477,7 @@ def replay_to(scenario: "Scenario", info: LogInfo, out_dir: Path, *, figures: bo
         summary["tables"]["RMS of MEKF - UKF per state"] = [{"state": k, "rms_mekf_minus_ukf": v} for k, v in diff.items()]
     if warnings:
         summary["warnings"] = warnings
+    summary |= extra_summary or {}
     if envelopes:
         summary["figures"] = "; ".join(e.description() for e in envelopes)
         _release_memory()
