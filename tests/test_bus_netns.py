@@ -4,7 +4,6 @@ namespaces itself; it skips (saying why) only where the machine forbids network 
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 
@@ -12,10 +11,8 @@ import numpy as np
 import pytest
 
 from relnav import bus
-from bus_support import (
-    bus_command, connected_bus, default_setup, require_estimator, running_estimator, start_router, stop_process, veth_namespaces,
-    white_pose_stream,
-)
+from bus_support import bus_command, require_estimator, running_estimator, start_router, stop_process, veth_namespaces
+from test_faults import write_replay_inputs
 
 
 @pytest.fixture
@@ -29,18 +26,7 @@ def two_hosts():
 def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_path):
     require_estimator()
     n = 400
-    stream, _ = white_pose_stream(n, seed=5)
-    setup = default_setup()
-    np.savez(tmp_path / "poses.npz", t_s=stream.t_s, r_m=stream.r_m, q=stream.q, cov=stream.cov)
-    cfg = {
-        "mass_kg": setup.mass_kg,
-        "inertia_kg_m2": np.asarray(setup.inertia_kg_m2).tolist(),
-        "force_psd_n2_s": setup.force_psd_n2_s,
-        "torque_psd_n2m2_s": setup.torque_psd_n2m2_s,
-        "x0": np.asarray(setup.x0).tolist(),
-        "p0": np.asarray(setup.p0).tolist(),
-    }
-    (tmp_path / "setup.json").write_text(json.dumps(cfg))
+    poses, cfg = write_replay_inputs(tmp_path, n, seed=5)  # a replay log and a scenario
     router_ep = f"tcp/{two_hosts['addr_a']}:7447"
     a, b = two_hosts["a"], two_hosts["b"]
 
@@ -55,9 +41,8 @@ def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_pa
         est.start()
         sim = subprocess.run(
             bus_command(
-                "replay", "--connect", router_ep, "--mode", "client", "--target", "far",
-                "--poses", str(tmp_path / "poses.npz"), "--setup", str(tmp_path / "setup.json"),
-                "--out", str(tmp_path / "far.npz"), "--timeout", "30", "--shutdown", netns=b,
+                "replay", str(poses), "--config", str(cfg), "--connect", router_ep, "--mode", "client", "--target", "far",
+                "--out", str(tmp_path / "far"), "--no-figures", "--timeout", "30", "--shutdown", netns=b,
             ),
             capture_output=True, text=True, timeout=120, env=env,
         )
@@ -67,16 +52,31 @@ def test_estimator_and_simulator_on_two_hosts_through_a_router(two_hosts, tmp_pa
         est.stop()
         stop_process(router)
 
-    far = bus.load_run_file(tmp_path / "far.npz")
+    far = bus.load_run_file(tmp_path / "far")
     st = far["status"]
     assert (st["received"], st["rejected"], st["lost"], st["missing"]) == (n, 0, 0, 0), f"status across hosts: {st}"
     assert "far" in est.log_text() and "mode=Client" in est.log_text()
 
-    # The same poses through a loopback peer-to-peer bus give the same estimates, bit for bit.
+    # The same log through a loopback peer-to-peer bus gives the same estimates, bit for bit.
     with running_estimator(tmp_path, "local") as (_, ep):
-        with connected_bus(ep) as bl:
-            local = bl.run("near", stream, setup)
+        near = subprocess.run(bus_command("replay", str(poses), "--config", str(cfg), "--connect", ep, "--mode", "peer",
+                                          "--target", "near", "--out", str(tmp_path / "near"), "--no-figures"),
+                              capture_output=True, text=True, timeout=120)
+    assert near.returncode == 0, near.stderr
+    local = bus.load_run_file(tmp_path / "near")
     for f in ("mekf", "ukf"):
         assert np.array_equal(far[f"{f}_seq"], np.arange(n)), f"{f}: every pose answered once"
-        assert np.array_equal(far[f"{f}_states"], local.tracks[f].states), f"{f}: states differ across hosts"
-        assert np.array_equal(far[f"{f}_covariances"], local.tracks[f].covariances), f"{f}: covariances differ"
+        assert np.array_equal(far[f"{f}_states"], local[f"{f}_states"]), f"{f}: states differ across hosts"
+        assert np.array_equal(far[f"{f}_covariances"], local[f"{f}_covariances"]), f"{f}: covariances differ"
+
+    # ... and so does relnav replay in-process: run.parquet column by column.
+    from relnav.replay import read_log
+    from relnav.replay_run import replay
+    from relnav.runs import read_parquet
+    from relnav.scenario import load_scenario
+
+    inproc = replay(load_scenario(cfg), read_log(poses))
+    table = read_parquet(tmp_path / "far" / "run.parquet")
+    assert list(table) == list(inproc)
+    for col, v in inproc.items():
+        assert np.array_equal(table[col], v, equal_nan=v.dtype.kind == "f"), f"run.parquet column {col} differs"

@@ -5,7 +5,6 @@ Each run must finish, report its gap and count what was lost, with every wait bo
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -194,13 +193,23 @@ REPLAY_SETUP = {
 }
 
 
-def write_replay_inputs(tmp_path: Path, n: int, seed: int) -> tuple[bus.PoseStream, bus.FilterSetup]:
+def write_replay_inputs(tmp_path: Path, n: int, seed: int) -> tuple[Path, Path]:
+    """The poses of :func:`white_pose_stream` as a replay log (``docs/data-format.md``:
+    observer axes, σ columns, every float exact) and the filter settings as a scenario
+    TOML, for ``python -m relnav.bus replay LOG --config TOML``. Returns both paths."""
+    import logsim_support as ls
+
     stream, _ = white_pose_stream(n, seed=seed)
     setup = default_setup()
-    np.savez(tmp_path / "poses.npz", t_s=stream.t_s, r_m=stream.r_m, q=stream.q, cov=stream.cov)
-    cfg = dict(REPLAY_SETUP, mass_kg=setup.mass_kg, inertia_kg_m2=np.asarray(setup.inertia_kg_m2).tolist(), x0=np.asarray(setup.x0).tolist(), p0=np.asarray(setup.p0).tolist())
-    (tmp_path / "setup.json").write_text(json.dumps(cfg))
-    return stream, setup
+    sig = np.sqrt(np.diagonal(stream.cov, axis1=1, axis2=2))
+    cols = ls.pose_columns(stream.t_s, stream.r_m, stream.q)
+    cols |= {f"sigma_{c}": sig[:, i] for i, c in enumerate(("rx", "ry", "rz", "thx", "thy", "thz"))}
+    log = ls.write_log(tmp_path / "poses.csv", cols)
+    cfg = tmp_path / "setup.toml"
+    psd = {k: [v] * 3 for k, v in REPLAY_SETUP.items()}
+    cfg.write_text(f"[body]\nmass_kg = {setup.mass_kg}\ninertia_kg_m2 = {np.asarray(setup.inertia_kg_m2).tolist()}\n"
+                   f"[filter]\nforce_psd_n2_s = {psd['force_psd_n2_s']}\ntorque_psd_n2m2_s = {psd['torque_psd_n2m2_s']}\n")
+    return log, cfg
 
 
 def wait_for_log(est: bus.EstimatorProcess, text: str, timeout_s: float) -> None:
@@ -218,7 +227,7 @@ def test_simulator_killed_the_estimator_keeps_running_and_the_target_times_out(t
     slot (--max-targets 1) for the next simulator's target."""
     require_estimator()
     n = 1000  # 10 s in real time: killed long before the end
-    write_replay_inputs(tmp_path, n, seed=33)
+    poses, cfg = write_replay_inputs(tmp_path, n, seed=33)
     ep = bus.tcp_endpoint()
     est = bus.EstimatorProcess(listen=[ep], log_path=tmp_path / "est.log", extra_args=["--state-timeout-s", "1.5", "--max-targets", "1"])
     sim = None
@@ -231,9 +240,8 @@ def test_simulator_killed_the_estimator_keeps_running_and_the_target_times_out(t
 
             sub = monitor.session.declare_subscriber("relnav/doomed/estimate/status", lambda s: statuses.append(w.wire_decode(s.payload.to_bytes())))
             sim = subprocess.Popen(
-                [sys.executable, "-m", "relnav.bus", "replay", "--connect", ep, "--mode", "peer", "--target", "doomed",
-                 "--poses", str(tmp_path / "poses.npz"), "--setup", str(tmp_path / "setup.json"), "--out", str(tmp_path / "x.npz"),
-                 "--pace", "realtime", "--timeout", "20"],
+                [sys.executable, "-m", "relnav.bus", "replay", str(poses), "--config", str(cfg), "--connect", ep,
+                 "--mode", "peer", "--target", "doomed", "--out", str(tmp_path / "x"), "--no-figures", "--pace", "realtime", "--timeout", "20"],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             )
             wait_for_log(est, "configured target=doomed", 30)
@@ -264,3 +272,4 @@ def test_simulator_killed_the_estimator_keeps_running_and_the_target_times_out(t
     log = est.log_text()
     assert "longer than the state timeout: run closed" in log, log[-2000:]
     assert "expired_targets=1" in log, "the forgotten target is counted"
+    assert not (tmp_path / "x").exists(), "a killed replay leaves no output directory (only its staging, cleaned by the next)"

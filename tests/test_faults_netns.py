@@ -50,7 +50,7 @@ def test_link_cut_for_2s_sessions_reconnect_the_run_resumes_and_losses_are_count
     require_estimator()
     ns = linked_namespaces
     n = 800  # 8 s in real time
-    write_replay_inputs(tmp_path, n, seed=35)
+    poses, cfg = write_replay_inputs(tmp_path, n, seed=35)
     ep = f"tcp/{ns['addr_a']}:7447"
     files = {}
     for name, c in {
@@ -68,8 +68,8 @@ def test_link_cut_for_2s_sessions_reconnect_the_run_resumes_and_losses_are_count
         est.start()
         sim_log = open(tmp_path / "sim.log", "wb")
         sim = subprocess.Popen(
-            bus_command("replay", "--connect", ep, "--mode", "client", "--zenoh-config", str(files["simulator"]), "--target", "far",
-               "--poses", str(tmp_path / "poses.npz"), "--setup", str(tmp_path / "setup.json"), "--out", str(tmp_path / "far.npz"),
+            bus_command("replay", str(poses), "--config", str(cfg), "--connect", ep, "--mode", "client",
+               "--zenoh-config", str(files["simulator"]), "--target", "far", "--out", str(tmp_path / "far"), "--no-figures",
                "--pace", "realtime", "--timeout", "20", "--on-estimator-loss", "wait", "--recovery-timeout", "30", netns=ns["b"]),
             stdout=sim_log, stderr=subprocess.STDOUT, env=env,
         )
@@ -92,7 +92,7 @@ def test_link_cut_for_2s_sessions_reconnect_the_run_resumes_and_losses_are_count
         est.stop()
         stop_process(router)
 
-    far = bus.load_run_file(tmp_path / "far.npz")
+    far = bus.load_run_file(tmp_path / "far")
     st = far["status"]
     gaps = st["gaps"]
     assert len(gaps) >= 1 and all(g["kind"] == "estimator_back" for g in gaps), f"the same estimator came back: {gaps}"
@@ -108,4 +108,7 @@ def test_link_cut_for_2s_sessions_reconnect_the_run_resumes_and_losses_are_count
     assert answered[gaps[-1]["resumed_at_index"]:].all(), "every pose after the link came back is answered"
     outage = sum(g["duration_s"] for g in gaps)
     assert 1.0 < outage < 10.0, f"the simulator saw the estimator gone for {outage:.2f} s (cut 2 s, lease 1 s)"
-    assert not far["ukf_initialised"].any(), "no re-initialisation: the estimator kept its run"
+    # the replay starts the filters from the first pose (a log has no truth to start from):
+    # that pose is the one initialisation; none after the cut
+    init = far["ukf_initialised"]
+    assert far["ukf_seq"][0] == 0 and init[0] and not init[1:].any(), "no re-initialisation: the estimator kept its run"

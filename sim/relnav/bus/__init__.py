@@ -37,11 +37,13 @@ The package, one concern per module (each imports only those above it):
 * :mod:`~relnav.bus.collector`: files the estimates as they arrive;
 * :mod:`~relnav.bus.client`: :class:`Bus`, the run itself and its fault handling;
 * :mod:`~relnav.bus.launch`: :func:`estimator_bus`;
+* :mod:`~relnav.bus.runfile`: ``bus.npz``, what a shell replay's estimator sent back;
 * :mod:`~relnav.bus.cli`: ``python -m relnav.bus router|replay`` runs either from a shell.
+  It is a leaf: the package does not import it (only ``python -m relnav.bus`` does), so
+  its replay may use :mod:`relnav.runs`, which imports this package.
 """
 
 from relnav.bus.client import LOSS_POLICIES, Bus, sleep_until
-from relnav.bus.cli import load_run_file, main
 from relnav.bus.common import FILTERS, PREFIX, BusError
 from relnav.bus.data import BusRun, FilterSetup, PoseStream
 from relnav.bus.launch import estimator_bus
@@ -55,6 +57,7 @@ from relnav.bus.process import (
     repo_root,
     tcp_endpoint,
 )
+from relnav.bus.runfile import load_run_file
 from relnav.bus.session import RECONNECT, Router, zenoh_config
 from relnav.track import FilterTrack
 
@@ -82,5 +85,4 @@ __all__ = [
     "sleep_until",
     "estimator_bus",
     "load_run_file",
-    "main",
 ]
