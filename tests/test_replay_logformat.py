@@ -170,6 +170,90 @@ def test_thrust_columns_are_used_a_manoeuvre_replays_like_coasting(tmp_path: Pat
     assert rms["coast_no_inputs"] == rms["coast"]
 
 
+def _pulses(seconds: float = 6.0):
+    """Short thruster pulses (0.3 N, 60 ms; a torque pulse) every second from 1 s: what a
+    PWM-fired thruster does."""
+    t = np.arange(int(round(seconds / DT_S)) + 1) * DT_S
+    f = np.zeros((len(t), 3))
+    tau = np.zeros((len(t), 3))
+    for k in range(100, len(t) - 50, 100):
+        f[k:k + 6] = [0.3, -0.2, 0.1]
+        tau[k + 2:k + 5] = [0.004, -0.003, 0.002]
+    return ls.integrate(t, ls.tumbling_x0(), f, tau)
+
+
+def test_inputs_across_missed_frames_are_the_interval_means(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """Across missed frames a row's input is the mean of the logged inputs since the last
+    pose (the filters hold one input from pose to pose): against relnav-core's
+    interval_inputs (relnav run's, another implementation), chunks of 7 rows so that gaps
+    cross chunk boundaries; exact on the rows right after a pose."""
+    import relnav
+    from relnav import logformat
+    from relnav.replay import read_log
+
+    monkeypatch.setattr(logformat, "CHUNK_LINES", 7)
+    m = _pulses(3.0)
+    n = len(m.t_s)
+    rng = np.random.default_rng(5)
+    missed = np.zeros(n, dtype=bool)
+    missed[[0, 1, 2]] = True  # before the first pose
+    for a in rng.choice(np.arange(5, n - 20), 25, replace=False):
+        missed[a:a + rng.integers(1, 15)] = True
+    missed[98:110] = True  # a whole pulse (rows 100..105) inside the gap
+    r, q = ls.noisy_poses(m.x, 0.002, 0.02, rng)
+    r[missed] = np.nan
+    q[missed] = np.nan
+    u = np.hstack([m.force_body_n, m.torque_body_nm])
+    cols = ls.pose_columns(m.t_s, r, q) | dict(zip(("fx_body_n", "fy_body_n", "fz_body_n", "tx_body_nm", "ty_body_nm",
+                                                    "tz_body_nm"), u.T))
+    pl = read_log(ls.write_log(tmp_path / "gaps.csv", cols))
+    got = np.hstack([pl.force_body_n, pl.torque_body_nm])
+    first = int(np.flatnonzero(~missed)[0])
+    ref = np.hstack([relnav.interval_inputs(m.t_s, np.ascontiguousarray(u[:-1, s]), m.t_s, ~missed)
+                     for s in (slice(0, 3), slice(3, 6))])
+    np.testing.assert_allclose(got[first + 1:], ref[first + 1:], rtol=1e-12, atol=1e-15)
+    after_pose = np.r_[False, ~missed[:-1]]
+    assert np.array_equal(got[after_pose], u[np.flatnonzero(after_pose) - 1]), "right after a pose: the logged input"
+    k = 110  # the first pose after the pulse: it carries the pulse's whole impulse
+    assert np.allclose(got[k, 0] * (m.t_s[k] - m.t_s[97]), 0.3 * 6 * DT_S)
+
+
+@pytest.mark.slow
+def test_a_pulse_inside_missed_frames_is_not_lost(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """Pulses logged on rows without a pose still move the filters: every pulse falls in a
+    gap of 26 missed frames, and at the first pose after each gap the velocity error is at
+    the level of the complete log's; reading the inputs as before (each pose's row's own
+    input held over the whole gap: the pulse lost, 4.3 mm/s) it is not."""
+    from relnav import logformat
+    from relnav.runs import read_parquet
+
+    m = _pulses(6.0)
+    n = len(m.t_s)
+    r, q = ls.noisy_poses(m.x, 0.002, 0.02, np.random.default_rng(8))
+    u = dict(zip(("fx_body_n", "fy_body_n", "fz_body_n", "tx_body_nm", "ty_body_nm", "tz_body_nm"),
+                 np.hstack([m.force_body_n, m.torque_body_nm]).T))
+    missed = np.zeros(n, dtype=bool)
+    ends = []
+    for k in range(100, n - 50, 100):
+        missed[k - 12:k + 14] = True
+        ends.append(k + 14)  # the first pose after the gap
+    r2, q2 = r.copy(), q.copy()
+    r2[missed] = np.nan
+    q2[missed] = np.nan
+    sc = _scenario()
+    logs = {"all": (r, q), "gaps": (r2, q2), "gaps_old_reading": (r2, q2)}
+    err = {}
+    for name, (rr, qq) in logs.items():
+        if name == "gaps_old_reading":
+            monkeypatch.setattr(logformat._Scan, "_interval_means", lambda self, t, u_int, valid: u_int)
+        _replay(sc, ls.write_log(tmp_path / f"{name}.csv", ls.pose_columns(m.t_s, rr, qq) | ls.truth_columns(m.x) | u),
+                tmp_path, name)
+        c = read_parquet(tmp_path / name / "run.parquet")
+        err[name] = float(np.max(np.linalg.norm(np.column_stack([c[f"mekf_err_v{a}"][ends] for a in "xyz"]), axis=1)))
+    assert err["gaps"] < 2 * err["all"], err  # measured: 2.5 and 1.8 mm/s
+    assert err["gaps_old_reading"] > 4 * err["all"], err  # measured: 16 mm/s
+
+
 @pytest.mark.slow
 def test_truth_columns_give_errors_and_nees(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     """The error and NEES columns against a dense numpy NEES of the filters' own P (the

@@ -12,7 +12,8 @@ the poses. Columns (any order; unknown ones are refused):
   sigma_thy sigma_thz`` (1 σ; m, rad) or the 21 upper-triangle entries ``cov_ij``
   (``0 <= i <= j <= 5``, order ``rx ry rz thx thy thz``); body force and torque
   ``fx_body_n fy_body_n fz_body_n tx_body_nm ty_body_nm tz_body_nm`` held from the row's
-  time to the next row's, or thruster commands ``thruster_0 ...`` (open fractions, turned into
+  time to the next row's (spooled per row as the input over the interval ending there;
+  after missed frames, the mean since the last pose), or thruster commands ``thruster_0 ...`` (open fractions, turned into
   body force and torque with the scenario's thruster geometry); truth ``truth_rx ...
   truth_wz`` (the 13 states, observer axes).
 
@@ -282,6 +283,11 @@ class _Scan:
         self.gap = (0.0, 0, 0.0)
         self.typical = math.nan
         self.u_prev = np.zeros(6)
+        # _interval_means' carry: did the last row have a pose; the impulse since the last
+        # row with one (N s, N m s) and that row's time (NaN before the first pose)
+        self.prev_valid = False
+        self.impulse = np.zeros(6)
+        self.t_pose = math.nan
 
     def _fail(self, where: Where, i: int, column: str | None, what: str) -> LogError:
         col = f", column {column}" if column else ""
@@ -360,6 +366,31 @@ class _Scan:
         out[~valid] = np.nan
         return out
 
+    def _interval_means(self, t: np.ndarray, u_int: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Each row's input ``u_int`` (held over the interval ending at the row) replaced,
+        on the rows after a missed frame, by the mean over the interval since the last row
+        with a pose: a filter holds one input from one pose to the next (``run_filter``), so
+        this keeps every pulse logged on the missed rows (the impulse, as ``relnav run``'s
+        ``interval_inputs``). Rows right after a pose keep their input exactly. Carries
+        across chunks."""
+        out = u_int.copy()
+        t_before = np.concatenate([[self.t_prev], t[:-1]])
+        dt = t - t_before
+        after_miss = np.concatenate([[not self.prev_valid], ~valid[:-1]])
+        impulse, t_pose = self.impulse, self.t_pose  # over (t_pose, the row before]
+        for k in np.flatnonzero(after_miss):
+            if k > 0 and not after_miss[k - 1]:  # the stretch began at row k - 1, after a pose
+                impulse, t_pose = u_int[k - 1] * dt[k - 1], t_before[k - 1]
+            impulse = impulse + u_int[k] * dt[k]
+            if math.isfinite(t_pose):
+                out[k] = impulse / (t[k] - t_pose)
+        n = len(t)
+        if not after_miss[n - 1]:
+            impulse, t_pose = u_int[n - 1] * dt[n - 1], t_before[n - 1]
+        self.prev_valid = bool(valid[-1])
+        self.impulse, self.t_pose = impulse, t_pose
+        return out
+
     def _all_or_none(self, cols: dict[str, np.ndarray], names: tuple[str, ...], where: Where, what: str
                      ) -> tuple[np.ndarray, np.ndarray]:
         """The ``names`` columns and the rows where all are present; a row with some: refused."""
@@ -416,8 +447,9 @@ class _Scan:
                 i, k = (int(v) for v in bad[0])
                 raise self._fail(where, i, INPUTS[k], "a force and torque are required on every row (0 when coasting)")
         # the row's input is held until the next row: the filters take the input over the
-        # interval ending at a row, i.e. the previous row's
-        out[:, S_U] = np.vstack([self.u_prev[None, :], u[:-1]])
+        # interval ending at a row, i.e. the previous row's; across missed frames, the mean
+        # over the interval since the last pose
+        out[:, S_U] = self._interval_means(t, np.vstack([self.u_prev[None, :], u[:-1]]), valid)
         self.u_prev = u[-1].copy()
         if lay.has_truth:
             x, tv = self._all_or_none(cols, TRUTH, where, "some truth cells are empty (all 13 or none)")
