@@ -25,6 +25,7 @@ from typing import Sequence
 from relnav.bus.client import Bus
 from relnav.bus.common import PREFIX, BusError
 from relnav.bus.session import Router
+from relnav.cli import Terminated, parse_set
 from relnav.preflight import DEFAULT_TIME_LIMIT_H
 
 #: What the old ``--poses``/``--setup`` input gets.
@@ -33,12 +34,8 @@ OLD_INPUT = ("--poses/--setup (.npz poses and a JSON setup) are no longer read: 
              "python -m relnav.bus replay LOG --config SCENARIO.toml --connect ENDPOINT --out DIR")
 
 
-class _Terminated(BaseException):
-    """SIGTERM arrived (raised in the main thread, so every cleanup runs)."""
-
-
 def _on_sigterm(signum: int, frame: FrameType | None) -> None:
-    raise _Terminated()
+    raise Terminated()  # in the main thread, so every cleanup runs
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -64,7 +61,6 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     """A replay log through an estimator on the bus, into ``--out`` (module doc)."""
-    from relnav.cli import parse_set
     from relnav.preflight import preflight_replay
     from relnav.replay import LogError, scan_log
     from relnav.replay_bus import replay_over_bus
@@ -160,7 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("relnav.bus: interrupted", file=sys.stderr)
         return 130
-    except _Terminated:
+    except Terminated:
         print("relnav.bus: terminated", file=sys.stderr)
         return 143
     finally:
