@@ -132,8 +132,10 @@ def configure(target: str, run_id: int, init: int) -> bytes:
         "target": target, "run_id": run_id, "filters": 0b111, "init": init, "mean_propagation": 0, "mass_kg": MASS_KG,
         "inertia_kg_m2": INERTIA, "force_psd_n2_s": np.eye(3) * 1e-8, "torque_psd_n2m2_s": np.eye(3) * 1e-10,
         "gate_probability": 0.0, "max_substep_s": 0.01, "t0_s": 0.0, "x0": x0, "p0_12x12": p0,
-        # the robust MEKF's Student-t: nu = 20, its scale R, at most 10 iterations, tolerance 1e-3
+        # the robust MEKF's Student-t: nu = 20, its scale R, at most 10 iterations, tolerance 1e-3;
+        # the mixture's numbers are checked even when the model is the Student-t
         "rmekf_max_iterations": 10, "rmekf_r_is_covariance": 0, "rmekf_dof": 20.0, "rmekf_tolerance": 1e-3,
+        "rmekf_noise": 0, "rmekf_outlier_rate": 0.05, "rmekf_outlier_factor": 5.0,
     })
 
 
@@ -321,6 +323,15 @@ def test_the_first_estimate_of_a_measurement_start_and_a_malformed_configuration
     bad_tol.update(filters=0b11, rmekf_tolerance=1.5)
     cl.control_pub.put(pack(CONFIGURE, bad_tol))
     assert cl.status(24, 3)["reason"] == REASONS["out_of_range_or_enum"]
+    # and the mixture's: an unknown noise model code, a rate of 1, a factor of 1 (docs/wire.md)
+    for run_id, change, reason in [(25, {"rmekf_noise": 2}, "out_of_range_or_enum"),
+                                   (26, {"rmekf_outlier_rate": 1.0}, "out_of_range_or_enum"),
+                                   (27, {"rmekf_noise": 1, "rmekf_outlier_factor": 1.0}, "out_of_range_or_enum"),
+                                   (28, {"rmekf_outlier_rate": float("nan")}, "non_finite")]:
+        bad = unpack(CONFIGURE, configure("cf2", run_id, init=1))
+        bad.update(change)
+        cl.control_pub.put(pack(CONFIGURE, bad))
+        assert cl.status(run_id, 3)["reason"] == REASONS[reason], change
     # a configuration cut short: answered too, with the run id its bytes 40..48 name
     cl.control_pub.put(configure("cf2", 23, init=1)[:60])
     assert cl.status(23, 3)["reason"] == REASONS["truncated"]

@@ -117,6 +117,9 @@ def wire_encode_configure(
     rmekf_r_is_covariance: bool = False,
     rmekf_max_iterations: int = 10,
     rmekf_tolerance: float = 0.001,
+    rmekf_noise: str = "student_t",
+    rmekf_outlier_rate: float = 0.05,
+    rmekf_outlier_factor: float = 5.0,
 ) -> bytes:
     """Encode a target's filter configuration (starts its run); ``filters`` (a subset of
     ``["mekf", "ukf", "rmekf"]``) defaults to ``["mekf", "ukf"]``."""

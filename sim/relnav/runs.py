@@ -213,8 +213,6 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str,
 
     fs = scenario.filter
     kw = filter_kwargs(scenario)
-    if "rmekf" in fs.kinds and fs.rmekf_noise != "student_t":
-        raise RunError(f"rmekf_noise = {fs.rmekf_noise!r} is in-process only: the estimator's configure does not carry it yet")
     v = fi.valid
     if not np.any(v):
         raise RunError("the camera produced no valid measurement: the filters cannot start")
@@ -241,6 +239,9 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str,
         rmekf_r_is_covariance=kw["rmekf_r_is_covariance"],
         rmekf_max_iterations=kw["rmekf_max_iterations"],
         rmekf_tolerance=kw["rmekf_tolerance"],
+        rmekf_noise=kw["rmekf_noise"],
+        rmekf_outlier_rate=kw["rmekf_outlier_rate"],
+        rmekf_outlier_factor=kw["rmekf_outlier_factor"],
     )
     stream = PoseStream(
         t_s=np.ascontiguousarray(fi.t_s[v]),

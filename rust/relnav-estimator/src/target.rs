@@ -30,7 +30,9 @@ use nalgebra::{Matrix3, Quaternion, Vector3};
 use relnav_core::TrackStep;
 use relnav_core::{filter::substeps, CovFrame, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6, StudentT};
 use relnav_core::{ErrorMatrix, Inputs, MeanPropagation, Measurement, RigidBody, RigidState, StateVector, Track, TrackStart};
+use relnav_core::{OutlierMixture, RmekfNoise};
 use relnav_wire::MeanPropagation as WireMean;
+use relnav_wire::RmekfNoise as WireNoise;
 use relnav_wire::{
     decode, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Message, Reason, RunPhase, Status, StreamValidator,
     TargetId, WireError, REASON_COUNT,
@@ -146,6 +148,12 @@ pub fn filter_config(c: &Configure) -> Result<FilterConfig, FilterError> {
             r_is_covariance: c.rmekf_r_is_covariance,
             max_iterations: u32::from(c.rmekf_max_iterations),
             tolerance: c.rmekf_tolerance,
+        })?
+        .with_rmekf_noise(match c.rmekf_noise {
+            WireNoise::StudentT => RmekfNoise::StudentT,
+            WireNoise::Mixture => {
+                RmekfNoise::Mixture(OutlierMixture { rate: c.rmekf_outlier_rate, factor: c.rmekf_outlier_factor })
+            }
         })
 }
 

@@ -4,7 +4,9 @@ use nalgebra::{Matrix3, Vector3};
 use relnav_core::attitude::{quat_from_rotvec, quat_mul};
 use relnav_core::propagate::rk4_step;
 use relnav_core::{Inputs, RigidBody, RigidState, StateVector};
-use relnav_wire::{decode, CameraPose, Configure, Estimate, FilterKind, InitMode, MeanPropagation, Message, Status, TargetId};
+use relnav_wire::{
+    decode, CameraPose, Configure, Estimate, FilterKind, InitMode, MeanPropagation, Message, RmekfNoise, Status, TargetId,
+};
 
 use crate::outlet::{OutChannel, Outgoing};
 use crate::spheres::{SPHERES_INERTIA_KG_M2, SPHERES_MASS_KG};
@@ -48,6 +50,9 @@ pub fn configure(init: InitMode) -> Configure {
         rmekf_r_is_covariance: false,
         rmekf_max_iterations: relnav_core::filter::config::DEFAULT_STUDENT_T_MAX_ITERATIONS as u8,
         rmekf_tolerance: relnav_core::filter::config::DEFAULT_STUDENT_T_TOLERANCE,
+        rmekf_noise: RmekfNoise::StudentT,
+        rmekf_outlier_rate: relnav_core::filter::config::DEFAULT_OUTLIER_RATE,
+        rmekf_outlier_factor: relnav_core::filter::config::DEFAULT_OUTLIER_FACTOR,
     }
 }
 

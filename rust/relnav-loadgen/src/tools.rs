@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use relnav_wire::{Configure, InitMode, MeanPropagation, TargetId};
+use relnav_wire::{Configure, InitMode, MeanPropagation, RmekfNoise, TargetId};
 use zenoh::{Session, Wait};
 
 /// The SPHERES satellite the soak flies (the Rust test kit's fixture, the same numbers as
@@ -97,5 +97,8 @@ pub fn configure(target: TargetId, run_id: u64, x0: [f64; 13], p0_diag: [f64; 12
         rmekf_r_is_covariance: false,
         rmekf_max_iterations: relnav_core::filter::config::DEFAULT_STUDENT_T_MAX_ITERATIONS as u8,
         rmekf_tolerance: relnav_core::filter::config::DEFAULT_STUDENT_T_TOLERANCE,
+        rmekf_noise: RmekfNoise::StudentT,
+        rmekf_outlier_rate: relnav_core::filter::config::DEFAULT_OUTLIER_RATE,
+        rmekf_outlier_factor: relnav_core::filter::config::DEFAULT_OUTLIER_FACTOR,
     }
 }

@@ -11,14 +11,16 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
 use relnav_wire::{
     decode, field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Kind, MeanPropagation, Message,
-    RunPhase, Status, TargetId, REASON_NAMES,
+    RmekfNoise as WireNoise, RunPhase, Status, TargetId, REASON_NAMES,
 };
 
-use relnav_core::{CovFrame, MeanPropagation as CoreMean};
+use relnav_core::{CovFrame, MeanPropagation as CoreMean, RmekfNoise};
 
 use crate::convert::{array, row_major, view1, view2, view3, F64Like};
 use crate::error::{BindingError, BindingResult};
-use crate::filters::{cov_frame, mean_propagation, student_t, DOF, ITERATIONS, TOLERANCE};
+use crate::filters::{
+    cov_frame, mean_propagation, rmekf_noise, student_t, DOF, ITERATIONS, OUTLIER_FACTOR, OUTLIER_RATE, TOLERANCE,
+};
 use crate::memory;
 
 fn optional3(name: &str, a: Option<&F64Like<'_>>) -> BindingResult<[f64; 3]> {
@@ -168,7 +170,7 @@ pub fn wire_encode_camera_poses<'py>(
     PyList::new(py, items)
 }
 
-/// Encode a filter configuration for one target (1576 bytes; it starts the target's run).
+/// Encode a filter configuration for one target (1592 bytes; it starts the target's run).
 ///
 /// Arguments (arrays under the module's coercion rule):
 ///     target: target id. run_id: the caller's run id, echoed by every status.
@@ -186,6 +188,9 @@ pub fn wire_encode_camera_poses<'py>(
 ///     rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance: the robust
 ///     MEKF's settings (as
 ///         relnav.run_filter's); sent whichever filters run.
+///     rmekf_noise: "student_t" or "mixture"; rmekf_outlier_rate, rmekf_outlier_factor: the
+///         mixture's prior outlier probability in [0, 1) and variance factor > 1, sent (and
+///         checked) whatever the model.
 ///
 /// Returns:
 ///     bytes.
@@ -194,8 +199,8 @@ pub fn wire_encode_camera_poses<'py>(
 ///     ValueError: a bad shape, name or value; with `validate`, a message the decoder refuses.
 #[pyfunction]
 #[pyo3(
-    signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
-    text_signature = "(target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init='given', filters=['mekf', 'ukf'], gate_probability=None, max_substep_s=0.01, validate=True, mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
+    signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE, rmekf_noise="student_t", rmekf_outlier_rate=OUTLIER_RATE, rmekf_outlier_factor=OUTLIER_FACTOR),
+    text_signature = "(target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init='given', filters=['mekf', 'ukf'], gate_probability=None, max_substep_s=0.01, validate=True, mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001, rmekf_noise='student_t', rmekf_outlier_rate=0.05, rmekf_outlier_factor=5.0)"
 )]
 #[allow(clippy::too_many_arguments)]
 pub fn wire_encode_configure<'py>(
@@ -219,9 +224,16 @@ pub fn wire_encode_configure<'py>(
     rmekf_r_is_covariance: bool,
     rmekf_max_iterations: i64,
     rmekf_tolerance: f64,
+    rmekf_noise: &str,
+    rmekf_outlier_rate: f64,
+    rmekf_outlier_factor: f64,
 ) -> BindingResult<Bound<'py, PyBytes>> {
     let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
     t.validate()?;
+    let noise = match self::rmekf_noise(rmekf_noise, rmekf_outlier_rate, rmekf_outlier_factor)? {
+        RmekfNoise::StudentT => WireNoise::StudentT,
+        RmekfNoise::Mixture(_) => WireNoise::Mixture,
+    };
     let mean_propagation = match mean_propagation(mekf_mean_propagation)? {
         CoreMean::Rk4 => MeanPropagation::Rk4,
         CoreMean::FirstOrder => MeanPropagation::FirstOrder,
@@ -254,6 +266,9 @@ pub fn wire_encode_configure<'py>(
         rmekf_r_is_covariance: t.r_is_covariance,
         rmekf_max_iterations: t.max_iterations as u8,
         rmekf_tolerance: t.tolerance,
+        rmekf_noise: noise,
+        rmekf_outlier_rate,
+        rmekf_outlier_factor,
     };
     Ok(PyBytes::new(py, &checked(c.encode(), validate)?))
 }
@@ -413,6 +428,13 @@ pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyD
             set("rmekf_r_is_covariance", pyo3::types::PyBool::new(py, c.rmekf_r_is_covariance).to_owned().into_any())?;
             set("rmekf_max_iterations", c.rmekf_max_iterations.into_pyobject(py)?.into_any())?;
             set("rmekf_tolerance", c.rmekf_tolerance.into_pyobject(py)?.into_any())?;
+            let noise = match c.rmekf_noise {
+                WireNoise::StudentT => "student_t",
+                WireNoise::Mixture => "mixture",
+            };
+            set("rmekf_noise", noise.into_pyobject(py)?.into_any())?;
+            set("rmekf_outlier_rate", c.rmekf_outlier_rate.into_pyobject(py)?.into_any())?;
+            set("rmekf_outlier_factor", c.rmekf_outlier_factor.into_pyobject(py)?.into_any())?;
         }
         Message::EndOfRun(e) => {
             set("run_id", e.run_id.into_pyobject(py)?.into_any())?;

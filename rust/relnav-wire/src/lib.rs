@@ -23,8 +23,8 @@ mod validator;
 
 pub use error::{Reason, WireError, REASON_COUNT, REASON_NAMES};
 pub use messages::{
-    field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, MeanPropagation, Message, RunPhase, Status,
-    ATTITUDE_VARIANCE_MAX_RAD2, P0_VARIANCE_MAX, POSE_POSITION_VARIANCE_MAX_M2,
+    field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, MeanPropagation, Message, RmekfNoise,
+    RunPhase, Status, ATTITUDE_VARIANCE_MAX_RAD2, P0_VARIANCE_MAX, POSE_POSITION_VARIANCE_MAX_M2,
 };
 pub use target::{TargetId, TARGET_FIELD_LEN, TARGET_MAX_LEN};
 pub use validator::{StreamLimits, StreamStep, StreamValidator};
@@ -34,7 +34,7 @@ use codec::Reader;
 /// The first two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"RN";
 /// The wire version this crate encodes and the only one it decodes.
-pub const VERSION: u8 = 3;
+pub const VERSION: u8 = 4;
 /// Header length: magic (2), version (1), kind (1), body length (u32 LE).
 pub const HEADER_LEN: usize = 8;
 /// The longest message of any kind (a configuration): a payload longer than this is no

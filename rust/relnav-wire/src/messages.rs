@@ -141,6 +141,15 @@ pub enum InitMode {
     FromFirstMeasurement,
 }
 
+/// The robust MEKF's noise model (relnav-core's `RmekfNoise`; the other filters ignore it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RmekfNoise {
+    /// Student-t noise with `rmekf_dof` degrees of freedom (0 on the wire; the default).
+    StudentT,
+    /// The two-component outlier mixture, `rmekf_outlier_rate` and `rmekf_outlier_factor` (1).
+    Mixture,
+}
+
 /// How the MEKF propagates its mean (relnav-core's `MeanPropagation`; the UKF ignores it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MeanPropagation {
@@ -193,6 +202,12 @@ pub struct Configure {
     pub rmekf_max_iterations: u8,
     /// The robust MEKF's tolerance on the relative change of `E[λ]`, in (0, 1).
     pub rmekf_tolerance: f64,
+    /// The robust MEKF's noise model.
+    pub rmekf_noise: RmekfNoise,
+    /// The mixture's prior outlier probability, in [0, 1) (checked whatever the model).
+    pub rmekf_outlier_rate: f64,
+    /// The mixture's outlier variance factor, > 1 (checked whatever the model).
+    pub rmekf_outlier_factor: f64,
 }
 
 /// The end of one target's run: simulator → estimator on `relnav/<target>/control`.
@@ -368,7 +383,8 @@ const CONFIGURE_FIELDS: &[(&str, usize, usize)] = &[
     ("mean_propagation", 50, 1),
     ("rmekf_max_iterations", 51, 1),
     ("rmekf_r_is_covariance", 52, 1),
-    ("reserved", 53, 3),
+    ("rmekf_noise", 53, 1),
+    ("reserved", 54, 2),
     ("mass_kg", 56, 8),
     ("inertia_kg_m2", 64, 72),
     ("force_psd_n2_s", 136, 72),
@@ -380,6 +396,8 @@ const CONFIGURE_FIELDS: &[(&str, usize, usize)] = &[
     ("p0_12x12", 408, 1152),
     ("rmekf_dof", 1560, 8),
     ("rmekf_tolerance", 1568, 8),
+    ("rmekf_outlier_rate", 1576, 8),
+    ("rmekf_outlier_factor", 1584, 8),
 ];
 const END_OF_RUN_FIELDS: &[(&str, usize, usize)] =
     &[("target", 8, 32), ("run_id", 40, 8), ("sent", 48, 8), ("flags", 56, 1), ("reserved", 57, 7)];
@@ -403,10 +421,10 @@ const STATUS_FIELDS: &[(&str, usize, usize)] = &[
 
 pub(crate) const CAMERA_POSE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 3 * 8 + 4 * 8 + 36 * 8 + 3 * 8 + 3 * 8 + 8;
 pub(crate) const ESTIMATE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 13 * 8 + 144 * 8 + 8 + 5 * 8;
-pub(crate) const CONFIGURE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 3 * 9 * 8 + 8 + 8 + 8 + 13 * 8 + 144 * 8 + 8 + 8;
+pub(crate) const CONFIGURE_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8 + 3 * 9 * 8 + 8 + 8 + 8 + 13 * 8 + 144 * 8 + 4 * 8;
 pub(crate) const END_OF_RUN_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 8;
 pub(crate) const STATUS_BODY: usize = TARGET_FIELD_LEN + 8 + 8 + 9 * 8 + crate::REASON_COUNT * 8;
-/// The longest body of any kind (the configuration, 1568 bytes; 1576 with the header).
+/// The longest body of any kind (the configuration, 1584 bytes; 1592 with the header).
 pub(crate) const MAX_BODY: usize = CONFIGURE_BODY;
 
 /// Largest variance of a measured position, per axis (m²): σ = 1 km.
@@ -577,7 +595,7 @@ impl Estimate {
 }
 
 impl Configure {
-    /// Encode with header (1576 bytes).
+    /// Encode with header (1592 bytes).
     pub fn encode(&self) -> Vec<u8> {
         let mut w = writer(Kind::Configure);
         w.target(&self.target);
@@ -593,7 +611,11 @@ impl Configure {
         });
         w.u8(self.rmekf_max_iterations);
         w.u8(u8::from(self.rmekf_r_is_covariance));
-        w.zeros(3);
+        w.u8(match self.rmekf_noise {
+            RmekfNoise::StudentT => 0,
+            RmekfNoise::Mixture => 1,
+        });
+        w.zeros(2);
         w.f64(self.mass_kg);
         w.f64s(&self.inertia_kg_m2);
         w.f64s(&self.force_psd_n2_s);
@@ -605,6 +627,8 @@ impl Configure {
         w.f64s(&self.p0_12x12);
         w.f64(self.rmekf_dof);
         w.f64(self.rmekf_tolerance);
+        w.f64(self.rmekf_outlier_rate);
+        w.f64(self.rmekf_outlier_factor);
         w.buf
     }
 
@@ -644,7 +668,12 @@ impl Configure {
             1 => true,
             v => return Err(WireError::BadEnum { field: "rmekf_r_is_covariance", value: u64::from(v) }),
         };
-        r.reserved(3)?;
+        let rmekf_noise = match r.u8()? {
+            0 => RmekfNoise::StudentT,
+            1 => RmekfNoise::Mixture,
+            v => return Err(WireError::BadEnum { field: "rmekf_noise", value: u64::from(v) }),
+        };
+        r.reserved(2)?;
         let mass_kg = r.f64("mass_kg")?;
         let inertia_kg_m2 = r.f64s::<9>("inertia_kg_m2")?;
         let force_psd_n2_s = r.f64s::<9>("force_psd_n2_s")?;
@@ -656,6 +685,8 @@ impl Configure {
         let p0_12x12 = r.f64s::<144>("p0_12x12")?;
         let rmekf_dof = r.f64("rmekf_dof")?;
         let rmekf_tolerance = r.f64("rmekf_tolerance")?;
+        let rmekf_outlier_rate = r.f64("rmekf_outlier_rate")?;
+        let rmekf_outlier_factor = r.f64("rmekf_outlier_factor")?;
         check_positive("mass_kg", mass_kg)?;
         check_covariance::<3>("inertia_kg_m2", &inertia_kg_m2)?;
         check_psd3("force_psd_n2_s", &force_psd_n2_s)?;
@@ -680,6 +711,17 @@ impl Configure {
         if !(rmekf_tolerance > 0.0 && rmekf_tolerance < 1.0) {
             return Err(WireError::OutOfRange { field: "rmekf_tolerance", allowed: "in (0, 1)", value: rmekf_tolerance });
         }
+        // the mixture's two numbers are checked whatever the model (finite already)
+        if !(0.0..1.0).contains(&rmekf_outlier_rate) {
+            return Err(WireError::OutOfRange { field: "rmekf_outlier_rate", allowed: "in [0, 1)", value: rmekf_outlier_rate });
+        }
+        if rmekf_outlier_factor <= 1.0 {
+            return Err(WireError::OutOfRange {
+                field: "rmekf_outlier_factor",
+                allowed: "> 1 (a variance factor)",
+                value: rmekf_outlier_factor,
+            });
+        }
         Ok(Self {
             target,
             run_id,
@@ -699,6 +741,9 @@ impl Configure {
             rmekf_r_is_covariance,
             rmekf_max_iterations,
             rmekf_tolerance,
+            rmekf_noise,
+            rmekf_outlier_rate,
+            rmekf_outlier_factor,
         })
     }
 }

@@ -33,7 +33,7 @@ proptest! {
 
     /// A valid header in front of arbitrary bodies of the right length reaches the field checks.
     #[test]
-    fn valid_header_random_body(kind_i in 0usize..5, seed in proptest::collection::vec(any::<u8>(), 1568)) {
+    fn valid_header_random_body(kind_i in 0usize..5, seed in proptest::collection::vec(any::<u8>(), 1584)) {
         let kind = Kind::ALL[kind_i];
         let mut b = valid_encodings()[kind_i][..HEADER_LEN].to_vec();
         b.extend_from_slice(&seed[..kind.body_len()]);
@@ -53,7 +53,7 @@ proptest! {
 
     /// Valid messages cut short or extended are always refused with a length error.
     #[test]
-    fn resized_valid_messages_are_refused(kind_i in 0usize..5, cut in 0usize..1576, extra in proptest::collection::vec(any::<u8>(), 1..16)) {
+    fn resized_valid_messages_are_refused(kind_i in 0usize..5, cut in 0usize..1592, extra in proptest::collection::vec(any::<u8>(), 1..16)) {
         let b = &valid_encodings()[kind_i];
         let short = &b[..cut.min(b.len() - 1)];
         let truncated = matches!(decode(short), Err(WireError::Truncated { .. }));

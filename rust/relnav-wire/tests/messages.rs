@@ -41,7 +41,7 @@ fn layout_table_is_contiguous_and_matches_the_encoder() {
     }
     assert_eq!(Kind::CameraPose.message_len(), 456);
     assert_eq!(Kind::Estimate.message_len(), 1368);
-    assert_eq!(Kind::Configure.message_len(), 1576);
+    assert_eq!(Kind::Configure.message_len(), 1592);
     assert_eq!(Kind::EndOfRun.message_len(), 64);
     assert_eq!(Kind::Status.message_len(), 384);
 }
@@ -122,10 +122,10 @@ fn wrong_lengths_and_headers_are_typed() {
     as_status[3] = Kind::CameraPose.code();
     assert!(matches!(decode(&as_status), Err(WireError::WrongLength { .. })));
     // Version, magic, kind.
-    for old_or_new in [1, 2, 4] {
+    for old_or_new in [1, 2, 3, 5] {
         let mut v = good.clone();
         v[2] = old_or_new;
-        assert_eq!(decode(&v), Err(WireError::UnsupportedVersion { found: old_or_new, supported: 3 }));
+        assert_eq!(decode(&v), Err(WireError::UnsupportedVersion { found: old_or_new, supported: 4 }));
     }
     let mut magic = good.clone();
     magic[0] = b'X';
@@ -220,7 +220,7 @@ fn configuration_ranges_and_enums() {
     b[offset_of(Kind::Configure, "mean_propagation")] = 2;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "mean_propagation", value: 2 })));
     let mut b = base.encode();
-    b[offset_of(Kind::Configure, "reserved") + 2] = 1;
+    b[offset_of(Kind::Configure, "reserved") + 1] = 1;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "reserved", value: 1 })));
     // version 3: the robust MEKF's bit and settings
     let mut b = base.encode();
@@ -251,6 +251,34 @@ fn configuration_ranges_and_enums() {
     };
     assert_eq!(Configure::decode(&c.encode()).unwrap(), c);
     assert!(c.runs(FilterKind::Rmekf) && !c.runs(FilterKind::Mekf));
+    // version 4: the robust MEKF's noise model, its code and the mixture's two numbers,
+    // checked whatever the model
+    let mut b = base.encode();
+    b[offset_of(Kind::Configure, "rmekf_noise")] = 2;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "rmekf_noise", value: 2 })));
+    for noise in [RmekfNoise::StudentT, RmekfNoise::Mixture] {
+        for (rate, factor, field) in [
+            (-0.01, 5.0, "rmekf_outlier_rate"),
+            (1.0, 5.0, "rmekf_outlier_rate"),
+            (0.1, 1.0, "rmekf_outlier_factor"),
+            (0.1, 0.5, "rmekf_outlier_factor"),
+            (0.1, -3.0, "rmekf_outlier_factor"),
+        ] {
+            let bad = Configure { rmekf_noise: noise, rmekf_outlier_rate: rate, rmekf_outlier_factor: factor, ..base };
+            match decode(&bad.encode()) {
+                Err(WireError::OutOfRange { field: f, .. }) => assert_eq!(f, field, "{noise:?} {rate} {factor}"),
+                other => panic!("{noise:?} {rate} {factor}: {other:?}"),
+            }
+        }
+        for (rate, factor, field) in [(f64::NAN, 5.0, "rmekf_outlier_rate"), (0.1, f64::INFINITY, "rmekf_outlier_factor")] {
+            let bad = Configure { rmekf_noise: noise, rmekf_outlier_rate: rate, rmekf_outlier_factor: factor, ..base };
+            assert!(matches!(decode(&bad.encode()), Err(WireError::NonFinite { field: f, .. }) if f == field), "{rate} {factor}");
+        }
+    }
+    for (noise, rate, factor) in [(RmekfNoise::Mixture, 0.0, 1.0 + 1e-12), (RmekfNoise::StudentT, 0.999, 1e6)] {
+        let ok = Configure { rmekf_noise: noise, rmekf_outlier_rate: rate, rmekf_outlier_factor: factor, ..base };
+        assert_eq!(Configure::decode(&ok.encode()).unwrap(), ok);
+    }
     let mut b = estimate().encode();
     b[offset_of(Kind::Estimate, "filter")] = 3;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "filter", value: 3 })));

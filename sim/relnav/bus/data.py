@@ -43,6 +43,11 @@ class FilterSetup:
     rmekf_r_is_covariance: bool = False
     rmekf_max_iterations: int = 10
     rmekf_tolerance: float = 1e-3
+    #: the robust MEKF's noise model, ``"student_t"`` or ``"mixture"`` (with the next two;
+    #: ``relnav.run_filter(rmekf_noise=...)``); all three are sent whatever the model
+    rmekf_noise: str = "student_t"
+    rmekf_outlier_rate: float = 0.05
+    rmekf_outlier_factor: float = 5.0
 
     def __post_init__(self) -> None:
         # a PSD of the wrong shape is an error here, not in the middle of a run
@@ -69,6 +74,9 @@ class FilterSetup:
             rmekf_r_is_covariance=bool(self.rmekf_r_is_covariance),
             rmekf_max_iterations=int(self.rmekf_max_iterations),
             rmekf_tolerance=float(self.rmekf_tolerance),
+            rmekf_noise=self.rmekf_noise,
+            rmekf_outlier_rate=float(self.rmekf_outlier_rate),
+            rmekf_outlier_factor=float(self.rmekf_outlier_factor),
         )
 
 

@@ -13,7 +13,7 @@ from relnav.bus.common import BusError
 RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 #: Zenoh's receive limit for one fragmented message (``transport/link/rx/max_message_size``,
 #: bytes; Zenoh's default is 1 GiB): a larger payload is dropped while it is reassembled,
-#: before it is buffered whole. The longest relnav message is 1 576 bytes; anything up to
+#: before it is buffered whole. The longest relnav message is 1 592 bytes; anything up to
 #: one batch (64 KiB) is not fragmented at all.
 MAX_MESSAGE_SIZE = 65536
 

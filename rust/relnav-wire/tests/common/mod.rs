@@ -105,6 +105,9 @@ pub fn configure() -> Configure {
         rmekf_r_is_covariance: true,
         rmekf_max_iterations: 12,
         rmekf_tolerance: 1e-4,
+        rmekf_noise: RmekfNoise::Mixture,
+        rmekf_outlier_rate: 0.15,
+        rmekf_outlier_factor: 25.0,
     }
 }
 
