@@ -132,7 +132,7 @@ def test_docs_wire_md_tables_match_the_layout():
     for code, reason in enumerate(w.WIRE_REASONS[1:], start=1):
         if reason != "unused":
             assert f"| {code} | `{reason}` |" in doc, f"reason {code} {reason} not documented"
-    assert len(w.WIRE_REASONS) == 32 and w.WIRE_REASONS.count("unused") == 6
+    assert len(w.WIRE_REASONS) == 32 and w.WIRE_REASONS.count("unused") == 5
     # the body lengths, not only the totals
     kinds = {"camera_pose": "1 camera pose", "estimate": "2 estimate", "configure": "3 configure", "end_of_run": "4 end of run", "status": "5 status"}
     for kind, label in kinds.items():

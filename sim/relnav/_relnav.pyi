@@ -120,6 +120,7 @@ def wire_encode_configure(
     rmekf_noise: str = "student_t",
     rmekf_outlier_rate: float = 0.05,
     rmekf_outlier_factor: float = 5.0,
+    history_len: int = 0,
 ) -> bytes:
     """Encode a target's filter configuration (starts its run); ``filters`` (a subset of
     ``["mekf", "ukf", "rmekf"]``) defaults to ``["mekf", "ukf"]``."""

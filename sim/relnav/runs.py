@@ -37,6 +37,7 @@ import numpy as np
 from relnav import _relnav
 from relnav.camera import Measurements, simulate_measurements
 from relnav.filter_settings import filter_kwargs
+from relnav.latency import grid_publish_times
 from relnav.metrics import ERROR_NAMES, STATE_NAMES, error_state, nis_window_test, rms
 from relnav.scenario import Scenario
 from relnav.track import FilterTrack
@@ -202,14 +203,21 @@ def run_filters_inprocess(scenario: Scenario, fi: FilterInputs, x0_true: np.ndar
 
 
 def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str,
-                    x0_true: np.ndarray | None = None) -> tuple[dict[str, FilterTrack], dict[str, Any]]:
-    """Both filters through the Zenoh estimator on ``bus`` (a ready :class:`relnav.bus.Bus`).
+                    x0_true: np.ndarray | None = None,
+                    t_pub_s: np.ndarray | None = None) -> tuple[dict[str, FilterTrack], dict[str, Any]]:
+    """The filters through the Zenoh estimator on ``bus`` (a ready :class:`relnav.bus.Bus`).
 
     The estimator publishes estimates only for measurements; the rows without one hold the
     prediction from the last published estimate, made here with the same relnav-core code as
     in-process (:meth:`relnav.bus.BusRun.on_grid`), so the table equals the in-process one.
+    With ``camera.latency_s`` or ``latency_jitter_s`` set, ``t_pub_s`` (the publish time of
+    each grid row's measurement, :func:`relnav.latency.grid_publish_times`) is required: the
+    poses go out in delivery order to an estimator keeping a late-pose history
+    (:func:`relnav.latency.bus_run_late`), and the table is built from its estimate at each
+    image time, which is the in-order one (the in-process table) bit for bit.
     """
     from relnav.bus import FilterSetup, PoseStream
+    from relnav.latency import bus_run_late
 
     fs = scenario.filter
     kw = filter_kwargs(scenario)
@@ -252,8 +260,13 @@ def run_filters_bus(scenario: Scenario, fi: FilterInputs, bus: Any, target: str,
         torque_body_nm=np.ascontiguousarray(fi.torque_body_nm[v]),
         attitude_cov_frame=kw["attitude_cov_frame"],
     )
-    run = bus.run(target, stream, setup)
-    n = len(fi.t_s)
+    cam = scenario.camera
+    if cam.latency_s > 0 or cam.latency_jitter_s > 0:
+        if t_pub_s is None:
+            raise RunError("camera.latency_s / latency_jitter_s are set: run_filters_bus needs the publish times (t_pub_s)")
+        _, run, _ = bus_run_late(bus, target, stream, setup, np.asarray(t_pub_s, dtype=float)[v])
+    else:
+        run = bus.run(target, stream, setup)
     rows = np.flatnonzero(v)
     tracks = {kind: run.on_grid(kind, setup, rows, fi.t_s, fi.force_body_n, fi.torque_body_nm) for kind in fs.kinds}
     return tracks, dict(run.status)
@@ -307,7 +320,7 @@ def run_once(scenario: Scenario, seed: int = 0, *, bus: Any = None, target: str 
     if bus is None:
         tracks = run_filters_inprocess(scenario, fi, x0)
     else:
-        tracks, status = run_filters_bus(scenario, fi, bus, target, x0)
+        tracks, status = run_filters_bus(scenario, fi, bus, target, x0, grid_publish_times(meas.t_pub_s, meas.valid, steps, len(truth.t)))
     prop = run_propagator(scenario, truth, fi)
     start = "truth" if scenario.statistics.propagator_start == "truth" else "filter"
     return RunResult(scenario, seed, truth, meas, steps, prop, tracks, status, prop_start=start)

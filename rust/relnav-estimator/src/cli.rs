@@ -104,6 +104,10 @@ pub struct Args {
     /// Largest |τ| / I_min of a pose's thruster torque (rad/s²; `input_out_of_range`).
     #[arg(long, default_value_t = Limits::default().max_angular_accel_rad_s2)]
     pub max_angular_accel_rad_s2: f64,
+    /// Longest late-pose history a configure may ask for (its `history_len`, poses; a longer
+    /// one is refused, `out_of_range_or_enum`); at most 1024.
+    #[arg(long, default_value_t = Limits::default().max_history_len)]
+    pub max_history_len: usize,
     /// Most payloads waiting for one target's worker (`queue_full` beyond).
     #[arg(long, default_value_t = Limits::default().queue_per_target)]
     pub queue_per_target: usize,
@@ -196,6 +200,7 @@ impl Args {
             queue_per_target: self.queue_per_target,
             max_queued_bytes: self.max_queued_bytes,
             allow_remote_shutdown: self.allow_remote_shutdown,
+            max_history_len: self.max_history_len,
         }
     }
 
@@ -255,6 +260,13 @@ impl Args {
             if v == 0 {
                 return Err(format!("{name} must be at least 1"));
             }
+        }
+        if self.max_history_len > crate::limits::HISTORY_LEN_CAP {
+            return Err(format!(
+                "--max-history-len must be at most {}, got {}",
+                crate::limits::HISTORY_LEN_CAP,
+                self.max_history_len
+            ));
         }
         if self.max_message_size < relnav_wire::MAX_MESSAGE_LEN {
             return Err(format!(

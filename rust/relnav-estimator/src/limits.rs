@@ -10,9 +10,19 @@
 //! * a thruster input may accelerate the configured body by at most `max_accel_m_s2`
 //!   (|F| / m) and `max_angular_accel_rad_s2` (|τ| / I_min, the smallest principal moment);
 //! * a target holds at most `queue_per_target` payloads waiting for its worker, all targets
-//!   together at most `max_queued_bytes`.
+//!   together at most `max_queued_bytes`;
+//! * a run keeps at most `max_history_len` poses to re-filter a late one from (its
+//!   configure's `history_len`; never more than [`HISTORY_LEN_CAP`]): a late pose costs at
+//!   most that many filter steps per filter, plus the substeps from its insertion point to
+//!   the newest image, which the compute budget bounds like any prediction.
 
 use relnav_wire::StreamLimits;
+
+/// The hard cap on a run's late-pose history (poses): `--max-history-len` may not exceed it.
+/// Each entry holds a copy of each filter's track (under 5 KiB each, ~14 KiB for the three
+/// filters, allocated when the run is configured), so one target's history is at most
+/// ~14 MiB, ~1.7 MiB at the default `--max-history-len` of 128.
+pub const HISTORY_LEN_CAP: usize = 1024;
 
 /// The bounds of one estimator process (module doc).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,6 +43,8 @@ pub struct Limits {
     pub max_queued_bytes: usize,
     /// Whether an end of run may ask the process to exit.
     pub allow_remote_shutdown: bool,
+    /// Longest late-pose history a configure may ask for (poses, at most [`HISTORY_LEN_CAP`]).
+    pub max_history_len: usize,
 }
 
 impl Default for Limits {
@@ -46,6 +58,7 @@ impl Default for Limits {
             queue_per_target: 1024,
             max_queued_bytes: 32 << 20,
             allow_remote_shutdown: false,
+            max_history_len: 128,
         }
     }
 }

@@ -3,6 +3,7 @@
 
 use std::fmt;
 
+use relnav_core::filter::late::LateError;
 use relnav_core::FilterError;
 use relnav_wire::{Reason, WireError};
 
@@ -52,6 +53,15 @@ pub enum Refusal {
     ConfigRefused(FilterError),
     /// No room in the target's queue or the estimator's.
     QueueFull,
+    /// A configure asking for a longer late-pose history than this estimator keeps.
+    HistoryTooLong {
+        /// The configure's `history_len`.
+        history_len: u16,
+        /// `--max-history-len`.
+        max: usize,
+    },
+    /// A late pose older than the run's history reaches (relnav-core's `LateError::TooOld`).
+    OlderThanHistory(LateError),
 }
 
 impl Refusal {
@@ -68,6 +78,8 @@ impl Refusal {
             Self::TooManyTargets { .. } => Reason::TooManyTargets,
             Self::ConfigRefused(_) => Reason::ConfigRefused,
             Self::QueueFull => Reason::QueueFull,
+            Self::HistoryTooLong { .. } => Reason::OutOfRangeOrEnum,
+            Self::OlderThanHistory(_) => Reason::OlderThanHistory,
         }
     }
 }
@@ -99,6 +111,10 @@ impl fmt::Display for Refusal {
             Self::TooManyTargets { max_targets } => write!(f, "all {max_targets} target slots are taken"),
             Self::ConfigRefused(e) => write!(f, "relnav-core refuses the configuration: {e}"),
             Self::QueueFull => f.write_str("the target's queue (or the estimator's) is full"),
+            Self::HistoryTooLong { history_len, max } => {
+                write!(f, "history_len = {history_len} is longer than this estimator keeps (--max-history-len {max})")
+            }
+            Self::OlderThanHistory(e) => write!(f, "late pose: {e}"),
         }
     }
 }

@@ -10,10 +10,18 @@
 //! 2. the sequence check (duplicate, reordered, a jump past `max_seq_skip`); a pose that
 //!    passes counts the numbers it skips as lost, once, whatever happens to it next;
 //! 3. the thruster inputs against the configured body (|F|/m, |τ|/I_min);
-//! 4. the time check (not before the last accepted pose, at most `max_gap_s` after it);
-//! 5. the compute budget (the substeps the prediction needs, `max_substeps_per_pose`);
-//! 6. each configured filter's relnav-core [`Track::process`] (the one time-handling code
-//!    path, shared with the in-process `relnav.run_filter`), and one estimate per filter.
+//! 4. the time check (not before the last accepted pose, at most `max_gap_s` after it; with
+//!    a late-pose history, a pose at or before the newest passes as *late*);
+//! 5. a late pose: within the history (else `older_than_history`);
+//! 6. the compute budget (the substeps the prediction needs, `max_substeps_per_pose`; for a
+//!    late pose those from its insertion point to the newest image plus one per pose
+//!    filtered again);
+//! 7. each configured filter's relnav-core [`Track::process`] (the one time-handling code
+//!    path, shared with the in-process `relnav.run_filter`), or with a history its
+//!    [`LateTrack::process`] (buffer and re-filter, the in-process `relnav.run_filter_late`),
+//!    and one estimate per filter: at the newest image time; after a late pose also one
+//!    *revision* per image time it changed (the late one and each after it), so that the
+//!    last word on every image time is the in-order estimate (docs/wire.md, "Late poses").
 //!
 //! A refused pose is counted (per run, per reason), logged (within the log budget) and
 //! dropped; it never moves the stream, so the next good pose is judged against the last
@@ -27,6 +35,7 @@
 use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, Quaternion, Vector3};
+use relnav_core::filter::late::{LateError, LateTrack};
 use relnav_core::TrackStep;
 use relnav_core::{filter::substeps, CovFrame, Filter, FilterConfig, FilterError, FilterKind as CoreKind, Matrix6, StudentT};
 use relnav_core::{ErrorMatrix, Inputs, MeanPropagation, Measurement, RigidBody, RigidState, StateVector, Track, TrackStart};
@@ -55,12 +64,30 @@ pub struct Counters {
     by_reason: [u64; REASON_COUNT],
 }
 
-/// One filter of a run: relnav-core's [`Track`] (lost on a failed step, restarted from the
-/// next pose), the same wrapper `relnav.run_filter` drives.
+/// What drives one filter: relnav-core's [`Track`] (lost on a failed step, restarted from
+/// the next pose; poses in time order), the same wrapper `relnav.run_filter` drives, or with a
+/// late-pose history the [`LateTrack`] around it (`relnav.run_filter_late`).
+#[derive(Debug, Clone)]
+enum Engine {
+    InOrder(Track),
+    Late(LateTrack),
+}
+
+impl Engine {
+    /// The track at the newest image time.
+    fn current(&self) -> &Track {
+        match self {
+            Self::InOrder(t) => t,
+            Self::Late(l) => l.current(),
+        }
+    }
+}
+
+/// One filter of a run.
 #[derive(Debug, Clone)]
 struct Slot {
     kind: FilterKind,
-    track: Track,
+    engine: Engine,
 }
 
 /// The flags of one estimate (`relnav_wire::Estimate`).
@@ -71,6 +98,23 @@ struct Flags {
     failed: bool,
     reinitialised: bool,
     lost: bool,
+    revision: bool,
+    late: bool,
+}
+
+/// The flags and NIS one filter step earns (its estimate's; lost set by the caller, from
+/// the track the estimate is taken from).
+fn step_flags(step: &TrackStep) -> (Flags, f64) {
+    let mut flags = Flags::default();
+    let mut nis = 0.0;
+    match step {
+        TrackStep::Updated(r) => (flags.accepted, nis) = (r.accepted, r.nis),
+        // no update on these rows: not accepted, NIS 0 (as run_filter: false, NaN)
+        TrackStep::Initialised => flags.initialised = true,
+        TrackStep::Reinitialised => flags.reinitialised = true,
+        TrackStep::Lost(_) => flags.failed = true,
+    }
+    (flags, nis)
 }
 
 /// A configured run.
@@ -101,6 +145,69 @@ pub struct Effects {
     pub estimates: u64,
     /// An authorised end of run asked the process to exit (its run is closed).
     pub shutdown: bool,
+}
+
+/// The run's counters an estimate carries.
+#[derive(Debug, Clone, Copy)]
+struct EstimateCounts {
+    received: u64,
+    rejected: u64,
+    lost: u64,
+    gated: u64,
+}
+
+impl Effects {
+    /// One estimate of `kind` from `track` (its newest filter; nothing if it never started),
+    /// answering pose `seq` at image time `t_s` (the time a lost row carries).
+    #[allow(clippy::too_many_arguments)]
+    fn push_estimate(
+        &mut self,
+        target: TargetId,
+        kind: FilterKind,
+        track: &Track,
+        flags: Flags,
+        nis: f64,
+        (seq, t_s): (u64, f64),
+        c: EstimateCounts,
+        compute_ns: u64,
+    ) {
+        // A filter that has never started has no estimate yet: nothing to send. A lost one
+        // sends its last valid estimate, flagged lost (no estimate: NaN to a reader).
+        let Some(f) = track.last_filter() else { return };
+        let x = f.state().to_vector();
+        let p = f.covariance();
+        let mut cov_12x12 = [0.0; 144];
+        for r in 0..12 {
+            for col in 0..12 {
+                cov_12x12[r * 12 + col] = p[(r, col)];
+            }
+        }
+        let mut state = [0.0; 13];
+        state.copy_from_slice(x.as_slice());
+        let e = Estimate {
+            target,
+            filter: kind,
+            accepted: flags.accepted,
+            initialised: flags.initialised,
+            failed: flags.failed,
+            reinitialised: flags.reinitialised,
+            filter_lost: flags.lost,
+            revision: flags.revision,
+            late: flags.late,
+            seq,
+            t_s: if flags.lost { t_s } else { f.time_s() },
+            state,
+            cov_12x12,
+            nis,
+            received: c.received,
+            rejected: c.rejected,
+            lost: c.lost,
+            gated: c.gated,
+            compute_ns,
+        };
+        self.estimates += 1;
+        self.outs.push(Outgoing { target, channel: OutChannel::Estimate(kind), bytes: e.encode() });
+    }
 }
 
 /// What the state machine needs from its surroundings.
@@ -170,8 +277,12 @@ pub fn measurement(p: &CameraPose) -> (Measurement, Inputs) {
     (m, Inputs::body(Vector3::from(p.force_body_n), Vector3::from(p.torque_body_nm)))
 }
 
-fn build_run(c: &Configure, configure: &[u8], limits: &Limits) -> Result<Run, FilterError> {
-    let config = filter_config(c)?;
+fn build_run(c: &Configure, configure: &[u8], limits: &Limits) -> Result<Run, Refusal> {
+    let history_len = usize::from(c.history_len);
+    if history_len > limits.max_history_len {
+        return Err(Refusal::HistoryTooLong { history_len: c.history_len, max: limits.max_history_len });
+    }
+    let config = filter_config(c).map_err(Refusal::ConfigRefused)?;
     let p0 = ErrorMatrix::from_row_slice(&c.p0_12x12);
     let x0 = RigidState::from_vector(&StateVector::from_row_slice(&c.x0));
     let (start, t0) = match c.init {
@@ -181,16 +292,26 @@ fn build_run(c: &Configure, configure: &[u8], limits: &Limits) -> Result<Run, Fi
     let mut slots = Vec::new();
     for kind in FilterKind::ALL.into_iter().filter(|k| c.runs(*k)) {
         // (re)starts from a pose take the rate x0[10..13] in both modes
-        let track = Track::new(core_kind(kind), &config, start, &p0, x0.omega_b_rad_s)?;
-        slots.push(Slot { kind, track });
+        let track = Track::new(core_kind(kind), &config, start, &p0, x0.omega_b_rad_s).map_err(Refusal::ConfigRefused)?;
+        let engine = if history_len == 0 {
+            Engine::InOrder(track)
+        } else {
+            let late = LateTrack::new(track, history_len).map_err(|e| match e {
+                LateError::Filter(e) => Refusal::ConfigRefused(e),
+                other => Refusal::OlderThanHistory(other), // (capacity ≥ 1: not reached)
+            })?;
+            Engine::Late(late)
+        };
+        slots.push(Slot { kind, engine });
     }
+    let validator = StreamValidator::with_limits(limits.stream(), t0);
     // the smallest principal moment: the axis a torque spins up fastest
     let inertia_min_kg_m2 = config.body.inertia_kg_m2().symmetric_eigenvalues().min();
     Ok(Run {
         run_id: c.run_id,
         configure: configure.to_vec(),
         slots,
-        validator: StreamValidator::with_limits(limits.stream(), t0),
+        validator: if history_len == 0 { validator } else { validator.taking_late() },
         mass_kg: c.mass_kg,
         inertia_min_kg_m2,
         max_substep_s: c.max_substep_s,
@@ -350,73 +471,56 @@ impl Target {
         for slot in run.slots.iter_mut() {
             let i = slot_index(slot.kind);
             let t0 = Instant::now();
-            let result = slot.track.process(&m, &u);
+            let (result, refiltered, settled) = match &mut slot.engine {
+                Engine::InOrder(track) => (track.process(&m, &u).map_err(LateError::Filter), 0, None),
+                Engine::Late(late) => match late.process(&m, &u, pose.seq) {
+                    Ok((step, settled)) => (Ok(step.step), step.refiltered, settled),
+                    Err(e) => (Err(e), 0, None),
+                },
+            };
             let compute_ns = t0.elapsed().as_nanos() as u64;
             used |= result.is_ok();
-            let mut flags = Flags::default();
-            let mut nis = 0.0;
-            match result {
-                Ok(TrackStep::Updated(r)) => {
-                    (flags.accepted, nis) = (r.accepted, r.nis);
-                    if !r.accepted {
-                        st.gated[i] += 1;
-                    }
-                }
-                // no update on these rows: not accepted, NIS 0 (as run_filter: false, NaN)
-                Ok(TrackStep::Initialised) => flags.initialised = true,
-                Ok(TrackStep::Reinitialised) => {
-                    flags.reinitialised = true;
-                    st.reinitialised[i] += 1;
-                }
+            let (mut flags, nis) = match &result {
+                Ok(step) => step_flags(step),
+                Err(_) => (Flags { failed: true, ..Flags::default() }, 0.0),
+            };
+            match &result {
+                Ok(TrackStep::Updated(r)) if !r.accepted => st.gated[i] += 1,
+                Ok(TrackStep::Reinitialised) => st.reinitialised[i] += 1,
                 Ok(TrackStep::Lost(e)) => {
-                    (flags.failed, flags.lost) = (true, true);
                     st.filter_errors += 1;
                     if (cx.may_log)() {
                         warn!(target = %self.name, filter = slot.kind.name(), seq = pose.seq, "filter lost, restarts from the next pose: {e}");
                     }
                 }
                 Err(e) => {
-                    (flags.failed, flags.lost) = (true, slot.track.is_lost());
                     st.filter_errors += 1;
                     if (cx.may_log)() {
                         warn!(target = %self.name, filter = slot.kind.name(), seq = pose.seq, "pose refused by the filter, estimate unchanged: {e}");
                     }
                 }
+                Ok(_) => {}
             }
-            // A filter that has never started has no estimate yet: nothing to send. A lost
-            // one sends its last valid estimate, flagged lost (no estimate: NaN to a reader).
-            let Some(f) = slot.track.last_filter() else { continue };
-            let x = f.state().to_vector();
-            let p = f.covariance();
-            let mut cov_12x12 = [0.0; 144];
-            for r in 0..12 {
-                for c in 0..12 {
-                    cov_12x12[r * 12 + c] = p[(r, c)];
-                }
+            let current = slot.engine.current();
+            flags.lost = current.is_lost();
+            flags.late = refiltered > 0;
+            let counts = EstimateCounts { received: st.received, rejected: st.rejected, lost: st.lost, gated: st.gated[i] };
+            // the estimate at the newest image time (a late pose's own image time comes below)
+            let newest_s = run.validator.last().map_or(pose.t_s, |(_, t)| t.max(pose.t_s));
+            fx.push_estimate(self.name, slot.kind, current, flags, nis, (pose.seq, newest_s), counts, compute_ns);
+            let Engine::Late(late) = &slot.engine else { continue };
+            if refiltered == 0 {
+                continue;
             }
-            let mut state = [0.0; 13];
-            state.copy_from_slice(x.as_slice());
-            let e = Estimate {
-                target: self.name,
-                filter: slot.kind,
-                accepted: flags.accepted,
-                initialised: flags.initialised,
-                failed: flags.failed,
-                reinitialised: flags.reinitialised,
-                filter_lost: flags.lost,
-                seq: pose.seq,
-                t_s: if flags.lost { pose.t_s } else { f.time_s() },
-                state,
-                cov_12x12,
-                nis,
-                received: st.received,
-                rejected: st.rejected,
-                lost: st.lost,
-                gated: st.gated[i],
-                compute_ns,
-            };
-            fx.estimates += 1;
-            fx.outs.push(Outgoing { target: self.name, channel: OutChannel::Estimate(slot.kind), bytes: e.encode() });
+            // revisions: the late image (unless it left the history at once: then `settled`)
+            // and every image after it, oldest first, each as filtered again
+            let own = settled.as_ref().filter(|s| s.tag == pose.seq).map(|s| (s.tag, s.t_s, &s.step, &s.after));
+            for (tag, t_s, step, after) in own.into_iter().chain(late.newest(refiltered + 1)) {
+                let (mut flags, nis) = step_flags(step);
+                flags.lost = after.is_lost();
+                flags.revision = true;
+                fx.push_estimate(self.name, slot.kind, after, flags, nis, (tag, t_s), counts, 0);
+            }
         }
         if used {
             // a pose no filter could use (e.g. before a given start's t0) leaves the time alone
@@ -425,7 +529,7 @@ impl Target {
         self.maybe_finish(fx);
     }
 
-    /// Checks 1–5 of the module doc; the sequence check's lost count is booked here.
+    /// Checks 1–6 of the module doc; the sequence check's lost count is booked here.
     fn check_pose(&mut self, payload: &[u8], cx: &Ctx<'_>) -> Result<CameraPose, Refusal> {
         let pose = match decode(payload)? {
             Message::CameraPose(p) => p,
@@ -454,16 +558,31 @@ impl Target {
             });
         }
         run.validator.check_time(&pose)?;
-        // the longest prediction any running filter would make (a lost one restarts: none)
         let u = Inputs::default();
+        let cost = |from_s: f64, to_s: f64| match substeps(from_s, to_s, &u, run.max_substep_s) {
+            Ok(n) => n,
+            Err(FilterError::GapTooLong { .. }) => usize::MAX,
+            Err(_) => 0, // the filter refuses it itself (and says why)
+        };
         let mut worst = 0;
-        for f in run.slots.iter().filter_map(|s| s.track.estimate()) {
-            let n = match substeps(f.time_s(), pose.t_s, &u, run.max_substep_s) {
-                Ok(n) => n,
-                Err(FilterError::GapTooLong { .. }) => usize::MAX,
-                Err(_) => 0, // the filter refuses it itself (and says why)
-            };
-            worst = worst.max(n);
+        if run.validator.is_late(&pose) {
+            // within every filter's history, and what filtering again from it costs: the
+            // substeps from its insertion point to the newest image, one more per pose redone
+            for late in run.slots.iter().filter_map(|s| match &s.engine {
+                Engine::Late(l) => Some(l),
+                Engine::InOrder(_) => None,
+            }) {
+                match late.late_span(pose.t_s) {
+                    Err(e) => return Err(Refusal::OlderThanHistory(e)),
+                    Ok(None) => {} // at the newest image time: in order
+                    Ok(Some((from_s, redone))) => worst = worst.max(cost(from_s, late.newest_s()).saturating_add(redone)),
+                }
+            }
+        } else {
+            // the longest prediction any running filter would make (a lost one restarts: none)
+            for f in run.slots.iter().filter_map(|s| s.engine.current().estimate()) {
+                worst = worst.max(cost(f.time_s(), pose.t_s));
+            }
         }
         if worst > limits.max_substeps_per_pose {
             return Err(Refusal::OverComputeBudget { substeps: worst, budget: limits.max_substeps_per_pose });
@@ -505,15 +624,14 @@ impl Target {
                 let s = status_of(self.name, c.run_id, RunPhase::Configured, &self.counters, 0);
                 fx.outs.push(Outgoing { target: self.name, channel: OutChannel::Status, bytes: s.encode() });
             }
-            Err(e) => {
+            Err(r) => {
                 // refused: answered, and the run in progress (if any) goes on
-                let r = Refusal::ConfigRefused(e.clone());
                 fx.rejected += 1;
                 if self.run.is_some() {
                     self.count(r.reason());
                 }
                 if (cx.may_log)() {
-                    warn!(target = %self.name, run_id = c.run_id, "configuration refused: {e}");
+                    warn!(target = %self.name, run_id = c.run_id, "configuration refused: {r}");
                 }
                 self.answer(payload, &r, fx);
             }

@@ -407,3 +407,154 @@ fn every_control_message_is_checked_and_every_refusal_answered() {
     let s = last_status(&h.control(&[1, 2, 3]));
     assert_eq!((s.phase, s.run_id, s.reason), (RunPhase::Refused, 0, Reason::Truncated.code() as u8));
 }
+
+// --- late poses (issue 18) ---------------------------------------------------------------
+
+/// The arrival order of 60 images: neighbours swapped in every triple, and image 30 five
+/// places late; the poses resequenced in that order (the sequence counts messages sent).
+fn late_stream(n: usize) -> (Vec<CameraPose>, Vec<usize>) {
+    let ps = poses(n);
+    let mut order: Vec<usize> = (0..n).collect();
+    for k in (0..n - 1).step_by(3) {
+        order.swap(k, k + 1);
+    }
+    let i = order.iter().position(|&k| k == 30).unwrap();
+    let moved = order.remove(i);
+    order.insert(i + 5, moved);
+    let sent = order.iter().enumerate().map(|(seq, &k)| CameraPose { seq: seq as u64, ..ps[k] }).collect();
+    (sent, order)
+}
+
+fn with_history(history_len: u16) -> Configure {
+    Configure { history_len, ..configure(InitMode::FromFirstMeasurement) }
+}
+
+/// Late poses through a run with a history of 16: every pose is answered at the newest image
+/// time (flagged late when it was late), each late one is followed by revisions of the image
+/// times it changed, and the last word on every image time (state, covariance, NIS, flags)
+/// is bit for bit the in-order run's; the status counts no refusal.
+#[test]
+fn late_poses_give_the_in_order_estimates_at_every_image_time() {
+    let n = 60;
+    let inorder = run(&with_history(0), &poses(n), &[]);
+    let (sent, order) = late_stream(n);
+    let late = run(&with_history(16), &sent, &[]);
+    let s = last_status(&late);
+    assert_eq!((s.received, s.rejected, s.lost, s.filter_errors), (n as u64, 0, 0, 0), "{s:?}");
+    for kind in FilterKind::ALL {
+        let want = estimates(&inorder, kind);
+        let got = estimates(&late, kind);
+        let answers: Vec<&Estimate> = got.iter().filter(|e| !e.revision).collect();
+        assert_eq!(answers.iter().map(|e| e.seq).collect::<Vec<_>>(), (0..n as u64).collect::<Vec<_>>(), "one answer per pose");
+        let mut newest = f64::NEG_INFINITY;
+        for (e, &k) in answers.iter().zip(&order) {
+            newest = newest.max(poses(n)[k].t_s);
+            assert_eq!(e.t_s, newest, "{kind:?}: the answer is at the newest image time");
+            assert_eq!(e.late, poses(n)[k].t_s < newest, "{kind:?}: late flag of image {k}");
+        }
+        let revisions = got.iter().filter(|e| e.revision).count();
+        assert!(revisions >= 20, "{kind:?}: {revisions} revisions");
+        // the last estimate of each image time, answer or revision
+        let mut last: std::collections::BTreeMap<u64, &Estimate> = Default::default();
+        for e in &got {
+            last.insert(e.t_s.to_bits(), e);
+        }
+        assert_eq!(last.len(), n);
+        for w in &want {
+            let e = last[&w.t_s.to_bits()];
+            assert_eq!(e.state.map(f64::to_bits), w.state.map(f64::to_bits), "{kind:?} t = {}", w.t_s);
+            assert_eq!(e.cov_12x12.map(f64::to_bits), w.cov_12x12.map(f64::to_bits), "{kind:?} t = {}", w.t_s);
+            assert_eq!((e.nis.to_bits(), e.accepted, e.initialised), (w.nis.to_bits(), w.accepted, w.initialised));
+            // a revision names the pose of that image (its sequence number as sent)
+            if e.revision {
+                assert_eq!(sent[e.seq as usize].t_s, e.t_s);
+            }
+        }
+    }
+}
+
+/// A hostile peer on a run with a history of 4: a pose older than the history is refused
+/// (`older_than_history`, counted, not answered) and changes nothing; a replayed sequence
+/// number is refused as before; a far-future time is refused and enters no history, so a
+/// late pose after it is still taken; a history longer than `--max-history-len` is refused
+/// at configure time; with no history a late pose is refused as time going backwards.
+#[test]
+fn late_poses_are_bounded_by_the_history_and_the_stream_checks() {
+    let ps = poses(12);
+    let mut h = Harness::new(limits());
+    h.control(&with_history(4).encode());
+    for p in &ps[..10] {
+        assert_eq!(h.pose(p).len(), FILTERS);
+    }
+    let mut too_old = ps[3];
+    too_old.seq = 10;
+    assert!(h.pose(&too_old).is_empty(), "older than the history: no answer");
+    let mut replay = ps[8];
+    replay.seq = 9;
+    assert!(h.pose(&replay).is_empty(), "replayed sequence number");
+    let far = CameraPose { seq: 11, t_s: 1e6, ..ps[9] };
+    assert!(h.pose(&far).is_empty(), "far future");
+    let mut late = ps[8]; // within the history (images 6..9 held): taken, image 9 redone
+    late.seq = 12;
+    let outs = h.pose(&late);
+    assert_eq!(outs.len(), FILTERS * 3, "an answer and two revisions (images 8 and 9) per filter");
+    let mut next = ps[10];
+    next.seq = 13;
+    assert_eq!(h.pose(&next).len(), FILTERS);
+    h.end(7, 15, false);
+    let s = last_status(&h.outs);
+    assert_eq!(reason_count(&s, Reason::OlderThanHistory), 1);
+    assert_eq!(reason_count(&s, Reason::TimeOrSequenceBackwards), 1);
+    assert_eq!(reason_count(&s, Reason::GapTooLong), 1);
+    assert_eq!((s.rejected, s.received, s.filter_errors), (3, 15, 0));
+    assert_eq!(REASON_NAMES[Reason::OlderThanHistory.code()], "older_than_history");
+
+    // the configure's history_len against --max-history-len
+    let mut l = limits();
+    l.max_history_len = 8;
+    let mut h = Harness::new(l);
+    let outs = h.control(&Configure { run_id: 8, ..with_history(9) }.encode());
+    let st = statuses(&outs)[0];
+    assert_eq!((st.phase, st.reason as usize), (RunPhase::ConfigRefused, Reason::OutOfRangeOrEnum.code()));
+    assert_eq!(statuses(&h.control(&Configure { run_id: 9, ..with_history(8) }.encode()))[0].phase, RunPhase::Configured);
+
+    // no history: a late pose is time going backwards, as before
+    let mut h = Harness::new(limits());
+    h.control(&with_history(0).encode());
+    h.pose(&ps[1]);
+    assert!(h.pose(&CameraPose { seq: 1, ..ps[0] }).is_empty());
+    h.end(7, 2, false);
+    assert_eq!(reason_count(&last_status(&h.outs), Reason::TimeOrSequenceBackwards), 1);
+}
+
+/// The cost of a late pose is bounded by the compute budget: with 1 ms substeps (20 per
+/// image) and a budget of 100, a pose 3 images late (~60 substeps + 3 redone) is taken, one
+/// 8 images late (~160) is refused `over_compute_budget` though the history holds it.
+#[test]
+fn a_late_pose_that_would_cost_more_than_the_budget_is_refused() {
+    let ps = poses(20);
+    let mut c = with_history(32);
+    c.max_substep_s = 1e-3;
+    let mut l = limits();
+    l.max_substeps_per_pose = 100;
+    let mut h = Harness::new(l);
+    h.control(&c.encode());
+    for p in &ps[..15] {
+        assert_eq!(h.pose(p).len(), FILTERS);
+    }
+    let near = CameraPose { seq: 15, t_s: 0.5 * (ps[11].t_s + ps[12].t_s), ..ps[11] };
+    assert_eq!(h.pose(&near).len(), FILTERS * 5, "3 images redone: an answer and 4 revisions");
+    let far = CameraPose { seq: 16, t_s: 0.5 * (ps[6].t_s + ps[7].t_s), ..ps[6] };
+    assert!(h.pose(&far).is_empty());
+    h.end(7, 17, false);
+    let s = last_status(&h.outs);
+    assert_eq!((s.rejected, reason_count(&s, Reason::OverComputeBudget)), (1, 1));
+}
+
+/// The memory a history holds (`limits::HISTORY_LEN_CAP`'s doc): one entry per filter holds
+/// a copy of its track, under 5 KiB.
+#[test]
+fn a_history_entry_is_a_few_kib() {
+    let per_track = std::mem::size_of::<Track>();
+    assert!(per_track < 5 * 1024, "{per_track} bytes per track");
+}

@@ -51,6 +51,7 @@ pub fn configure(init: InitMode) -> Configure {
         rmekf_max_iterations: relnav_core::filter::config::DEFAULT_STUDENT_T_MAX_ITERATIONS as u8,
         rmekf_tolerance: relnav_core::filter::config::DEFAULT_STUDENT_T_TOLERANCE,
         rmekf_noise: RmekfNoise::StudentT,
+        history_len: 0,
         rmekf_outlier_rate: relnav_core::filter::config::DEFAULT_OUTLIER_RATE,
         rmekf_outlier_factor: relnav_core::filter::config::DEFAULT_OUTLIER_FACTOR,
     }

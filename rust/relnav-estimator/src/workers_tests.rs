@@ -284,3 +284,51 @@ fn a_flood_of_configurations_is_bounded_and_counted() {
     assert!(t.warnings_suppressed >= n - 8 - 30, "only {} warnings suppressed", t.warnings_suppressed);
     d.finish(Duration::from_secs(5));
 }
+
+/// A flood of late poses (issue 18): target B, with a history of 64, sends 50 poses in order
+/// and then 10 that are each older than all of them, so that every one makes the three
+/// filters redo the 50 (100 substeps each, tens of ms of work per late pose); target A's 40
+/// in-order poses, sent after B's flood, are all answered well before B's are (another
+/// worker serves A), and B's flood is answered in full.
+#[test]
+fn a_flood_of_late_poses_does_not_delay_another_target() {
+    use crate::testkit::estimates;
+    use relnav_wire::FilterKind;
+
+    let (d, rec) = start(settings(8));
+    let mut cb = Configure { history_len: 64, ..configure_for("b", 2) };
+    cb.init = InitMode::FromFirstMeasurement;
+    cb.max_substep_s = 2e-4; // 20 ms between poses: 100 substeps each
+    d.submit(Inbound::Control, "b", &cb.encode());
+    d.submit(Inbound::Control, "t0", &configure(InitMode::Given).encode());
+    wait_for("both configured", || statuses(&outs_of(&rec, "b")).len() == 1 && statuses(&outs_of(&rec, "t0")).len() == 1);
+    let b_poses = poses_for("b", 50);
+    let t0 = Instant::now();
+    for p in &b_poses {
+        d.submit(Inbound::Pose, "b", &p.encode());
+    }
+    for k in 0..10u64 {
+        // between the first image and the second: everything after it is filtered again
+        let late = CameraPose { seq: 50 + k, t_s: b_poses[0].t_s + 1e-3 * (k + 1) as f64, ..b_poses[1] };
+        d.submit(Inbound::Pose, "b", &late.encode());
+    }
+    for p in poses(40) {
+        d.submit(Inbound::Pose, "t0", &p.encode());
+    }
+    let submitted = t0.elapsed();
+    wait_for("A's estimates", || outs_of(&rec, "t0").len() == 1 + 40 * FILTERS);
+    let a_done = t0.elapsed();
+    let answers = |kind| estimates(&outs_of(&rec, "b"), kind).iter().filter(|e| !e.revision).count();
+    wait_for("B's answers", || FilterKind::ALL.iter().all(|k| answers(*k) == 60));
+    let b_done = t0.elapsed();
+    let b = outs_of(&rec, "b");
+    for kind in FilterKind::ALL {
+        let es = estimates(&b, kind);
+        let late = es.iter().filter(|e| e.late).count();
+        assert_eq!(late, 10, "{kind:?}: every late pose answered as late");
+        assert!(es.iter().filter(|e| e.revision).count() >= 10 * 50, "{kind:?}: each late pose revised the images after it");
+    }
+    assert!(submitted < Duration::from_millis(300), "queueing took {submitted:?}: the receiving side did filter work");
+    assert!(a_done * 3 < b_done, "A done after {a_done:?}, B after {b_done:?}: A waited for B's late poses");
+    d.finish(Duration::from_secs(5));
+}

@@ -191,6 +191,9 @@ pub fn wire_encode_camera_poses<'py>(
 ///     rmekf_noise: "student_t" or "mixture"; rmekf_outlier_rate, rmekf_outlier_factor: the
 ///         mixture's prior outlier probability in [0, 1) and variance factor > 1, sent (and
 ///         checked) whatever the model.
+///     history_len: late poses: how many of the newest poses the estimator keeps to re-filter
+///         a late one from (0: none, a late pose is refused; the estimator caps it,
+///         `--max-history-len`).
 ///
 /// Returns:
 ///     bytes.
@@ -199,8 +202,8 @@ pub fn wire_encode_camera_poses<'py>(
 ///     ValueError: a bad shape, name or value; with `validate`, a message the decoder refuses.
 #[pyfunction]
 #[pyo3(
-    signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE, rmekf_noise="student_t", rmekf_outlier_rate=OUTLIER_RATE, rmekf_outlier_factor=OUTLIER_FACTOR),
-    text_signature = "(target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init='given', filters=['mekf', 'ukf'], gate_probability=None, max_substep_s=0.01, validate=True, mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001, rmekf_noise='student_t', rmekf_outlier_rate=0.05, rmekf_outlier_factor=5.0)"
+    signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE, rmekf_noise="student_t", rmekf_outlier_rate=OUTLIER_RATE, rmekf_outlier_factor=OUTLIER_FACTOR, history_len=0),
+    text_signature = "(target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init='given', filters=['mekf', 'ukf'], gate_probability=None, max_substep_s=0.01, validate=True, mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001, rmekf_noise='student_t', rmekf_outlier_rate=0.05, rmekf_outlier_factor=5.0, history_len=0)"
 )]
 #[allow(clippy::too_many_arguments)]
 pub fn wire_encode_configure<'py>(
@@ -227,6 +230,7 @@ pub fn wire_encode_configure<'py>(
     rmekf_noise: &str,
     rmekf_outlier_rate: f64,
     rmekf_outlier_factor: f64,
+    history_len: u16,
 ) -> BindingResult<Bound<'py, PyBytes>> {
     let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
     t.validate()?;
@@ -267,6 +271,7 @@ pub fn wire_encode_configure<'py>(
         rmekf_max_iterations: t.max_iterations as u8,
         rmekf_tolerance: t.tolerance,
         rmekf_noise: noise,
+        history_len,
         rmekf_outlier_rate,
         rmekf_outlier_factor,
     };
@@ -317,6 +322,8 @@ pub fn wire_encode_estimate<'py>(
         failed: false,
         reinitialised: false,
         filter_lost: false,
+        revision: false,
+        late: false,
         seq,
         t_s,
         state: array::<13>("state", &state)?,
@@ -346,7 +353,7 @@ fn phase_name(p: RunPhase) -> &'static str {
 ///     dict: `"kind"` ("camera_pose", "estimate", "configure", "end_of_run", "status"),
 ///     `"target"`, and the message's fields by name (arrays for vectors and matrices; a
 ///     pose's `"attitude_cov_frame"`, an estimate's flags `"accepted"`, `"initialised"`,
-///     `"failed"`, `"reinitialised"`, `"filter_lost"`, a configure's
+///     `"failed"`, `"reinitialised"`, `"filter_lost"`, `"revision"`, `"late"`, a configure's
 ///     `"mekf_mean_propagation"`, a status's counters, `"rejected_by_reason"` and `"reason"`
 ///     (the refusal a `config_refused` or `refused` status answers, else None)).
 ///
@@ -381,6 +388,8 @@ pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyD
             set("failed", pyo3::types::PyBool::new(py, e.failed).to_owned().into_any())?;
             set("reinitialised", pyo3::types::PyBool::new(py, e.reinitialised).to_owned().into_any())?;
             set("filter_lost", pyo3::types::PyBool::new(py, e.filter_lost).to_owned().into_any())?;
+            set("revision", pyo3::types::PyBool::new(py, e.revision).to_owned().into_any())?;
+            set("late", pyo3::types::PyBool::new(py, e.late).to_owned().into_any())?;
             set("seq", e.seq.into_pyobject(py)?.into_any())?;
             set("t_s", e.t_s.into_pyobject(py)?.into_any())?;
             set("state", v1(&e.state))?;
@@ -435,6 +444,7 @@ pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyD
             set("rmekf_noise", noise.into_pyobject(py)?.into_any())?;
             set("rmekf_outlier_rate", c.rmekf_outlier_rate.into_pyobject(py)?.into_any())?;
             set("rmekf_outlier_factor", c.rmekf_outlier_factor.into_pyobject(py)?.into_any())?;
+            set("history_len", c.history_len.into_pyobject(py)?.into_any())?;
         }
         Message::EndOfRun(e) => {
             set("run_id", e.run_id.into_pyobject(py)?.into_any())?;
@@ -479,7 +489,7 @@ fn status_into<'py>(py: Python<'py>, d: &Bound<'py, PyDict>, s: &Status) -> PyRe
 /// Returns:
 ///     dict of arrays: `"seq"` (n,), `"t_s"`, `"state"` (n, 13), `"covariance"`
 ///     (n, 12, 12), `"nis"`, `"accepted"`, `"initialised"`, `"failed"`, `"reinitialised"`,
-///     `"filter_lost"`, `"compute_ns"`, plus `"target"` and `"filter"` lists.
+///     `"filter_lost"`, `"revision"`, `"late"`, `"compute_ns"`, plus `"target"` and `"filter"` lists.
 ///
 /// Raises:
 ///     ValueError: naming the first malformed payload (by index) and its reason.
@@ -504,6 +514,8 @@ pub fn wire_decode_estimates<'py>(py: Python<'py>, payloads: Vec<Vec<u8>>) -> Py
     d.set_item("failed", Array1::from_iter(decoded.iter().map(|e| e.failed)).into_pyarray(py))?;
     d.set_item("reinitialised", Array1::from_iter(decoded.iter().map(|e| e.reinitialised)).into_pyarray(py))?;
     d.set_item("filter_lost", Array1::from_iter(decoded.iter().map(|e| e.filter_lost)).into_pyarray(py))?;
+    d.set_item("revision", Array1::from_iter(decoded.iter().map(|e| e.revision)).into_pyarray(py))?;
+    d.set_item("late", Array1::from_iter(decoded.iter().map(|e| e.late)).into_pyarray(py))?;
     let states = Array2::from_shape_fn((n, 13), |(k, i)| decoded[k].state[i]);
     d.set_item("state", states.into_pyarray(py))?;
     let covs = numpy::ndarray::Array3::from_shape_fn((n, 12, 12), |(k, i, j)| decoded[k].cov_12x12[i * 12 + j]);

@@ -235,11 +235,13 @@ pub enum Reason {
     ConfigRefused = 25,
     /// The target's queue, or the estimator's, is full.
     QueueFull = 26,
+    /// A late pose older than the run's late-pose history reaches (it cannot be re-filtered).
+    OlderThanHistory = 27,
 }
 
 impl Reason {
     /// Every reason, in code order.
-    pub const ALL: [Reason; 26] = [
+    pub const ALL: [Reason; 27] = [
         Self::Truncated,
         Self::BadMagic,
         Self::UnsupportedVersion,
@@ -266,6 +268,7 @@ impl Reason {
         Self::TooManyTargets,
         Self::ConfigRefused,
         Self::QueueFull,
+        Self::OlderThanHistory,
     ];
 
     /// The stable code (index into [`REASON_NAMES`] and into `rejected_by_reason`).
@@ -289,7 +292,7 @@ impl Reason {
 pub const REASON_COUNT: usize = 32;
 
 /// Short stable names of the reasons, indexed by code ([`Reason::code`]); `"unused"` for a
-/// code no reason has (0, and 27–31, free for later versions).
+/// code no reason has (0, and 28–31, free for later versions).
 pub const REASON_NAMES: [&str; REASON_COUNT] = [
     "unused",
     "truncated",
@@ -318,7 +321,7 @@ pub const REASON_NAMES: [&str; REASON_COUNT] = [
     "too_many_targets",
     "config_refused",
     "queue_full",
-    "unused",
+    "older_than_history",
     "unused",
     "unused",
     "unused",

@@ -107,6 +107,13 @@ pub struct Estimate {
     /// The filter has no valid estimate now (its step on this measurement failed); it
     /// restarts from the next pose. `state`/`cov_12x12` are its last valid ones.
     pub filter_lost: bool,
+    /// A revision: the re-filtered estimate at the image time of pose `seq`, published
+    /// after a late pose changed it (flags bit 5); the flags, NIS and state are that
+    /// image's. Clear: the answer to pose `seq` itself.
+    pub revision: bool,
+    /// The answer to a late pose (its image time before the newest): `t_s` is the newest
+    /// image time, not the pose's (flags bit 6); its own image's estimate follows as a revision.
+    pub late: bool,
     /// Sequence number of the measurement it answers.
     pub seq: u64,
     /// Estimate time (s), the measurement's image time.
@@ -204,6 +211,9 @@ pub struct Configure {
     pub rmekf_tolerance: f64,
     /// The robust MEKF's noise model.
     pub rmekf_noise: RmekfNoise,
+    /// Late poses: how many of the newest poses the estimator keeps to re-filter from
+    /// (relnav-core's `LateTrack`); 0: none, a pose older than the newest is refused.
+    pub history_len: u16,
     /// The mixture's prior outlier probability, in [0, 1) (checked whatever the model).
     pub rmekf_outlier_rate: f64,
     /// The mixture's outlier variance factor, > 1 (checked whatever the model).
@@ -384,7 +394,7 @@ const CONFIGURE_FIELDS: &[(&str, usize, usize)] = &[
     ("rmekf_max_iterations", 51, 1),
     ("rmekf_r_is_covariance", 52, 1),
     ("rmekf_noise", 53, 1),
-    ("reserved", 54, 2),
+    ("history_len", 54, 2),
     ("mass_kg", 56, 8),
     ("inertia_kg_m2", 64, 72),
     ("force_psd_n2_s", 136, 72),
@@ -532,7 +542,9 @@ impl Estimate {
             | (u8::from(self.initialised) << 1)
             | (u8::from(self.failed) << 2)
             | (u8::from(self.reinitialised) << 3)
-            | (u8::from(self.filter_lost) << 4));
+            | (u8::from(self.filter_lost) << 4)
+            | (u8::from(self.revision) << 5)
+            | (u8::from(self.late) << 6));
         w.zeros(6);
         w.u64(self.seq);
         w.f64(self.t_s);
@@ -557,7 +569,7 @@ impl Estimate {
         let target = r.target()?;
         let filter = FilterKind::from_code(r.u8()?)?;
         let flags = r.u8()?;
-        if flags & !0b1_1111 != 0 {
+        if flags & !0b111_1111 != 0 {
             return Err(WireError::BadEnum { field: "flags", value: u64::from(flags) });
         }
         r.reserved(6)?;
@@ -580,6 +592,8 @@ impl Estimate {
             failed: flags & 4 != 0,
             reinitialised: flags & 8 != 0,
             filter_lost: flags & 16 != 0,
+            revision: flags & 32 != 0,
+            late: flags & 64 != 0,
             seq,
             t_s,
             state,
@@ -615,7 +629,7 @@ impl Configure {
             RmekfNoise::StudentT => 0,
             RmekfNoise::Mixture => 1,
         });
-        w.zeros(2);
+        w.u16(self.history_len);
         w.f64(self.mass_kg);
         w.f64s(&self.inertia_kg_m2);
         w.f64s(&self.force_psd_n2_s);
@@ -673,7 +687,7 @@ impl Configure {
             1 => RmekfNoise::Mixture,
             v => return Err(WireError::BadEnum { field: "rmekf_noise", value: u64::from(v) }),
         };
-        r.reserved(2)?;
+        let history_len = r.u16()?;
         let mass_kg = r.f64("mass_kg")?;
         let inertia_kg_m2 = r.f64s::<9>("inertia_kg_m2")?;
         let force_psd_n2_s = r.f64s::<9>("force_psd_n2_s")?;
@@ -742,6 +756,7 @@ impl Configure {
             rmekf_max_iterations,
             rmekf_tolerance,
             rmekf_noise,
+            history_len,
             rmekf_outlier_rate,
             rmekf_outlier_factor,
         })

@@ -20,6 +20,13 @@
 //! A pose refused by 1 or 2 leaves the accepted pose as it was, so a good pose after a bad
 //! one is judged against the last good one: a far-future image time cannot lock the stream
 //! out, nor can a bogus sequence number.
+//!
+//! A stream that takes late poses ([`StreamValidator::taking_late`], a run with a late-pose
+//! history) keeps the sequence check as it is but lets 2 pass a `t_s` at or before the
+//! newest accepted one (not before `t0_s`): whether it can still be re-filtered is the
+//! history's to say. Its time is then the newest accepted image time, which a late pose
+//! does not move back, and the gap bound still holds from it, so a far-future time is refused
+//! before it reaches any history.
 
 use crate::error::WireError;
 use crate::messages::CameraPose;
@@ -58,6 +65,7 @@ pub struct StreamValidator {
     last: Option<(u64, f64)>,
     seen: Option<u64>,
     t0_s: Option<f64>,
+    late: bool,
 }
 
 impl StreamValidator {
@@ -69,7 +77,17 @@ impl StreamValidator {
     /// A fresh stream with `limits`, starting at `t0_s` (`None`: the first pose's time
     /// starts it, as a run initialised from its first measurement does).
     pub fn with_limits(limits: StreamLimits, t0_s: Option<f64>) -> Self {
-        Self { limits, last: None, seen: None, t0_s }
+        Self { limits, last: None, seen: None, t0_s, late: false }
+    }
+
+    /// The same stream, taking late poses (module doc).
+    pub fn taking_late(self) -> Self {
+        Self { late: true, ..self }
+    }
+
+    /// Whether `pose` would be late: at or before the newest accepted image time.
+    pub fn is_late(&self, pose: &CameraPose) -> bool {
+        self.last.is_some_and(|(_, t)| pose.t_s <= t)
     }
 
     /// Check 1 of the module doc; on success the highest seen moves up to `pose.seq` and the
@@ -98,13 +116,19 @@ impl StreamValidator {
     }
 
     /// Check 2 of the module doc. Returns the gap (s) from the time the pose is measured
-    /// from (0 for the first pose of a run without `t0_s`).
+    /// from (0 for the first pose of a run without `t0_s`, and for a late pose).
     pub fn check_time(&self, pose: &CameraPose) -> Result<f64, WireError> {
         let from_s = match (self.last, self.t0_s) {
             (Some((_, last_t_s)), _) => {
                 // Both finite (the decoder refuses NaN), so `<=` also covers "standing still".
                 if pose.t_s <= last_t_s {
-                    return Err(WireError::TimeWentBackwards { t_s: pose.t_s, last_t_s });
+                    match self.t0_s {
+                        Some(t0) if self.late && pose.t_s < t0 => {
+                            return Err(WireError::TimeWentBackwards { t_s: pose.t_s, last_t_s: t0 })
+                        }
+                        _ if self.late => return Ok(0.0), // late: the history decides
+                        _ => return Err(WireError::TimeWentBackwards { t_s: pose.t_s, last_t_s }),
+                    }
                 }
                 last_t_s
             }
@@ -123,9 +147,11 @@ impl StreamValidator {
         Ok(gap_s)
     }
 
-    /// Step 3 of the module doc: `pose` (which passed both checks) was used.
+    /// Step 3 of the module doc: `pose` (which passed both checks) was used; the stream's
+    /// time stays the newest accepted (a late pose does not move it back).
     pub fn commit(&mut self, pose: &CameraPose) {
-        self.last = Some((pose.seq, pose.t_s));
+        let t_s = self.last.map_or(pose.t_s, |(_, t)| t.max(pose.t_s));
+        self.last = Some((pose.seq, t_s));
     }
 
     /// All three steps at once (for a caller whose every checked pose is used).
@@ -140,7 +166,7 @@ impl StreamValidator {
         Ok(step)
     }
 
-    /// Last accepted `(seq, t_s)`, if any.
+    /// The last accepted `seq` and the newest accepted `t_s`, if any.
     pub fn last(&self) -> Option<(u64, f64)> {
         self.last
     }

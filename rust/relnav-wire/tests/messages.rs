@@ -219,9 +219,12 @@ fn configuration_ranges_and_enums() {
     let mut b = base.encode();
     b[offset_of(Kind::Configure, "mean_propagation")] = 2;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "mean_propagation", value: 2 })));
-    let mut b = base.encode();
-    b[offset_of(Kind::Configure, "reserved") + 1] = 1;
-    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "reserved", value: 1 })));
+    // the configure's last reserved bytes carry history_len (version 4): any u16 decodes
+    // (the estimator holds it to its cap)
+    for h in [0u16, 1, 64, u16::MAX] {
+        let c = Configure { history_len: h, ..base };
+        assert_eq!(Configure::decode(&c.encode()).unwrap().history_len, h);
+    }
     // version 3: the robust MEKF's bit and settings
     let mut b = base.encode();
     b[offset_of(Kind::Configure, "filters")] = 8;
@@ -285,7 +288,7 @@ fn configuration_ranges_and_enums() {
     let mut b = end_of_run().encode();
     b[offset_of(Kind::EndOfRun, "flags")] = 2;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "flags", value: 2 })));
-    // version 2's flags: the pose's frame bit, the estimate's five bits; nothing else
+    // version 2's flags: the pose's frame bit, the estimate's five bits (seven in version 4); nothing else
     let mut b = pose().encode();
     b[offset_of(Kind::CameraPose, "flags")] = 2;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "flags", value: 2 })));
@@ -293,8 +296,15 @@ fn configuration_ranges_and_enums() {
     b[offset_of(Kind::CameraPose, "reserved") + 3] = 1;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "reserved", value: 1 })));
     let mut b = estimate().encode();
-    b[offset_of(Kind::Estimate, "flags")] = 0b10_0000;
-    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "flags", value: 32 })));
+    b[offset_of(Kind::Estimate, "flags")] = 0b1000_0000;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "flags", value: 128 })));
+    // version 4: bit 5 revision, bit 6 late
+    for (bit, what) in [(5, "revision"), (6, "late")] {
+        let mut b = estimate().encode();
+        b[offset_of(Kind::Estimate, "flags")] = 1 << bit;
+        let e = Estimate::decode(&b).unwrap();
+        assert_eq!((e.revision, e.late, e.accepted), (bit == 5, bit == 6, false), "{what}");
+    }
     for (bit, what) in [(3, "reinitialised"), (4, "filter_lost")] {
         let mut b = estimate().encode();
         b[offset_of(Kind::Estimate, "flags")] = 1 << bit;
@@ -378,6 +388,34 @@ fn stream_bounds_refuse_jumps_and_gaps_without_locking_the_stream() {
     assert!(matches!(v0.check_time(&p(0, 65.5)), Err(WireError::GapTooLong { .. })));
     // without t0_s the first pose starts the clock wherever it is
     assert_eq!(StreamValidator::with_limits(limits, None).check_time(&p(0, 1e9)), Ok(0.0));
+}
+
+/// A stream taking late poses: a time at or before the newest passes (the history decides),
+/// the sequence is checked as before (a duplicate or replay is refused), the stream's time
+/// stays the newest, a far-future time is still refused and moves nothing, and nothing
+/// before a given start's `t0_s` passes.
+#[test]
+fn a_stream_taking_late_poses_keeps_its_sequence_and_its_newest_time() {
+    let limits = StreamLimits { max_skip: 100, max_gap_s: 60.0 };
+    let p = |seq: u64, t_s: f64| CameraPose { seq, t_s, ..pose() };
+    let mut v = StreamValidator::with_limits(limits, Some(0.0)).taking_late();
+    for k in 0..5 {
+        v.accept(&p(k, 0.01 * (k + 1) as f64)).unwrap();
+    }
+    assert!(v.is_late(&p(5, 0.02)) && v.is_late(&p(5, 0.05)) && !v.is_late(&p(5, 0.06)));
+    assert_eq!(v.accept(&p(5, 0.015)), Ok(StreamStep { lost: 0 }), "late");
+    assert_eq!(v.last(), Some((5, 0.05)), "a late pose does not move the stream's time back");
+    assert_eq!(v.accept(&p(5, 0.03)), Err(WireError::SequenceNotIncreasing { seq: 5, last_seq: 5 }), "replay");
+    assert_eq!(v.accept(&p(3, 0.03)), Err(WireError::SequenceNotIncreasing { seq: 3, last_seq: 5 }));
+    assert_eq!(v.accept(&p(6, -0.5)), Err(WireError::TimeWentBackwards { t_s: -0.5, last_t_s: 0.0 }), "before t0_s");
+    assert!(matches!(v.accept(&p(7, 1e6)), Err(WireError::GapTooLong { .. })), "far future");
+    assert_eq!(v.last(), Some((5, 0.05)));
+    assert_eq!(v.accept(&p(8, 0.06)), Ok(StreamStep { lost: 2 }));
+    assert_eq!(v.last(), Some((8, 0.06)));
+    // without taking_late, the same late pose is refused as before
+    let mut strict = StreamValidator::with_limits(limits, None);
+    strict.accept(&p(0, 0.05)).unwrap();
+    assert_eq!(strict.accept(&p(1, 0.04)), Err(WireError::TimeWentBackwards { t_s: 0.04, last_t_s: 0.05 }));
 }
 
 /// A gap is counted once: the pose after it is seen (the highest sequence number moves

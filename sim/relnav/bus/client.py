@@ -463,6 +463,7 @@ class Bus:
             target=tr.target,
             run_id=tr.run_id,
             tracks=tracks,
+            revised={f: col.revised_track(f) for f in tr.setup.filters},
             status=status,
             sent_ns=tr.sent_ns,
             sent=tr.sent_total,

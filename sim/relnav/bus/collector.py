@@ -22,11 +22,18 @@ def _estimate_offset(field: str) -> int:
     raise KeyError(field)
 
 
+_FLAGS = _estimate_offset("flags")
+#: the estimate's flag bit 5: a revision (docs/wire.md)
+_REVISION = 1 << 5
+
+
 class Collector:
     """Collects estimates and statuses of one target (called on Zenoh's threads).
 
     Estimates are filed by the pose's index in the stream: the sequence number of the
-    current segment plus ``offset`` (the index of that segment's first pose)."""
+    current segment plus ``offset`` (the index of that segment's first pose). A revision
+    (docs/wire.md, "Late poses": the re-filtered estimate at an earlier pose's image time)
+    is filed apart, the latest one per pose; it answers nothing (the window counts answers)."""
 
     def __init__(self, target: str, filters: Sequence[str], n: int) -> None:
         self.target = target
@@ -35,6 +42,8 @@ class Collector:
         self.cond = threading.Condition()
         #: filter -> pose index -> (payload, arrival ns, sequence number on the wire)
         self.estimates: dict[str, dict[int, tuple[bytes, int, int]]] = {f: {} for f in self.filters}
+        #: filter -> pose index -> the latest revision of that pose's image time (as above)
+        self.revisions: dict[str, dict[int, tuple[bytes, int, int]]] = {f: {} for f in self.filters}
         self.statuses: list[dict[str, Any]] = []
         self.offset = 0
         self.done = 0  # poses with every filter's estimate in
@@ -64,6 +73,9 @@ class Collector:
                     self.errors.append(f"estimate on {sample.key_expr} for pose {g}, but the stream has {self.n}")
                     self.cond.notify_all()
                     return
+                if data[_FLAGS] & _REVISION:
+                    self.revisions[filt][g] = (data, now, int(seq))
+                    return
                 was = all(g in self.estimates[f] for f in self.filters)
                 self.estimates[filt][g] = (data, now, int(seq))
                 if was or not all(g in self.estimates[f] for f in self.filters):
@@ -90,11 +102,20 @@ class Collector:
         return np.asarray(_wire.wire_decode(data)["state"], dtype=float)
 
     def track(self, f: str) -> FilterTrack:
-        """Filter ``f``'s estimates so far, one row per answered pose in stream order. The
+        """Filter ``f``'s estimates so far, one row per answered pose in stream order (the
+        answers: for a late pose, the estimate at the newest image time then). The
         estimator's flags become the rows' meaning of :mod:`relnav.track`: the initialising,
         restarting and failed rows have no update (NIS NaN, not accepted), and a lost row has
         no estimate (NaN, as in-process)."""
-        items = sorted(self.estimates[f].items())
+        return self._track(f, sorted(self.estimates[f].items()))
+
+    def revised_track(self, f: str) -> FilterTrack:
+        """As :meth:`track`, with each pose's row the last word on its image time: its
+        latest revision if a late pose changed it (or it was late itself), else its answer."""
+        rev = self.revisions[f]
+        return self._track(f, [(g, rev.get(g, a)) for g, a in sorted(self.estimates[f].items())])
+
+    def _track(self, f: str, items: list[tuple[int, tuple[bytes, int, int]]]) -> FilterTrack:
         try:
             d = _wire.wire_decode_estimates([data for _, (data, _, _) in items])
         except ValueError as e:

@@ -48,6 +48,9 @@ class FilterSetup:
     rmekf_noise: str = "student_t"
     rmekf_outlier_rate: float = 0.05
     rmekf_outlier_factor: float = 5.0
+    #: late poses: how many of the newest poses the estimator keeps to re-filter a late one
+    #: from (0: none, a pose older than the newest is refused; docs/wire.md, "Late poses")
+    history_len: int = 0
 
     def __post_init__(self) -> None:
         # a PSD of the wrong shape is an error here, not in the middle of a run
@@ -77,6 +80,7 @@ class FilterSetup:
             rmekf_noise=self.rmekf_noise,
             rmekf_outlier_rate=float(self.rmekf_outlier_rate),
             rmekf_outlier_factor=float(self.rmekf_outlier_factor),
+            history_len=int(self.history_len),
         )
 
 
@@ -98,6 +102,17 @@ class PoseStream:
 
     def __len__(self) -> int:
         return int(np.asarray(self.t_s).shape[0])
+
+    def take(self, rows: np.ndarray) -> "PoseStream":
+        """The poses ``rows`` in that order (e.g. delivery order, for late images)."""
+        rows = np.asarray(rows, dtype=np.int64)
+
+        def pick(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else np.ascontiguousarray(np.asarray(a)[rows])
+
+        t, r, q, c = (np.ascontiguousarray(np.asarray(a)[rows]) for a in (self.t_s, self.r_m, self.q, self.cov))
+        return PoseStream(t, r, q, c, pick(self.force_body_n), pick(self.torque_body_nm), pick(self.t_pub_s),
+                          self.attitude_cov_frame)
 
     def slice(self, start: int, stop: int | None = None) -> "PoseStream":
         """Rows ``start:stop`` (the poses a resumed run sends to a new estimator)."""
@@ -178,6 +193,31 @@ class BusRun:
     #: one dict per estimator run: ``run_id``, ``first_index``, ``init``, ``omega0_b_rad_s``,
     #: ``status`` (its final status, or None if that estimator died)
     segments: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    #: per filter, ``tracks`` with each pose's row the last word on its image time (its
+    #: latest revision, after late poses: docs/wire.md, "Late poses"); equal to ``tracks``
+    #: when every pose came in time order
+    revised: dict[str, FilterTrack] = dataclasses.field(default_factory=dict)
+
+    def in_image_order(self, order: np.ndarray) -> "BusRun":
+        """This run, whose poses were sent in delivery order (``order[j]``: the image index
+        of the ``j``-th pose sent, a permutation), as if sent in image order: each filter's
+        :attr:`revised` track with its rows and ``seq`` by image index (so that
+        :meth:`as_run_filter` and :meth:`on_grid` read the estimate at every image time),
+        ``sent_ns`` likewise."""
+        order = np.asarray(order, dtype=np.int64)
+        if order.shape != (self.n_poses,) or not np.array_equal(np.sort(order), np.arange(self.n_poses)):
+            raise ValueError(f"order must be a permutation of the {self.n_poses} poses, got shape {order.shape}")
+        tracks = {}
+        for f, tr in self.revised.items():
+            image = order[tr.bus_field("seq")]
+            idx = np.argsort(image, kind="stable")
+            cols: dict[str, Any] = {fl.name: (None if getattr(tr, fl.name) is None else getattr(tr, fl.name)[idx])
+                                    for fl in dataclasses.fields(tr)}
+            cols["seq"] = image[idx]
+            tracks[f] = FilterTrack(**cols)
+        sent_ns = np.zeros_like(self.sent_ns)
+        sent_ns[order] = self.sent_ns
+        return dataclasses.replace(self, tracks=tracks, revised=dict(tracks), sent_ns=sent_ns)
 
     def answered(self) -> np.ndarray:
         """(n,) bool: poses with an estimate from every filter."""

@@ -35,6 +35,7 @@ use crate::dynamics::Inputs;
 use crate::error::FilterError;
 use crate::filter::measurement::Measurement;
 use crate::filter::track::{Track, TrackStep};
+use crate::filter::Filter;
 
 /// Why a measurement was not taken.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -171,6 +172,37 @@ impl LateTrack {
         Ok((LateStep { step, refiltered }, settled))
     }
 
+    /// What [`LateTrack::process`] would do with a measurement at `t_s`, without doing it:
+    /// `None` if it comes in order (at or after the newest image time); for a late one, the
+    /// time the re-filter predicts from (the estimate before its insertion point) and how many
+    /// later measurements it filters again; [`LateError::TooOld`] beyond the history. A caller
+    /// bounds the cost of a late measurement with it before paying it.
+    pub fn late_span(&self, t_s: f64) -> Result<Option<(f64, usize)>, LateError> {
+        let at = self.history.partition_point(|e| e.m.t_s <= t_s);
+        let refiltered = self.history.len() - at;
+        if refiltered == 0 {
+            return Ok(None);
+        }
+        if t_s < self.dropped_s {
+            return Err(self.too_old(t_s));
+        }
+        let from_s = self.history[at].before.estimate().map_or(t_s, |f| f.time_s().min(t_s));
+        Ok(Some((from_s, refiltered)))
+    }
+
+    /// The newest `n` measurements of the history (fewer if it holds fewer), oldest first:
+    /// `(tag, image time, last step, the track right after it)`, e.g. to publish what a late
+    /// measurement changed (it and the `refiltered` after it).
+    pub fn newest(&self, n: usize) -> impl Iterator<Item = (u64, f64, &TrackStep, &Track)> {
+        let len = self.history.len();
+        let first = len - n.min(len);
+        (first..len).map(move |i| {
+            let e = &self.history[i];
+            let after = if i + 1 < len { &self.history[i + 1].before } else { &self.track };
+            (e.tag, e.m.t_s, &e.step, after)
+        })
+    }
+
     fn too_old(&self, t_s: f64) -> LateError {
         LateError::TooOld { requested_s: t_s, oldest_s: self.dropped_s, capacity: self.capacity }
     }
@@ -275,5 +307,27 @@ mod tests {
         let (st, _) = lt.process(&meas(8), &Inputs::default(), 101).unwrap();
         assert_eq!(st.refiltered, 3);
         assert!(matches!(LateTrack::new(track(FilterKind::Mekf), 0), Err(LateError::ZeroCapacity)));
+    }
+
+    #[test]
+    fn late_span_and_newest_say_what_a_late_measurement_costs_and_changed() {
+        let mut lt = LateTrack::new(track(FilterKind::Mekf), 4).unwrap();
+        for k in 1..=6 {
+            lt.process(&meas(k), &Inputs::default(), k as u64).unwrap();
+        }
+        // held: images 3..=6 (image 2 was the last dropped)
+        assert_eq!(lt.late_span(meas(7).t_s).unwrap(), None);
+        assert_eq!(lt.late_span(meas(6).t_s).unwrap(), None, "a tie goes after: in order");
+        let (from_s, n) = lt.late_span(0.5 * (meas(4).t_s + meas(5).t_s)).unwrap().unwrap();
+        assert_eq!((from_s, n), (meas(4).t_s, 2));
+        assert!(matches!(lt.late_span(meas(1).t_s), Err(LateError::TooOld { .. })));
+        let tags: Vec<u64> = lt.newest(2).map(|(tag, _, _, _)| tag).collect();
+        assert_eq!(tags, vec![5, 6]);
+        assert_eq!(lt.newest(99).count(), 4);
+        let (_, t_s, _, after) = lt.newest(1).next().unwrap();
+        assert_eq!(t_s, meas(6).t_s);
+        assert_eq!(after.estimate().unwrap().state(), lt.current().estimate().unwrap().state());
+        let (_, _, _, after5) = lt.newest(2).next().unwrap();
+        assert_eq!(after5.estimate().unwrap().time_s(), meas(5).t_s);
     }
 }

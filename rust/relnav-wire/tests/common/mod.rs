@@ -65,6 +65,8 @@ pub fn estimate() -> Estimate {
         failed: false,
         reinitialised: true,
         filter_lost: false,
+        revision: false,
+        late: true,
         seq: 123_456_789_012,
         t_s: 12.34,
         state,
@@ -106,6 +108,7 @@ pub fn configure() -> Configure {
         rmekf_max_iterations: 12,
         rmekf_tolerance: 1e-4,
         rmekf_noise: RmekfNoise::Mixture,
+        history_len: 64,
         rmekf_outlier_rate: 0.15,
         rmekf_outlier_factor: 25.0,
     }
