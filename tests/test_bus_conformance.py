@@ -54,7 +54,7 @@ END = layout("End of run")
 STATUS = layout("Status")
 REASONS = {name: int(code) for code, name in re.findall(r"^\| (\d+) \| `(\w+)` \|", section("Refusals"), re.M)}
 VERSION = int(re.search(r"\| 2 \| 1 \| version \| `u8` \| `(\d+)` \|", DOC).group(1))
-FMT = {"u8": "B", "u32": "I", "u64": "Q", "f64": "d"}
+FMT = {"u8": "B", "u16": "H", "u32": "I", "u64": "Q", "f64": "d"}
 
 
 def pack(spec, values: dict) -> bytes:
@@ -347,3 +347,45 @@ def test_this_client_uses_no_relnav_code():
     src = Path(__file__).read_text()
     assert not re.search(r"^\s*(from|import)\s+relnav\b", src, re.M)
     assert "bus_support" not in src.replace('"bus_support"', "")
+
+
+def test_late_poses_from_the_document_alone(estimator):
+    """docs/wire.md "Late poses": a run with ``history_len`` 8 takes a pose sent after a later
+    one; its answer has flag bit 6 and the newest image time, each filter's revisions follow
+    it (bit 5: the late image and the one after it, their own ``seq`` and ``t_s``), and every
+    image time's last word equals a run of the same poses in image order without a history;
+    a pose older than the history is refused with ``older_than_history``."""
+    ep, proc, log = estimator
+    inorder, late = Client(ep, "io"), Client(ep, "lt")
+    n = 12
+    base = unpack(CONFIGURE, configure("io", 31, init=0))
+    inorder.configure(pack(CONFIGURE, {**base, "history_len": 0}), 31)  # no history: in order only
+    late.configure(pack(CONFIGURE, {**base, "target": "lt", "run_id": 32, "history_len": 8}), 32)
+    order = [0, 1, 2, 3, 5, 4, 6, 7, 8, 9, 10, 11]  # image 4 overtaken by image 5
+    ref, sent = poses("io", n), poses("lt", n)
+    for p in ref:
+        inorder.pose_pub.put(p)
+    for seq, k in enumerate(order):
+        late.pose_pub.put(pack(POSE, {**unpack(POSE, sent[k]), "seq": seq}))
+    late.pose_pub.put(pack(POSE, {**unpack(POSE, sent[0]), "seq": n}))  # older than the history
+    for cl in (inorder, late):
+        cl.wait(lambda: all(sum(1 for e in cl.estimates(f) if not e["flags"] & 0b10_0000) == n for f in ("mekf", "ukf", "rmekf")), 20)
+    for leaf in ("mekf", "ukf", "rmekf"):
+        want = {e["t_s"]: e for e in inorder.estimates(leaf)}
+        got = late.estimates(leaf)
+        answer = next(e for e in got if e["seq"] == 5)  # image 4, sent sixth
+        assert answer["flags"] & 0b100_0000 and answer["t_s"] == unpack(POSE, sent[5])["t_s"], answer["flags"]
+        revisions = [e for e in got if e["flags"] & 0b10_0000]
+        assert [(e["seq"], e["t_s"]) for e in revisions] == [(5, unpack(POSE, sent[4])["t_s"]), (4, unpack(POSE, sent[5])["t_s"])]
+        last = {}
+        for e in got:
+            last[e["t_s"]] = e
+        assert sorted(last) == sorted(want)
+        for t, e in last.items():
+            assert np.array_equal(e["state"], want[t]["state"]) and np.array_equal(e["cov_12x12"], want[t]["cov_12x12"]), (leaf, t)
+            assert e["nis"] == want[t]["nis"]
+    late.control_pub.put(pack(END, {"target": "lt", "run_id": 32, "sent": n + 1, "flags": 0}))
+    fin = late.status(32, 2)
+    assert fin["rejected"] == 1 and fin["rejected_by_reason"][REASONS["older_than_history"]] == 1, fin
+    for cl in (inorder, late):
+        cl.close()
