@@ -11,14 +11,16 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
 use relnav_wire::{
     decode, field_offsets, CameraPose, Configure, EndOfRun, Estimate, FilterKind, InitMode, Kind, MeanPropagation, Message,
-    RunPhase, Status, TargetId, REASON_NAMES,
+    RmekfNoise as WireNoise, RunPhase, Status, TargetId, REASON_NAMES,
 };
 
-use relnav_core::{CovFrame, MeanPropagation as CoreMean};
+use relnav_core::{CovFrame, MeanPropagation as CoreMean, RmekfNoise};
 
 use crate::convert::{array, row_major, view1, view2, view3, F64Like};
 use crate::error::{BindingError, BindingResult};
-use crate::filters::{cov_frame, mean_propagation, student_t, DOF, ITERATIONS, TOLERANCE};
+use crate::filters::{
+    cov_frame, mean_propagation, rmekf_noise, student_t, DOF, ITERATIONS, OUTLIER_FACTOR, OUTLIER_RATE, TOLERANCE,
+};
 use crate::memory;
 
 fn optional3(name: &str, a: Option<&F64Like<'_>>) -> BindingResult<[f64; 3]> {
@@ -168,7 +170,7 @@ pub fn wire_encode_camera_poses<'py>(
     PyList::new(py, items)
 }
 
-/// Encode a filter configuration for one target (1576 bytes; it starts the target's run).
+/// Encode a filter configuration for one target (1592 bytes; it starts the target's run).
 ///
 /// Arguments (arrays under the module's coercion rule):
 ///     target: target id. run_id: the caller's run id, echoed by every status.
@@ -186,6 +188,12 @@ pub fn wire_encode_camera_poses<'py>(
 ///     rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance: the robust
 ///     MEKF's settings (as
 ///         relnav.run_filter's); sent whichever filters run.
+///     rmekf_noise: "student_t" or "mixture"; rmekf_outlier_rate, rmekf_outlier_factor: the
+///         mixture's prior outlier probability in [0, 1) and variance factor > 1, sent (and
+///         checked) whatever the model.
+///     history_len: late poses: how many of the newest poses the estimator keeps to re-filter
+///         a late one from (0: none, a late pose is refused; the estimator caps it,
+///         `--max-history-len`).
 ///
 /// Returns:
 ///     bytes.
@@ -194,8 +202,8 @@ pub fn wire_encode_camera_poses<'py>(
 ///     ValueError: a bad shape, name or value; with `validate`, a message the decoder refuses.
 #[pyfunction]
 #[pyo3(
-    signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE),
-    text_signature = "(target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init='given', filters=['mekf', 'ukf'], gate_probability=None, max_substep_s=0.01, validate=True, mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001)"
+    signature = (target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init="given", filters=vec!["mekf".to_string(), "ukf".to_string()], gate_probability=None, max_substep_s=0.01, validate=true, mekf_mean_propagation="rk4", rmekf_dof=DOF, rmekf_r_is_covariance=false, rmekf_max_iterations=ITERATIONS, rmekf_tolerance=TOLERANCE, rmekf_noise="student_t", rmekf_outlier_rate=OUTLIER_RATE, rmekf_outlier_factor=OUTLIER_FACTOR, history_len=0),
+    text_signature = "(target, run_id, mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, x0, p0, t0_s=0.0, init='given', filters=['mekf', 'ukf'], gate_probability=None, max_substep_s=0.01, validate=True, mekf_mean_propagation='rk4', rmekf_dof=20.0, rmekf_r_is_covariance=False, rmekf_max_iterations=10, rmekf_tolerance=0.001, rmekf_noise='student_t', rmekf_outlier_rate=0.05, rmekf_outlier_factor=5.0, history_len=0)"
 )]
 #[allow(clippy::too_many_arguments)]
 pub fn wire_encode_configure<'py>(
@@ -219,9 +227,17 @@ pub fn wire_encode_configure<'py>(
     rmekf_r_is_covariance: bool,
     rmekf_max_iterations: i64,
     rmekf_tolerance: f64,
+    rmekf_noise: &str,
+    rmekf_outlier_rate: f64,
+    rmekf_outlier_factor: f64,
+    history_len: u16,
 ) -> BindingResult<Bound<'py, PyBytes>> {
     let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
     t.validate()?;
+    let noise = match self::rmekf_noise(rmekf_noise, rmekf_outlier_rate, rmekf_outlier_factor)? {
+        RmekfNoise::StudentT => WireNoise::StudentT,
+        RmekfNoise::Mixture(_) => WireNoise::Mixture,
+    };
     let mean_propagation = match mean_propagation(mekf_mean_propagation)? {
         CoreMean::Rk4 => MeanPropagation::Rk4,
         CoreMean::FirstOrder => MeanPropagation::FirstOrder,
@@ -254,6 +270,10 @@ pub fn wire_encode_configure<'py>(
         rmekf_r_is_covariance: t.r_is_covariance,
         rmekf_max_iterations: t.max_iterations as u8,
         rmekf_tolerance: t.tolerance,
+        rmekf_noise: noise,
+        history_len,
+        rmekf_outlier_rate,
+        rmekf_outlier_factor,
     };
     Ok(PyBytes::new(py, &checked(c.encode(), validate)?))
 }
@@ -302,6 +322,8 @@ pub fn wire_encode_estimate<'py>(
         failed: false,
         reinitialised: false,
         filter_lost: false,
+        revision: false,
+        late: false,
         seq,
         t_s,
         state: array::<13>("state", &state)?,
@@ -331,7 +353,7 @@ fn phase_name(p: RunPhase) -> &'static str {
 ///     dict: `"kind"` ("camera_pose", "estimate", "configure", "end_of_run", "status"),
 ///     `"target"`, and the message's fields by name (arrays for vectors and matrices; a
 ///     pose's `"attitude_cov_frame"`, an estimate's flags `"accepted"`, `"initialised"`,
-///     `"failed"`, `"reinitialised"`, `"filter_lost"`, a configure's
+///     `"failed"`, `"reinitialised"`, `"filter_lost"`, `"revision"`, `"late"`, a configure's
 ///     `"mekf_mean_propagation"`, a status's counters, `"rejected_by_reason"` and `"reason"`
 ///     (the refusal a `config_refused` or `refused` status answers, else None)).
 ///
@@ -366,6 +388,8 @@ pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyD
             set("failed", pyo3::types::PyBool::new(py, e.failed).to_owned().into_any())?;
             set("reinitialised", pyo3::types::PyBool::new(py, e.reinitialised).to_owned().into_any())?;
             set("filter_lost", pyo3::types::PyBool::new(py, e.filter_lost).to_owned().into_any())?;
+            set("revision", pyo3::types::PyBool::new(py, e.revision).to_owned().into_any())?;
+            set("late", pyo3::types::PyBool::new(py, e.late).to_owned().into_any())?;
             set("seq", e.seq.into_pyobject(py)?.into_any())?;
             set("t_s", e.t_s.into_pyobject(py)?.into_any())?;
             set("state", v1(&e.state))?;
@@ -413,6 +437,14 @@ pub fn wire_decode<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyD
             set("rmekf_r_is_covariance", pyo3::types::PyBool::new(py, c.rmekf_r_is_covariance).to_owned().into_any())?;
             set("rmekf_max_iterations", c.rmekf_max_iterations.into_pyobject(py)?.into_any())?;
             set("rmekf_tolerance", c.rmekf_tolerance.into_pyobject(py)?.into_any())?;
+            let noise = match c.rmekf_noise {
+                WireNoise::StudentT => "student_t",
+                WireNoise::Mixture => "mixture",
+            };
+            set("rmekf_noise", noise.into_pyobject(py)?.into_any())?;
+            set("rmekf_outlier_rate", c.rmekf_outlier_rate.into_pyobject(py)?.into_any())?;
+            set("rmekf_outlier_factor", c.rmekf_outlier_factor.into_pyobject(py)?.into_any())?;
+            set("history_len", c.history_len.into_pyobject(py)?.into_any())?;
         }
         Message::EndOfRun(e) => {
             set("run_id", e.run_id.into_pyobject(py)?.into_any())?;
@@ -457,7 +489,7 @@ fn status_into<'py>(py: Python<'py>, d: &Bound<'py, PyDict>, s: &Status) -> PyRe
 /// Returns:
 ///     dict of arrays: `"seq"` (n,), `"t_s"`, `"state"` (n, 13), `"covariance"`
 ///     (n, 12, 12), `"nis"`, `"accepted"`, `"initialised"`, `"failed"`, `"reinitialised"`,
-///     `"filter_lost"`, `"compute_ns"`, plus `"target"` and `"filter"` lists.
+///     `"filter_lost"`, `"revision"`, `"late"`, `"compute_ns"`, plus `"target"` and `"filter"` lists.
 ///
 /// Raises:
 ///     ValueError: naming the first malformed payload (by index) and its reason.
@@ -482,6 +514,8 @@ pub fn wire_decode_estimates<'py>(py: Python<'py>, payloads: Vec<Vec<u8>>) -> Py
     d.set_item("failed", Array1::from_iter(decoded.iter().map(|e| e.failed)).into_pyarray(py))?;
     d.set_item("reinitialised", Array1::from_iter(decoded.iter().map(|e| e.reinitialised)).into_pyarray(py))?;
     d.set_item("filter_lost", Array1::from_iter(decoded.iter().map(|e| e.filter_lost)).into_pyarray(py))?;
+    d.set_item("revision", Array1::from_iter(decoded.iter().map(|e| e.revision)).into_pyarray(py))?;
+    d.set_item("late", Array1::from_iter(decoded.iter().map(|e| e.late)).into_pyarray(py))?;
     let states = Array2::from_shape_fn((n, 13), |(k, i)| decoded[k].state[i]);
     d.set_item("state", states.into_pyarray(py))?;
     let covs = numpy::ndarray::Array3::from_shape_fn((n, 12, 12), |(k, i, j)| decoded[k].cov_12x12[i * 12 + j]);

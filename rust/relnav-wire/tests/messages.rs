@@ -41,7 +41,7 @@ fn layout_table_is_contiguous_and_matches_the_encoder() {
     }
     assert_eq!(Kind::CameraPose.message_len(), 456);
     assert_eq!(Kind::Estimate.message_len(), 1368);
-    assert_eq!(Kind::Configure.message_len(), 1576);
+    assert_eq!(Kind::Configure.message_len(), 1592);
     assert_eq!(Kind::EndOfRun.message_len(), 64);
     assert_eq!(Kind::Status.message_len(), 384);
 }
@@ -122,10 +122,10 @@ fn wrong_lengths_and_headers_are_typed() {
     as_status[3] = Kind::CameraPose.code();
     assert!(matches!(decode(&as_status), Err(WireError::WrongLength { .. })));
     // Version, magic, kind.
-    for old_or_new in [1, 2, 4] {
+    for old_or_new in [1, 2, 3, 5] {
         let mut v = good.clone();
         v[2] = old_or_new;
-        assert_eq!(decode(&v), Err(WireError::UnsupportedVersion { found: old_or_new, supported: 3 }));
+        assert_eq!(decode(&v), Err(WireError::UnsupportedVersion { found: old_or_new, supported: 4 }));
     }
     let mut magic = good.clone();
     magic[0] = b'X';
@@ -219,9 +219,12 @@ fn configuration_ranges_and_enums() {
     let mut b = base.encode();
     b[offset_of(Kind::Configure, "mean_propagation")] = 2;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "mean_propagation", value: 2 })));
-    let mut b = base.encode();
-    b[offset_of(Kind::Configure, "reserved") + 2] = 1;
-    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "reserved", value: 1 })));
+    // the configure's last reserved bytes carry history_len (version 4): any u16 decodes
+    // (the estimator holds it to its cap)
+    for h in [0u16, 1, 64, u16::MAX] {
+        let c = Configure { history_len: h, ..base };
+        assert_eq!(Configure::decode(&c.encode()).unwrap().history_len, h);
+    }
     // version 3: the robust MEKF's bit and settings
     let mut b = base.encode();
     b[offset_of(Kind::Configure, "filters")] = 8;
@@ -251,13 +254,41 @@ fn configuration_ranges_and_enums() {
     };
     assert_eq!(Configure::decode(&c.encode()).unwrap(), c);
     assert!(c.runs(FilterKind::Rmekf) && !c.runs(FilterKind::Mekf));
+    // version 4: the robust MEKF's noise model, its code and the mixture's two numbers,
+    // checked whatever the model
+    let mut b = base.encode();
+    b[offset_of(Kind::Configure, "rmekf_noise")] = 2;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "rmekf_noise", value: 2 })));
+    for noise in [RmekfNoise::StudentT, RmekfNoise::Mixture] {
+        for (rate, factor, field) in [
+            (-0.01, 5.0, "rmekf_outlier_rate"),
+            (1.0, 5.0, "rmekf_outlier_rate"),
+            (0.1, 1.0, "rmekf_outlier_factor"),
+            (0.1, 0.5, "rmekf_outlier_factor"),
+            (0.1, -3.0, "rmekf_outlier_factor"),
+        ] {
+            let bad = Configure { rmekf_noise: noise, rmekf_outlier_rate: rate, rmekf_outlier_factor: factor, ..base };
+            match decode(&bad.encode()) {
+                Err(WireError::OutOfRange { field: f, .. }) => assert_eq!(f, field, "{noise:?} {rate} {factor}"),
+                other => panic!("{noise:?} {rate} {factor}: {other:?}"),
+            }
+        }
+        for (rate, factor, field) in [(f64::NAN, 5.0, "rmekf_outlier_rate"), (0.1, f64::INFINITY, "rmekf_outlier_factor")] {
+            let bad = Configure { rmekf_noise: noise, rmekf_outlier_rate: rate, rmekf_outlier_factor: factor, ..base };
+            assert!(matches!(decode(&bad.encode()), Err(WireError::NonFinite { field: f, .. }) if f == field), "{rate} {factor}");
+        }
+    }
+    for (noise, rate, factor) in [(RmekfNoise::Mixture, 0.0, 1.0 + 1e-12), (RmekfNoise::StudentT, 0.999, 1e6)] {
+        let ok = Configure { rmekf_noise: noise, rmekf_outlier_rate: rate, rmekf_outlier_factor: factor, ..base };
+        assert_eq!(Configure::decode(&ok.encode()).unwrap(), ok);
+    }
     let mut b = estimate().encode();
     b[offset_of(Kind::Estimate, "filter")] = 3;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "filter", value: 3 })));
     let mut b = end_of_run().encode();
     b[offset_of(Kind::EndOfRun, "flags")] = 2;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "flags", value: 2 })));
-    // version 2's flags: the pose's frame bit, the estimate's five bits; nothing else
+    // version 2's flags: the pose's frame bit, the estimate's five bits (seven in version 4); nothing else
     let mut b = pose().encode();
     b[offset_of(Kind::CameraPose, "flags")] = 2;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "flags", value: 2 })));
@@ -265,8 +296,15 @@ fn configuration_ranges_and_enums() {
     b[offset_of(Kind::CameraPose, "reserved") + 3] = 1;
     assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "reserved", value: 1 })));
     let mut b = estimate().encode();
-    b[offset_of(Kind::Estimate, "flags")] = 0b10_0000;
-    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "flags", value: 32 })));
+    b[offset_of(Kind::Estimate, "flags")] = 0b1000_0000;
+    assert!(matches!(decode(&b), Err(WireError::BadEnum { field: "flags", value: 128 })));
+    // version 4: bit 5 revision, bit 6 late
+    for (bit, what) in [(5, "revision"), (6, "late")] {
+        let mut b = estimate().encode();
+        b[offset_of(Kind::Estimate, "flags")] = 1 << bit;
+        let e = Estimate::decode(&b).unwrap();
+        assert_eq!((e.revision, e.late, e.accepted), (bit == 5, bit == 6, false), "{what}");
+    }
     for (bit, what) in [(3, "reinitialised"), (4, "filter_lost")] {
         let mut b = estimate().encode();
         b[offset_of(Kind::Estimate, "flags")] = 1 << bit;
@@ -350,6 +388,34 @@ fn stream_bounds_refuse_jumps_and_gaps_without_locking_the_stream() {
     assert!(matches!(v0.check_time(&p(0, 65.5)), Err(WireError::GapTooLong { .. })));
     // without t0_s the first pose starts the clock wherever it is
     assert_eq!(StreamValidator::with_limits(limits, None).check_time(&p(0, 1e9)), Ok(0.0));
+}
+
+/// A stream taking late poses: a time at or before the newest passes (the history decides),
+/// the sequence is checked as before (a duplicate or replay is refused), the stream's time
+/// stays the newest, a far-future time is still refused and moves nothing, and nothing
+/// before a given start's `t0_s` passes.
+#[test]
+fn a_stream_taking_late_poses_keeps_its_sequence_and_its_newest_time() {
+    let limits = StreamLimits { max_skip: 100, max_gap_s: 60.0 };
+    let p = |seq: u64, t_s: f64| CameraPose { seq, t_s, ..pose() };
+    let mut v = StreamValidator::with_limits(limits, Some(0.0)).taking_late();
+    for k in 0..5 {
+        v.accept(&p(k, 0.01 * (k + 1) as f64)).unwrap();
+    }
+    assert!(v.is_late(&p(5, 0.02)) && v.is_late(&p(5, 0.05)) && !v.is_late(&p(5, 0.06)));
+    assert_eq!(v.accept(&p(5, 0.015)), Ok(StreamStep { lost: 0 }), "late");
+    assert_eq!(v.last(), Some((5, 0.05)), "a late pose does not move the stream's time back");
+    assert_eq!(v.accept(&p(5, 0.03)), Err(WireError::SequenceNotIncreasing { seq: 5, last_seq: 5 }), "replay");
+    assert_eq!(v.accept(&p(3, 0.03)), Err(WireError::SequenceNotIncreasing { seq: 3, last_seq: 5 }));
+    assert_eq!(v.accept(&p(6, -0.5)), Err(WireError::TimeWentBackwards { t_s: -0.5, last_t_s: 0.0 }), "before t0_s");
+    assert!(matches!(v.accept(&p(7, 1e6)), Err(WireError::GapTooLong { .. })), "far future");
+    assert_eq!(v.last(), Some((5, 0.05)));
+    assert_eq!(v.accept(&p(8, 0.06)), Ok(StreamStep { lost: 2 }));
+    assert_eq!(v.last(), Some((8, 0.06)));
+    // without taking_late, the same late pose is refused as before
+    let mut strict = StreamValidator::with_limits(limits, None);
+    strict.accept(&p(0, 0.05)).unwrap();
+    assert_eq!(strict.accept(&p(1, 0.04)), Err(WireError::TimeWentBackwards { t_s: 0.04, last_t_s: 0.05 }));
 }
 
 /// A gap is counted once: the pose after it is seen (the highest sequence number moves
