@@ -19,7 +19,7 @@ import signal
 import sys
 from pathlib import Path
 from types import FrameType
-from typing import Any, NoReturn, Sequence
+from typing import Any, Callable, NoReturn, Sequence
 
 from relnav.preflight import DEFAULT_TIME_LIMIT_H, Preflight
 from relnav.replay import LogError
@@ -493,30 +493,41 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 _ENVIRONMENT_ERRNO = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO, errno.EMFILE}
 
 
+def run_command(prog: str, call: Callable[[], int], user_errors: Callable[[], tuple[type[BaseException], ...]],
+                *, catch_sigterm: bool = True) -> int:
+    """``call()``'s status, with the exit statuses of relnav's command lines: a user's error
+    (``user_errors()``) is one line ``PROG: error: ...`` and 2, the machine's state (a full
+    disk, no permission: ``_ENVIRONMENT_ERRNO``) one line and 1, Ctrl-C 130, SIGTERM 143
+    (raised as :class:`Terminated` in the main thread so that every cleanup runs; the
+    previous handler is put back). Anything else is a bug and keeps its traceback."""
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if catch_sigterm else None
+    try:
+        return int(call())
+    except Exception as e:
+        if isinstance(e, user_errors()):
+            print(f"{prog}: error: {e}", file=sys.stderr)
+            return 2
+        if isinstance(e, OSError) and e.errno in _ENVIRONMENT_ERRNO:
+            where = f"{e.filename}: " if e.filename else ""
+            print(f"{prog}: error: {where}{e.strerror or e}", file=sys.stderr)
+            return 1
+        raise
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except Terminated:
+        print(f"{prog}: terminated", file=sys.stderr)
+        return 143
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     setup_logging(args.verbose or 0, args.log_level)
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    try:
-        return int(args.func(args))
-    except Exception as e:
-        if isinstance(e, _user_errors()):
-            print(f"relnav: error: {e}", file=sys.stderr)
-            return 2
-        if isinstance(e, OSError) and e.errno in _ENVIRONMENT_ERRNO:
-            where = f"{e.filename}: " if e.filename else ""
-            print(f"relnav: error: {where}{e.strerror or e}", file=sys.stderr)
-            return 1
-        raise
-    except KeyboardInterrupt:
-        print("relnav: interrupted", file=sys.stderr)
-        return 130
-    except Terminated:
-        print("relnav: terminated", file=sys.stderr)
-        return 143
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    return run_command("relnav", lambda: args.func(args), _user_errors)
 
 
 if __name__ == "__main__":

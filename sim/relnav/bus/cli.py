@@ -19,23 +19,18 @@ import signal
 import sys
 import threading
 from pathlib import Path
-from types import FrameType
 from typing import Sequence
 
 from relnav.bus.client import Bus
 from relnav.bus.common import PREFIX, BusError
 from relnav.bus.session import Router
-from relnav.cli import Terminated, parse_set
+from relnav.cli import parse_set, run_command
 from relnav.preflight import DEFAULT_TIME_LIMIT_H
 
 #: What the old ``--poses``/``--setup`` input gets.
 OLD_INPUT = ("--poses/--setup (.npz poses and a JSON setup) are no longer read: give the poses as a CSV or Parquet "
              "log (docs/data-format.md, 'Replay logs') and the filter settings as a scenario TOML: "
              "python -m relnav.bus replay LOG --config SCENARIO.toml --connect ENDPOINT --out DIR")
-
-
-def _on_sigterm(signum: int, frame: FrameType | None) -> None:
-    raise Terminated()  # in the main thread, so every cleanup runs
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -145,20 +140,4 @@ def main(argv: Sequence[str] | None = None) -> int:
     q.add_argument("--recovery-timeout", type=float, default=30.0, help="longest wait (s) for the estimator to come back")
     q.set_defaults(func=_cmd_replay)
     args = p.parse_args(argv)
-    previous = signal.signal(signal.SIGTERM, _on_sigterm) if args.command == "replay" else None
-    try:
-        return int(args.func(args))
-    except Exception as e:
-        if not isinstance(e, _user_errors()):
-            raise
-        print(f"relnav.bus: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("relnav.bus: interrupted", file=sys.stderr)
-        return 130
-    except Terminated:
-        print("relnav.bus: terminated", file=sys.stderr)
-        return 143
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+    return run_command("relnav.bus", lambda: args.func(args), _user_errors, catch_sigterm=args.command == "replay")
