@@ -28,17 +28,13 @@ import time
 from pathlib import Path
 
 import relnav
-from relnav.montecarlo import machine_description, run_trial
+from relnav.montecarlo import machine_description, run_on_cluster, run_trial, tune_allocator
 
 
 def timed_round(client, scenario, out: str, seeds: list[int]) -> float:
-    from dask.distributed import wait
-
+    """Trials/s of ``seeds`` run as ``relnav montecarlo`` runs them (``run_on_cluster``)."""
     t0 = time.perf_counter()
-    futs = [client.submit(run_trial, scenario.raw, scenario.source, s, out, pure=False) for s in seeds]
-    wait(futs)
-    for f in futs:
-        f.result()
+    run_on_cluster(client, scenario, Path(out), seeds)
     return len(seeds) / (time.perf_counter() - t0)
 
 
@@ -49,6 +45,7 @@ def compute_floor(sc, seeds: list[int]) -> dict[str, float]:
     from relnav.truth import simulate_truth
 
     parts: dict[str, list[float]] = {"mujoco": [], "camera": [], "filters": [], "propagator": [], "trial": []}
+    tune_allocator()  # the workers' allocator settings (run_trials)
     simulate_truth(sc, seeds[0])  # compile the model once, as a worker does
     for s in seeds:
         t0 = time.perf_counter()

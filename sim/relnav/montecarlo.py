@@ -32,6 +32,7 @@ import logging
 import os
 import signal
 import sys
+import threading
 import time
 import warnings
 from dataclasses import dataclass
@@ -79,12 +80,39 @@ def _scenario_cached(raw: dict[str, Any], source: str) -> Scenario:
 
 
 def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict[str, Any]:
-    """Run one trial and write its file (the Dask task; arguments are plain data)."""
-    from relnav.runs import run_once
+    """Run one trial and write its file (arguments are plain data): :func:`run_trials` of
+    one seed."""
+    return run_trials(raw, source, [seed], out_dir, skip_existing=False)[0]
 
+
+def run_trials(raw: dict[str, Any], source: str, seeds: Sequence[int], out_dir: str, *,
+               skip_existing: bool = True) -> list[dict[str, Any]]:
+    """The Dask task: run the trials of ``seeds`` (a chunk, :func:`chunk_seeds`) and write
+    one trial file each, as it is done; returns ``{"seed", "seconds"}`` per trial run (the
+    arrays stay in the files). The chunk's truths come from one ``mujoco.rollout`` call and
+    its camera from one call (:func:`relnav.runs.run_batch`); every file is bit for bit what
+    a trial run alone writes. ``skip_existing``: a seed whose file exists is not run again
+    (a chunk redone after its worker was killed: the files it wrote are whole, written
+    atomically). Each finished trial is reported to the client (:data:`PROGRESS_TOPIC`)."""
+    from relnav.runs import run_batch
+
+    tune_allocator()
     t0 = time.perf_counter()
     scenario = _scenario_cached(raw, source)
-    res = run_once(scenario, seed=seed)
+    out = Path(out_dir)
+    todo = [s for s in seeds if not (skip_existing and trial_path(out, s).exists())]
+    done = []
+    for res in run_batch(scenario, todo):
+        write_trial_file(trial_path(out, res.seed), trial_arrays(scenario, res))
+        _report_trial(res.seed)
+        t1 = time.perf_counter()
+        done.append({"seed": res.seed, "seconds": t1 - t0})  # the first also carries the chunk's batched stages
+        t0 = t1
+    return done
+
+
+def trial_arrays(scenario: Scenario, res: Any) -> dict[str, np.ndarray]:
+    """The arrays of a trial file (the module doc) from a run's :class:`relnav.runs.RunResult`."""
     t_conv = convergence_time_s(scenario)
     sel = res.t_s >= t_conv
     rec = slice(0, None, RECORD_EVERY)
@@ -116,11 +144,81 @@ def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict
     draws = zero_draws(scenario.thrusters.geometry.count) | res.truth.dispersion
     for key, value in draws.items():
         arrays[dispersion_variable(key)] = np.asarray(value, dtype=float)
-    path = trial_path(Path(out_dir), seed)
+    return arrays
+
+
+def write_trial_file(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write a trial file once, atomically (a temporary renamed into place)."""
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
     np.savez(tmp, allow_pickle=False, **arrays)
     os.replace(tmp, path)
-    return {"seed": seed, "seconds": time.perf_counter() - t0}
+
+
+#: The Dask event topic on which a worker reports each finished trial's seed, so that the
+#: campaign's progress bar counts trials, not chunks.
+PROGRESS_TOPIC = "relnav-montecarlo-trial"
+
+
+def _report_trial(seed: int) -> None:
+    """Tell the client that trial ``seed`` is written (nothing outside a Dask worker)."""
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return
+    worker.log_event(PROGRESS_TOPIC, int(seed))
+
+
+#: Chunks per worker thread (:func:`chunk_seeds`): several, so that the last chunks spread
+#: over the workers and a killed worker loses little; and at most this many trials a chunk.
+CHUNKS_PER_WORKER = 4
+CHUNK_MAX_TRIALS = 16
+
+
+def chunk_seeds(seeds: Sequence[int], workers: int) -> list[list[int]]:
+    """``seeds`` cut into consecutive chunks of nearly equal size (sizes differ by at most
+    one): ``CHUNKS_PER_WORKER`` per worker thread, more if a chunk would hold more than
+    ``CHUNK_MAX_TRIALS`` trials, never an empty one."""
+    n = len(seeds)
+    if n == 0:
+        return []
+    k = min(n, max(CHUNKS_PER_WORKER * max(workers, 1), -(-n // CHUNK_MAX_TRIALS)))
+    size, extra = divmod(n, k)
+    chunks, at = [], 0
+    for i in range(k):
+        width = size + (1 if i < extra else 0)
+        chunks.append([int(s) for s in seeds[at:at + width]])
+        at += width
+    return chunks
+
+
+#: glibc's mallopt parameters (malloc.h): M_TRIM_THRESHOLD and M_MMAP_THRESHOLD.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_allocator_tuned = False
+
+
+def tune_allocator() -> None:
+    """Once per process, on glibc: serve allocations up to 32 MiB from the heap and keep up
+    to 128 MiB of freed memory. Dask's nanny starts its workers with
+    ``MALLOC_TRIM_THRESHOLD_=65536``, which also pins glibc's mmap threshold at 128 KiB:
+    every array of a trial above that (the covariances, the rollout's states, the camera's
+    rows) was then mapped fresh and page-faulted in, ~7000 faults a trial (``docs/
+    montecarlo.md``, "Pipeline throughput"). Memory stays bounded (one chunk's arrays)."""
+    global _allocator_tuned
+    if _allocator_tuned:
+        return
+    _allocator_tuned = True
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20)
+        libc.mallopt(_M_TRIM_THRESHOLD, 128 << 20)
+    except (OSError, AttributeError):  # not glibc: its defaults stay
+        pass
 
 
 @dataclass(frozen=True)
@@ -160,8 +258,6 @@ def run_campaign(
     todo = _trials_to_run(out, scenario, seeds)
     t0 = time.perf_counter()
     if todo:
-        from dask.distributed import as_completed
-
         _stage(progress, f"connecting to the scheduler {scheduler}" if scheduler
                else f"starting a local cluster of {workers} worker process(es)")
         with _dask_client(scheduler, workers) as client:
@@ -169,15 +265,7 @@ def run_campaign(
                    f"{len(todo)} trial(s) to run, {trials - len(todo)} reused")
             (out / "trials").mkdir(parents=True, exist_ok=True)
             _check_same_scenario(out, scenario, write=True)
-            futures = [client.submit(run_trial, scenario.raw, scenario.source, s, str(out.resolve()), pure=False, key=f"trial-{s}")
-                       for s in todo]
-            bar = _progress(len(todo), progress, "trials")
-            try:
-                for fut in as_completed(futures):
-                    fut.result()  # re-raises a trial's error here, with its traceback in the worker log
-                    bar(1)
-            finally:
-                bar(0, close=True)
+            run_on_cluster(client, scenario, out, todo, progress=progress, workers=workers)
     seconds = time.perf_counter() - t0
     summary = aggregate(scenario, out, seeds, figures=figures, command=command, progress=progress)
     summary["campaign"] = {
@@ -191,6 +279,41 @@ def run_campaign(
     }
     _write_json(out / "summary.json", summary)
     return CampaignResult(seeds, len(todo), trials - len(todo), seconds, summary)
+
+
+def run_on_cluster(client: Any, scenario: Scenario, out: Path, seeds: Sequence[int], *, progress: bool = False,
+                   workers: int = 1) -> None:
+    """Run the trials of ``seeds`` on ``client``'s cluster, writing their files into
+    ``out/trials``: :func:`run_trials` tasks of :func:`chunk_seeds` chunks, the progress bar
+    advanced per trial (the workers' :data:`PROGRESS_TOPIC` events; a finished chunk counts
+    all its trials, whatever events are still on the way). A trial's error is raised here.
+    ``workers``: the chunk size's guess of the task threads when the cluster cannot tell.
+    What ``relnav montecarlo`` runs, and what ``benchmarks/bench_pipeline.py`` times."""
+    from dask.distributed import as_completed
+
+    bar = _progress(len(seeds), progress, "trials")
+    counted: set[int] = set()
+    lock = threading.Lock()
+
+    def count(seeds_done: Sequence[int]) -> None:
+        with lock:  # the event handler runs on the client's thread, the loop below on this one
+            new = set(seeds_done) - counted
+            counted.update(new)
+        bar(len(new))
+
+    client.subscribe_topic(PROGRESS_TOPIC, lambda event: count([int(event[1])]))
+    chunks = chunk_seeds(seeds, _worker_threads(client, workers))
+    futures = [client.submit(run_trials, scenario.raw, scenario.source, c, str(Path(out).resolve()), pure=False,
+                             key=f"trials-{c[0]}-{c[-1]}") for c in chunks]
+    chunk_of = dict(zip(futures, chunks))
+    try:
+        for fut in as_completed(futures):
+            fut.result()  # re-raises a trial's error here, with its traceback in the worker log
+            count(chunk_of[fut])
+    finally:
+        with contextlib.suppress(Exception):
+            client.unsubscribe_topic(PROGRESS_TOPIC)
+        bar(0, close=True)
 
 
 #: How long to try to reach ``--scheduler`` before giving up, s.
@@ -241,9 +364,15 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
 
 
 def _main_thread() -> bool:
-    import threading
-
     return threading.current_thread() is threading.main_thread()
+
+
+def _worker_threads(client: Any, local_workers: int) -> int:
+    """Task threads of the cluster (the local cluster's ``workers`` if it cannot tell)."""
+    try:
+        return max(1, sum(int(n) for n in client.nthreads().values()))
+    except Exception:  # noqa: BLE001 - a hint for the chunk size only
+        return local_workers
 
 
 def _trial_problem(path: Path, scenario: Scenario) -> str | None:

@@ -30,17 +30,17 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
 from relnav import _relnav
-from relnav.camera import Measurements, simulate_measurements
+from relnav.camera import Measurements, simulate_measurements, simulate_measurements_batch
 from relnav.filter_settings import filter_kwargs
 from relnav.metrics import ERROR_NAMES, STATE_NAMES, error_state, nis_window_test, rms
 from relnav.scenario import Scenario
 from relnav.track import FilterTrack
-from relnav.truth import TruthRun, commanded_thrust, simulate_truth
+from relnav.truth import TruthRun, commanded_thrust, simulate_truth, simulate_truth_batch
 
 
 class RunError(RuntimeError):
@@ -299,6 +299,23 @@ def run_once(scenario: Scenario, seed: int = 0, *, bus: Any = None, target: str 
     """One complete run (see the module doc). ``bus``: a ready :class:`relnav.bus.Bus`."""
     truth = simulate_truth(scenario, seed=seed)
     meas = simulate_measurements(scenario, truth, seed=seed)
+    return _run_from(scenario, seed, truth, meas, bus, target)
+
+
+def run_batch(scenario: Scenario, seeds: Sequence[int]) -> Iterator[RunResult]:
+    """:func:`run_once` (in-process) for each of ``seeds``, in order, each result equal to
+    ``run_once(scenario, seed)`` bit for bit: the truths of all seeds in one
+    ``mujoco.rollout`` call (:func:`relnav.truth.simulate_truth_batch`), the camera of all
+    of them in one call (:func:`relnav.camera.simulate_measurements_batch`), then the
+    filters one run at a time (a generator: one run's filter arrays alive at a time)."""
+    truths = simulate_truth_batch(scenario, seeds)
+    measurements = simulate_measurements_batch(scenario, truths, seeds)
+    for seed, truth, meas in zip(seeds, truths, measurements):
+        yield _run_from(scenario, seed, truth, meas, None, "")
+
+
+def _run_from(scenario: Scenario, seed: int, truth: TruthRun, meas: Measurements, bus: Any, target: str) -> RunResult:
+    """Stages 3 and 4 of the module doc on a run's truth and camera."""
     steps = image_steps(truth, meas)
     fi = filter_inputs(scenario, truth, meas, steps)
     status: dict[str, Any] = {}
