@@ -1,7 +1,7 @@
-"""The campaign's fast path (relnav.montecarlo.run_trials on chunks of seeds, batched truth
-and camera): every trial file is bit for bit what a trial run alone gives, a chunk redone
-after a killed worker rewrites nothing, and progress arrives per trial from real Dask
-workers."""
+"""The campaign's fast path (relnav.montecarlo.run_trials on chunks of seeds, a chunk's
+truths in one rollout): every trial file is bit for bit what the stages of a trial run
+alone give, a chunk redone after a killed worker rewrites nothing, progress arrives per
+trial from real Dask workers; and the covariance floor's shortcut."""
 
 from __future__ import annotations
 
@@ -15,11 +15,9 @@ import numpy as np
 import pytest
 
 import relnav
-from relnav.camera import simulate_measurements, simulate_measurements_batch
 from relnav.montecarlo import (PROGRESS_TOPIC, chunk_seeds, run_campaign, run_on_cluster, run_trial, run_trials,
                                trial_arrays, trial_path, write_trial_file)
 from relnav.runs import run_batch, run_once
-from relnav.truth import simulate_truth
 
 SHORT = {"scenario.duration_s": 3.0, "statistics.from_s": 1.0}
 
@@ -76,23 +74,14 @@ def test_a_chunk_writes_what_each_trial_alone_writes(tmp_path: Path, config: str
         _files_equal(trial_path(single, s), trial_path(ref, s))
 
 
-def test_batched_camera_and_runs_equal_the_runs_alone():
+def test_batched_runs_equal_the_runs_alone():
     sc = relnav.load_scenario("configs/spin_x.toml", SHORT)
     seeds = [0, 1, 2]
-    truths = [simulate_truth(sc, s) for s in seeds]
-    for model in ("euler", "white", "student_t", "fiducial"):
-        scm = relnav.load_scenario("configs/spin_x.toml", {**SHORT, "camera.model": model})
-        for got, truth, s in zip(simulate_measurements_batch(scm, truths, seeds), truths, seeds):
-            want = simulate_measurements(scm, truth, s)
-            for f in ("t_s", "t_pub_s", "r_m", "q", "valid", "outlier", "dropout", "eta2", "cov", "n_markers",
-                      "marker_used", "pixels_px"):
-                a, b = getattr(got, f), getattr(want, f)
-                assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), f"{model}, seed {s}: {f}"
-    with pytest.raises(ValueError, match="2 truths but 3 seeds"):
-        simulate_measurements_batch(sc, truths[:2], seeds)
     for res, s in zip(run_batch(sc, seeds), seeds):
         alone = run_once(sc, seed=s)
         assert res.seed == s
+        assert res.truth.x.tobytes() == alone.truth.x.tobytes()
+        assert res.meas.cov.tobytes() == alone.meas.cov.tobytes()
         for kind in alone.tracks:
             assert res.tracks[kind].states.tobytes() == alone.tracks[kind].states.tobytes()
             assert res.tracks[kind].covariances.tobytes() == alone.tracks[kind].covariances.tobytes()
@@ -172,3 +161,41 @@ def test_run_campaign_uses_the_chunked_path_and_counts_its_trials(tmp_path: Path
     (ref / "trials").mkdir(parents=True)
     for s in range(40, 46):
         _files_equal(trial_path(tmp_path / "mc", s), _reference(sc, s, ref))
+
+
+def _floor_every_block(cov: np.ndarray) -> np.ndarray:
+    """The covariance floor by an eigendecomposition of every block (the rule of
+    relnav.camera.floor_covariance without its Gershgorin shortcut)."""
+    from relnav.camera import COV_FLOOR_ATTITUDE_RAD, COV_FLOOR_POSITION_M
+
+    out = cov.copy()
+    for k in np.flatnonzero(np.all(np.isfinite(cov), axis=(1, 2))):
+        for sl, floor in ((slice(0, 3), COV_FLOOR_POSITION_M**2), (slice(3, 6), COV_FLOOR_ATTITUDE_RAD**2)):
+            blk = cov[k, sl, sl]
+            lam, vec = np.linalg.eigh(0.5 * (blk + blk.T))
+            if np.any(lam < floor):
+                add = vec @ np.diag(np.maximum(floor - lam, 0.0)) @ vec.T
+                out[k, sl, sl] += 0.5 * (add + add.T)
+    return out
+
+
+def test_the_covariance_floor_skips_only_blocks_far_above_it():
+    from relnav.camera import floor_covariance
+
+    rng = np.random.default_rng(7)
+    m = 400
+    rot = np.linalg.qr(rng.standard_normal((m, 6, 6)))[0]
+    # eigenvalues from far below to far above the floors (1e-10), some exactly at them
+    lam = 10.0 ** rng.uniform(-13, -4, (m, 6))
+    lam[::7, 2] = 1e-10
+    lam[::11, 5] = 1e-10 * (1 + 1e-13)
+    cov = np.einsum("sij,sj,skj->sik", rot, lam, rot)
+    cov[::5] = np.einsum("sj,ij->sij", lam[::5], np.eye(6))  # diagonal: Gershgorin exact
+    cov[::13] = np.nan
+    got = floor_covariance(cov)
+    want = _floor_every_block(cov)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-24)
+    # the blocks that are left as they are, are exactly those with no eigenvalue below the floor
+    changed = np.any(got != cov, axis=(1, 2)) & np.all(np.isfinite(cov), axis=(1, 2))
+    assert np.array_equal(changed, np.any(want != cov, axis=(1, 2)) & np.all(np.isfinite(cov), axis=(1, 2)))
+    assert 0 < changed.sum() < m

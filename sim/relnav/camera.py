@@ -47,10 +47,9 @@ See ``docs/camera.md`` for the camera model, frames, defaults and the reasons fo
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol, Sequence
+from typing import TYPE_CHECKING, Any, Protocol
 
 import cv2
 import numpy as np
@@ -68,7 +67,7 @@ from relnav.quat import (
     sign_continuous,
 )
 
-__all__ = ["Measurements", "simulate_measurements", "simulate_measurements_batch", "attitude_error", "image_indices", "project",
+__all__ = ["Measurements", "simulate_measurements", "attitude_error", "image_indices", "project",
            "pose_jacobian", "refine_pose", "COV_FLOOR_POSITION_M", "COV_FLOOR_ATTITUDE_RAD"]
 
 if TYPE_CHECKING:
@@ -368,70 +367,29 @@ def simulate_measurements(scenario: "Scenario", truth: Truth, seed: int = 0) -> 
     exactly.
     """
     cam = scenario.camera
-    ts, xs = _image_rows(cam, truth)
-    m = ts.size
-    if cam.model == "fiducial":
-        out = _fiducial(cam, xs, _draws(seed, m, (cam.layout.n_markers, 2)))
-    elif cam.model in _ROWWISE_MODELS:
-        out = _rowwise_model(cam, xs, _draws(seed, m, (6,)), _t_scales(cam, seed, m))
-    else:  # guarded by the config loader
-        raise ValueError(f"camera.model = {cam.model!r}: expected 'fiducial', 'euler', 'white' or 'student_t'")
-    return _finish(cam, ts, seed, out, floor_covariance(out[6]))
-
-
-def simulate_measurements_batch(scenario: "Scenario", truths: Sequence[Truth], seeds: Sequence[int]) -> list[Measurements]:
-    """:func:`simulate_measurements` of each ``(truth, seed)`` pair, each result equal to
-    ``simulate_measurements(scenario, truths[i], seeds[i])`` bit for bit. The models that
-    treat every image alone (``euler``, ``white``, ``student_t``) run once over the images
-    of all runs (each run's random draws from its own seed, as alone); ``fiducial``, whose
-    solver pads frames to the widest one, runs one run at a time."""
-    if len(truths) != len(seeds):
-        raise ValueError(f"{len(truths)} truths but {len(seeds)} seeds")
-    cam = scenario.camera
-    if cam.model not in _ROWWISE_MODELS or len(seeds) < 2:
-        return [simulate_measurements(scenario, tr, s) for tr, s in zip(truths, seeds)]
-    rows = [_image_rows(cam, tr) for tr in truths]
-    sizes = [ts.size for ts, _ in rows]
-    draws = [_draws(s, m, (6,)) for s, m in zip(seeds, sizes)]
-    joined = _Draws(*(np.concatenate([getattr(d, f.name) for d in draws]) for f in dataclasses.fields(_Draws)))
-    scales = [_t_scales(cam, s, m) for s, m in zip(seeds, sizes)]
-    t_scale = None if scales[0] is None else np.concatenate([v for v in scales if v is not None])
-    out = _rowwise_model(cam, np.concatenate([xs for _, xs in rows]), joined, t_scale)
-    cov = floor_covariance(out[6])
-    bounds = np.cumsum([0] + sizes)
-    return [_finish(cam, ts, s, tuple(a[lo:hi] for a in out), cov[lo:hi])  # type: ignore[arg-type]
-            for (ts, _), s, lo, hi in zip(rows, seeds, bounds[:-1], bounds[1:])]
-
-
-#: The camera models that compute each image alone, with no reduction across images.
-_ROWWISE_MODELS = ("euler", "white", "student_t")
-
-
-def _image_rows(cam: "Camera", truth: Truth) -> tuple[np.ndarray, np.ndarray]:
-    """``(t_s, x)`` of the truth samples the images show, the quaternions renormalised."""
     t, x = _check_truth(truth)
     idx = image_indices(t, cam.rate_hz)
-    ts, xs = t[idx], x[idx]  # fancy indexing: copies
+    ts, xs = t[idx], x[idx]
+    xs = xs.copy()
     xs[:, 6:10] /= np.linalg.norm(xs[:, 6:10], axis=1, keepdims=True)
-    return ts, xs
-
-
-def _t_scales(cam: "Camera", seed: int, m: int) -> np.ndarray | None:
-    """The ``student_t`` model's per-image scales (None for the other models)."""
-    return _student_t_scales(seed, m, cam.student_t_dof) if cam.model == "student_t" else None
-
-
-def _rowwise_model(cam: "Camera", xs: np.ndarray, d: _Draws, t_scale: np.ndarray | None) -> _ModelOutput:
-    if cam.model == "euler":
-        return _euler(cam, xs, d)
-    return _white(cam, xs, d, t_scale)
-
-
-def _finish(cam: "Camera", ts: np.ndarray, seed: int, out: _ModelOutput, cov: np.ndarray) -> Measurements:
-    """One run's :class:`Measurements` from its model output (``cov`` already floored):
-    the flip fault, sign continuity, NaN rows without a measurement, the delivery times."""
     m = ts.size
-    r, q, valid, outlier, dropout, eta2, _, n_used, used, pixels = out
+    k_markers = cam.layout.n_markers
+    if cam.model == "fiducial":
+        d = _draws(seed, m, (k_markers, 2))
+        out = _fiducial(cam, xs, d)
+    elif cam.model == "euler":
+        d = _draws(seed, m, (6,))
+        out = _euler(cam, xs, d)
+    elif cam.model == "white":
+        d = _draws(seed, m, (6,))
+        out = _white(cam, xs, d)
+    elif cam.model == "student_t":
+        d = _draws(seed, m, (6,))
+        out = _white(cam, xs, d, _student_t_scales(seed, m, cam.student_t_dof))
+    else:  # guarded by the config loader
+        raise ValueError(f"camera.model = {cam.model!r}: expected 'fiducial', 'euler', 'white' or 'student_t'")
+    r, q, valid, outlier, dropout, eta2, cov, n_used, used, pixels = out
+    cov = floor_covariance(cov)
     if cam.flip_180_window_s is not None:
         # the fault of [camera] flip_180_window_s: a half turn about the optical axis
         lo, hi = cam.flip_180_window_s
@@ -467,20 +425,40 @@ def floor_covariance(cov: np.ndarray) -> np.ndarray:
     ``COV_FLOOR_POSITION_M**2`` and of its attitude block to ``COV_FLOOR_ATTITUDE_RAD**2``.
 
     The raise is a positive semidefinite matrix added to each diagonal block, so the result
-    stays positive definite and no variance goes down. NaN rows stay NaN."""
+    stays positive definite and no variance goes down. NaN rows stay NaN.
+
+    A block whose Gershgorin discs all lie above the floor by far more than ``eigh``'s
+    rounding (:data:`_GERSHGORIN_MARGIN` of its largest entry) has no eigenvalue below it,
+    computed or exact, and is left as it is without an eigendecomposition: the same result
+    as decomposing it, faster (most blocks are far above the floor)."""
     out = cov.copy()
-    ok = np.all(np.isfinite(cov), axis=(1, 2))
+    rows_ok = np.flatnonzero(np.all(np.isfinite(cov), axis=(1, 2)))
+    good = cov[rows_ok]
     for sl, floor in ((slice(0, 3), COV_FLOOR_POSITION_M**2), (slice(3, 6), COV_FLOOR_ATTITUDE_RAD**2)):
-        blk = cov[ok][:, sl, sl]
-        lam, vec = np.linalg.eigh(0.5 * (blk + np.swapaxes(blk, 1, 2)))
+        blk = good[:, sl, sl]
+        sym = 0.5 * (blk + np.swapaxes(blk, 1, 2))
+        mag = np.abs(sym)
+        diag = np.diagonal(sym, axis1=1, axis2=2)
+        lowest = np.min(diag - (mag.sum(axis=2) - np.abs(diag)), axis=1)  # Gershgorin: every eigenvalue >= this
+        near = np.flatnonzero(~(lowest >= floor + _GERSHGORIN_MARGIN * mag.max(axis=(1, 2))))
+        if near.size == 0:
+            continue
+        lam, vec = np.linalg.eigh(sym[near])
         low = lam < floor
         if not np.any(low):
             continue
-        rows = np.flatnonzero(ok)[np.any(low, axis=1)]
-        lam_r, vec_r = lam[np.any(low, axis=1)], vec[np.any(low, axis=1)]
+        hit = np.any(low, axis=1)
+        rows = rows_ok[near[hit]]
+        lam_r, vec_r = lam[hit], vec[hit]
         add = np.einsum("sij,sj,skj->sik", vec_r, np.maximum(floor - lam_r, 0.0), vec_r)
         out[rows, sl, sl] += 0.5 * (add + np.swapaxes(add, 1, 2))
     return out
+
+
+#: How far above the floor, as a fraction of a block's largest entry, its Gershgorin bound
+#: must be for :func:`floor_covariance` to skip its eigendecomposition: ~10^4 times the
+#: rounding of LAPACK's symmetric eigenvalues (a few ulps of the norm) and of the bound.
+_GERSHGORIN_MARGIN = 1e-12
 
 
 def _type1_scale(cam: "Camera", d: _Draws) -> tuple[np.ndarray, np.ndarray]:

@@ -133,7 +133,9 @@ def _window_median_alarm(x: np.ndarray, lo: np.ndarray, dof: int, alpha: float, 
         rows.sort(axis=1)
         median = rows[np.arange(m.size), (m + 1) // 2 - 1]  # the +inf pads sort last
         ok = m >= min_updates
-        limits = np.array([median_nis_limit(int(v), dof, alpha) if o else np.inf for v, o in zip(m, ok)])
+        # one limit per window size (a few distinct sizes), gathered back per window
+        sizes, where = np.unique(m, return_inverse=True)
+        limits = np.array([median_nis_limit(int(v), dof, alpha) if v >= min_updates else np.inf for v in sizes])[where]
         alarm[start:start + chunk] = ok & (median > limits)
     return alarm
 

@@ -89,9 +89,9 @@ def run_trials(raw: dict[str, Any], source: str, seeds: Sequence[int], out_dir: 
                skip_existing: bool = True) -> list[dict[str, Any]]:
     """The Dask task: run the trials of ``seeds`` (a chunk, :func:`chunk_seeds`) and write
     one trial file each, as it is done; returns ``{"seed", "seconds"}`` per trial run (the
-    arrays stay in the files). The chunk's truths come from one ``mujoco.rollout`` call and
-    its camera from one call (:func:`relnav.runs.run_batch`); every file is bit for bit what
-    a trial run alone writes. ``skip_existing``: a seed whose file exists is not run again
+    arrays stay in the files). The chunk's truths come from one ``mujoco.rollout`` call
+    (:func:`relnav.runs.run_batch`); every file is bit for bit what a trial run alone
+    writes. ``skip_existing``: a seed whose file exists is not run again
     (a chunk redone after its worker was killed: the files it wrote are whole, written
     atomically). Each finished trial is reported to the client (:data:`PROGRESS_TOPIC`)."""
     from relnav.runs import run_batch
@@ -127,8 +127,9 @@ def trial_arrays(scenario: Scenario, res: Any) -> dict[str, np.ndarray]:
         arrays[f"{kind}_rms13_all"] = rms(d13, axis=0)
         arrays[f"{kind}_rms12_all"] = rms(e12, axis=0)
         arrays[f"{kind}_err12"] = e12[rec].astype(np.float32)
-        arrays[f"{kind}_sig12"] = tr.sigma[rec].astype(np.float32)
-        arrays[f"{kind}_nees"] = res.nees(kind)[rec].astype(np.float32)
+        # sigma and NEES only where they are kept (each row is computed alone: the same numbers)
+        arrays[f"{kind}_sig12"] = np.sqrt(np.diagonal(tr.covariances[rec], axis1=1, axis2=2)).astype(np.float32)
+        arrays[f"{kind}_nees"] = res.nees(kind, rec).astype(np.float32)
         arrays[f"{kind}_nis"] = tr.nis[rec].astype(np.float32)
         refused = (np.asarray(tr.updated, bool) & ~np.asarray(tr.accepted, bool)).astype(np.int16)
         arrays[f"{kind}_gated"] = np.add.reduceat(refused, windows).astype(np.int8)

@@ -35,7 +35,7 @@ from typing import Any, Iterator, Mapping, Sequence
 import numpy as np
 
 from relnav import _relnav
-from relnav.camera import Measurements, simulate_measurements, simulate_measurements_batch
+from relnav.camera import Measurements, simulate_measurements
 from relnav.filter_settings import filter_kwargs
 from relnav.metrics import ERROR_NAMES, STATE_NAMES, error_state, nis_window_test, rms
 from relnav.scenario import Scenario
@@ -79,18 +79,21 @@ class RunResult:
         """(N, 12) ``truth ⊟ estimate``."""
         return error_state(self.tracks[kind].states, self.truth.x)
 
-    def nees(self, kind: str) -> np.ndarray:
-        """(N,) NEES of ``kind`` against truth (NaN before initialisation)."""
+    def nees(self, kind: str, rows: slice | None = None) -> np.ndarray:
+        """(N,) NEES of ``kind`` against truth (NaN before initialisation); ``rows``: only
+        those rows (each row's NEES is computed alone, so the values are the same)."""
         tr = self.tracks[kind]
-        ok = np.all(np.isfinite(tr.states), axis=1)
+        sel = slice(None) if rows is None else rows
+        states, covs, truth = tr.states[sel], tr.covariances[sel], self.truth.x[sel]
+        ok = np.all(np.isfinite(states), axis=1)
         if np.all(ok):  # the usual case: no copies of the (N, 12, 12) covariances
-            return _relnav.nees(tr.states, tr.covariances, np.ascontiguousarray(self.truth.x))
-        out = np.full(len(self.t_s), np.nan)
+            return _relnav.nees(np.ascontiguousarray(states), np.ascontiguousarray(covs), np.ascontiguousarray(truth))
+        out = np.full(len(states), np.nan)
         if np.any(ok):
             out[ok] = _relnav.nees(
-                np.ascontiguousarray(tr.states[ok]),
-                np.ascontiguousarray(tr.covariances[ok]),
-                np.ascontiguousarray(self.truth.x[ok]),
+                np.ascontiguousarray(states[ok]),
+                np.ascontiguousarray(covs[ok]),
+                np.ascontiguousarray(truth[ok]),
             )
         return out
 
@@ -305,13 +308,12 @@ def run_once(scenario: Scenario, seed: int = 0, *, bus: Any = None, target: str 
 def run_batch(scenario: Scenario, seeds: Sequence[int]) -> Iterator[RunResult]:
     """:func:`run_once` (in-process) for each of ``seeds``, in order, each result equal to
     ``run_once(scenario, seed)`` bit for bit: the truths of all seeds in one
-    ``mujoco.rollout`` call (:func:`relnav.truth.simulate_truth_batch`), the camera of all
-    of them in one call (:func:`relnav.camera.simulate_measurements_batch`), then the
-    filters one run at a time (a generator: one run's filter arrays alive at a time)."""
-    truths = simulate_truth_batch(scenario, seeds)
-    measurements = simulate_measurements_batch(scenario, truths, seeds)
-    for seed, truth, meas in zip(seeds, truths, measurements):
-        yield _run_from(scenario, seed, truth, meas, None, "")
+    ``mujoco.rollout`` call (:func:`relnav.truth.simulate_truth_batch`), then the camera and
+    the filters one run at a time (a generator: one run's arrays alive at a time; the
+    camera batched over the runs was measured no faster, its arrays then outgrow the
+    caches: ``docs/montecarlo.md``)."""
+    for seed, truth in zip(seeds, simulate_truth_batch(scenario, seeds)):
+        yield _run_from(scenario, seed, truth, simulate_measurements(scenario, truth, seed=seed), None, "")
 
 
 def _run_from(scenario: Scenario, seed: int, truth: TruthRun, meas: Measurements, bus: Any, target: str) -> RunResult:
