@@ -2,12 +2,13 @@
 
 A trial is everything ``relnav montecarlo`` does per seed: MuJoCo truth, camera, MEKF and
 UKF in-process, the native propagator, the statistics kept per trial, and its trial file.
-For each worker count a local Dask cluster (``threads_per_worker=1``, processes) is started
-and warmed up (one trial per worker, not timed), then ``--trials`` trials are timed from
-submission to the last result; that is repeated ``--rounds`` times, alternating the worker
-counts so that machine noise hits both alike. Reports the median trials/s per worker count
-and the 2-worker / 1-worker ratio. Cluster start-up is excluded (it is paid once per
-campaign, ~2-3 s).
+Each round, for 1 and then 2 workers,
+the local Dask cluster that ``relnav montecarlo --workers W`` starts is started (alone: the
+other one is closed), warmed up (two trials per worker, not timed), and ``--trials`` trials are timed
+from submission to the last file, run as the command runs them (``run_on_cluster``: chunks
+of seeds, progress events); that is repeated ``--rounds`` times, so that machine noise hits
+both worker counts alike. Reports the median trials/s per worker count and the 2-worker /
+1-worker ratio. Cluster start-up is excluded (it is paid once per campaign, ~2-3 s).
 
 In the same run, the per-trial compute floor: the MuJoCo rollout, the camera and both
 filters (and the propagator) of a trial, each timed alone in this process (median over
@@ -28,7 +29,7 @@ import time
 from pathlib import Path
 
 import relnav
-from relnav.montecarlo import machine_description, run_on_cluster, run_trial, tune_allocator
+from relnav.montecarlo import _dask_client, machine_description, run_on_cluster, run_trial, tune_allocator
 
 
 def timed_round(client, scenario, out: str, seeds: list[int]) -> float:
@@ -88,8 +89,6 @@ def profile_trials(sc, seeds: list[int], top: int = 25) -> None:
 
 
 def main() -> None:
-    from dask.distributed import Client, LocalCluster
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="configs/spin_x.toml")
     ap.add_argument("--trials", type=int, default=60)
@@ -101,26 +100,18 @@ def main() -> None:
     floor = compute_floor(sc, list(range(50_000, 50_000 + args.floor_trials)))
     if args.profile:
         profile_trials(sc, list(range(60_000, 60_011)))
-    clusters = {}
-    try:
-        for w in (1, 2):
-            c = LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40)
-            clusters[w] = (c, Client(c))
-        rates: dict[int, list[float]] = {1: [], 2: []}
-        with tempfile.TemporaryDirectory() as tmp:
-            (Path(tmp) / "trials").mkdir()
-            seed = 10_000
-            for w, (_, client) in clusters.items():  # warm-up: imports, model compile caches
-                timed_round(client, sc, tmp, list(range(seed, seed + w)))
-                seed += w
-            for _ in range(args.rounds):
-                for w, (_, client) in clusters.items():
+    rates: dict[int, list[float]] = {1: [], 2: []}
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "trials").mkdir()
+        seed = 10_000
+        for _ in range(args.rounds):
+            for w in (1, 2):
+                # the local cluster relnav montecarlo starts, alone on the machine
+                with _dask_client(None, w) as client:
+                    timed_round(client, sc, tmp, list(range(seed, seed + 2 * w)))  # warm-up: imports, model compile
+                    seed += 2 * w
                     rates[w].append(timed_round(client, sc, tmp, list(range(seed, seed + args.trials))))
                     seed += args.trials
-    finally:
-        for c, client in clusters.values():
-            client.close()
-            c.close()
     print(f"machine: {machine_description()}")
     print(f"scenario: {sc.name} ({sc.timing.steps} steps, camera {sc.camera.model}), {args.trials} trials x {args.rounds} rounds")
     med = {w: statistics.median(r) for w, r in rates.items()}

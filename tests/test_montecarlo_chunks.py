@@ -148,7 +148,9 @@ def test_chunks_on_real_workers_report_every_trial_and_survive_a_killed_worker(t
         cluster.close()
     ref = tmp_path / "ref"
     (ref / "trials").mkdir(parents=True)
-    assert sorted(p.name for p in (out / "trials").glob("*.npz")) == [trial_path(out, s).name for s in seeds]
+    assert sorted(p.name for p in (out / "trials").glob("trial_*.npz")) == [trial_path(out, s).name for s in seeds]
+    # at most the temporary of the trial the killed worker was writing (cleaned by the next campaign)
+    assert all(f".{victim}.tmp" in p.name for p in (out / "trials").glob(".*")), list((out / "trials").iterdir())
     for s in seeds:
         _files_equal(trial_path(out, s), _reference(sc, s, ref))
 

@@ -325,11 +325,27 @@ class CampaignError(RuntimeError):
     """A campaign cannot run (its cluster cannot be reached or started); one line."""
 
 
+#: Dask settings of the local cluster that ``--workers`` starts (its scheduler, nannies and
+#: workers read them when they start): the event-loop tick, the system and memory monitors
+#: at 1-2 s instead of 20 ms, 500 ms and 100 ms, and no statistical profiler of the tasks.
+#: They feed the dashboard, which this cluster does not have; at Dask's defaults they took
+#: ~80 ms of CPU a second in this process while the cluster was idle, ~17 ms with these
+#: (``docs/montecarlo.md``, "Pipeline throughput"). A worker's memory limit is still
+#: checked every second.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.worker.profile.enabled": False,
+}
+
+
 @contextlib.contextmanager
 def _dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
     """A client of ``scheduler``, or of a local cluster of ``workers`` processes that
     ignore SIGINT (Ctrl-C reaches the whole process group; only this process handles it,
     and it stops the workers, so none prints a traceback)."""
+    import dask
     from dask.distributed import Client, LocalCluster
 
     cluster = None
@@ -347,9 +363,10 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
             # shutting down (Ctrl-C) are no one's to act on
             # no dashboard; the scheduler's HTTP endpoint (health, metrics) on a free port,
             # not its default 8787, which another cluster on the machine may hold (a warning)
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
-                                   silence_logs=logging.CRITICAL)
+            with dask.config.set(LOCAL_CLUSTER_CONFIG):
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
+                                       silence_logs=logging.CRITICAL)
         finally:
             if previous is not None:
                 signal.signal(signal.SIGINT, previous)
