@@ -41,3 +41,36 @@ def test_vectorised_window_median_equals_the_loop():
         alarms += int(got.sum())
     assert alarms > 1000, "the divergent stretches raise alarms: the comparison is not vacuous"
     assert not M.nis_window_test(np.zeros(0), np.zeros(0)).alarm.size
+
+
+def _loop_spans(t: np.ndarray, alarm: np.ndarray, divergence_s: float = M.NIS_DIVERGENCE_S):
+    """The alarm runs, update by update (the loop the vectorised run finding replaced)."""
+    idx = np.flatnonzero(alarm)
+    spans, total, j = [], 0.0, 0
+    while j < idx.size:
+        e = j
+        while e + 1 < idx.size and idx[e + 1] == idx[e] + 1:
+            e += 1
+        t0, t1 = float(t[idx[j]]), float(t[idx[e]])
+        total += t1 - t0
+        if t1 - t0 >= divergence_s:
+            spans.append((t0, t1))
+        j = e + 1
+    return spans, total
+
+
+def test_alarm_runs_and_divergences_equal_the_loop():
+    rng = np.random.default_rng(23)
+    diverged = 0
+    for trial in range(30):
+        n = int(rng.integers(200, 4000))
+        t = np.arange(n) * 0.01
+        x = rng.chisquare(6, n)
+        for _ in range(int(rng.integers(0, 4))):  # divergent stretches of 0.5 to 4 s
+            a = int(rng.integers(0, n))
+            x[a: a + int(rng.integers(50, 400))] *= 8
+        res = M.nis_window_test(t, x)  # every row an update: an alarm run is consecutive rows
+        spans, total = _loop_spans(t, res.alarm)
+        assert res.divergences == spans and res.alarm_s == total, f"trial {trial}"
+        diverged += len(spans)
+    assert diverged > 5, "divergences were found: the comparison is not vacuous"

@@ -178,17 +178,11 @@ def nis_window_test(t_s: np.ndarray, nis: np.ndarray, dof: int = 6, *, window_s:
     alarm[idx] = alarm_u
     spans: list[tuple[float, float]] = []
     total = 0.0
-    j = 0
-    while j < idx.size:
-        if not alarm_u[j]:
-            j += 1
-            continue
-        e = j
-        while e + 1 < idx.size and alarm_u[e + 1]:
-            e += 1
+    # each run of consecutive alarmed updates, first to last (in order: the same sum)
+    edges = np.diff(np.r_[0, alarm_u.astype(np.int8), 0])
+    for j, e in zip(np.flatnonzero(edges == 1).tolist(), (np.flatnonzero(edges == -1) - 1).tolist()):
         t0, t1 = float(tu[j]), float(tu[e])
         total += t1 - t0
         if t1 - t0 >= divergence_s:
             spans.append((t0, t1))
-        j = e + 1
     return NisWindowTest(alarm, spans, total)

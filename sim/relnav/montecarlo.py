@@ -42,7 +42,7 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 
 from relnav.metrics import (ERROR_NAMES, STATE_NAMES, chi2_band, error_state, mean_confidence, nis_window_test,
-                            paired_difference, rms, state_difference)
+                            paired_difference, state_difference)
 from relnav.dataset import ERROR_UNITS, campaign_dataset, dispersion_variable, write_campaign
 from relnav.dispersion import describe, zero_draws
 from relnav.results import json_default, machine_description
@@ -122,10 +122,12 @@ def trial_arrays(scenario: Scenario, res: Any) -> dict[str, np.ndarray]:
     for kind, tr in res.tracks.items():
         e12 = res.errors(kind)
         d13 = state_difference(tr.states, res.truth.x)
-        arrays[f"{kind}_rms13"] = rms(d13[sel], axis=0)
-        arrays[f"{kind}_rms12"] = rms(e12[sel], axis=0)
-        arrays[f"{kind}_rms13_all"] = rms(d13, axis=0)
-        arrays[f"{kind}_rms12_all"] = rms(e12, axis=0)
+        steady13, all13 = _rms_windows(d13, sel)
+        steady12, all12 = _rms_windows(e12, sel)
+        arrays[f"{kind}_rms13"] = steady13  # in the files' order of keys
+        arrays[f"{kind}_rms12"] = steady12
+        arrays[f"{kind}_rms13_all"] = all13
+        arrays[f"{kind}_rms12_all"] = all12
         arrays[f"{kind}_err12"] = e12[rec].astype(np.float32)
         # sigma and NEES only where they are kept (each row is computed alone: the same numbers)
         arrays[f"{kind}_sig12"] = np.sqrt(np.diagonal(tr.covariances[rec], axis1=1, axis2=2)).astype(np.float32)
@@ -136,8 +138,7 @@ def trial_arrays(scenario: Scenario, res: Any) -> dict[str, np.ndarray]:
         arrays[f"{kind}_reinit"] = np.array(tr.reinit_count)
         arrays[f"{kind}_diverged"] = np.array(nis_window_test(res.t_s, tr.nis).diverged)
     e_prop = error_state(res.prop, res.truth.x)
-    arrays["prop_rms12"] = rms(e_prop[sel], axis=0)
-    arrays["prop_rms12_all"] = rms(e_prop, axis=0)
+    arrays["prop_rms12"], arrays["prop_rms12_all"] = _rms_windows(e_prop, sel)
     arrays["valid_images"] = np.array(int(np.sum(res.meas.valid)))
     arrays["outliers"] = np.array(int(np.sum(res.meas.outlier)))
     open_rows = np.r_[np.any(res.truth.thruster_on > 0, axis=1), False].astype(np.int16)
@@ -146,6 +147,13 @@ def trial_arrays(scenario: Scenario, res: Any) -> dict[str, np.ndarray]:
     for key, value in draws.items():
         arrays[dispersion_variable(key)] = np.asarray(value, dtype=float)
     return arrays
+
+
+def _rms_windows(values: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`relnav.metrics.rms` over axis 0 of the rows ``sel`` and of all rows, the
+    squares taken once (elementwise: the same numbers)."""
+    sq = np.square(values)
+    return np.sqrt(np.nanmean(sq[sel], axis=0)), np.sqrt(np.nanmean(sq, axis=0))
 
 
 def write_trial_file(path: Path, arrays: dict[str, np.ndarray]) -> None:
