@@ -116,27 +116,40 @@ def median_nis_limit(m: int, dof: int = 6, alpha: float = NIS_WINDOW_ALPHA) -> f
 def _window_median_alarm(x: np.ndarray, lo: np.ndarray, dof: int, alpha: float, min_updates: int) -> np.ndarray:
     """For each ``j``: the ``ceil(m / 2)``-th smallest of ``x[lo[j] : j + 1]`` (``m`` values)
     above :func:`median_nis_limit` ``(m)``, for ``m >= min_updates``. Vectorised: the windows
-    as rows padded with +inf, sorted, in chunks of at most ~1e6 numbers (bounded memory)."""
+    as rows padded with +inf, sorted, in chunks of at most ~1e6 numbers (bounded memory).
+
+    Only the candidate windows are sorted: that order statistic can exceed a limit only if
+    at least ``m - ceil(m / 2) + 1`` of the window's values do, so a window with fewer
+    values above the smallest limit of all windows (counted with a cumulative sum) cannot
+    alarm. A consistent filter has almost none; each candidate's median is the same number
+    as it would be in a sort of all windows."""
     n = x.size
     alarm = np.zeros(n, bool)
     if n == 0:
         return alarm
     m_all = np.arange(n) + 1 - lo
+    ok = m_all >= min_updates
+    if not np.any(ok):
+        return alarm
+    # one limit per window size (a few distinct sizes), gathered back per window
+    sizes, where = np.unique(m_all, return_inverse=True)
+    limits = np.array([median_nis_limit(int(v), dof, alpha) if v >= min_updates else np.inf for v in sizes])[where]
+    above = np.r_[0, np.cumsum(x > np.min(limits[ok]))]
+    cand = np.flatnonzero(ok & (above[np.arange(1, n + 1)] - above[lo] >= m_all - (m_all + 1) // 2 + 1))
+    if cand.size == 0:
+        return alarm
     width = int(m_all.max())
     # row j of the view: x[j - width + 1 .. j]; the part before lo[j] is masked to +inf
     view = np.lib.stride_tricks.sliding_window_view(np.r_[np.full(width - 1, np.inf), x], width)
     chunk = max(1, 1_000_000 // width)
     offsets = np.arange(width)
-    for start in range(0, n, chunk):
-        m = m_all[start:start + chunk]
-        rows = np.where(offsets[None, :] < (width - m)[:, None], np.inf, view[start:start + chunk])
+    for start in range(0, cand.size, chunk):
+        r = cand[start:start + chunk]
+        m = m_all[r]
+        rows = np.where(offsets[None, :] < (width - m)[:, None], np.inf, view[r])
         rows.sort(axis=1)
         median = rows[np.arange(m.size), (m + 1) // 2 - 1]  # the +inf pads sort last
-        ok = m >= min_updates
-        # one limit per window size (a few distinct sizes), gathered back per window
-        sizes, where = np.unique(m, return_inverse=True)
-        limits = np.array([median_nis_limit(int(v), dof, alpha) if v >= min_updates else np.inf for v in sizes])[where]
-        alarm[start:start + chunk] = ok & (median > limits)
+        alarm[r] = median > limits[r]
     return alarm
 
 
