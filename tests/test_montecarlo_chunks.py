@@ -120,8 +120,8 @@ def test_chunks_on_real_workers_report_every_trial_and_survive_a_killed_worker(t
     try:
         with Client(cluster) as client:
             run_on_cluster(client, sc, out, seeds[:10])
-            events = [int(msg) for _, msg in client.get_events(PROGRESS_TOPIC)]
-            assert sorted(events) == seeds[:10], "one progress event per trial"
+            reported = [int(s) for _, msg in client.get_events(PROGRESS_TOPIC) for s in msg]
+            assert sorted(reported) == seeds[:10], "every trial reported once"
             # kill one worker process by pid once the next part is under way
             pids = client.run(os.getpid)
             errors: list[BaseException] = []

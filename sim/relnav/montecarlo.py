@@ -101,13 +101,18 @@ def run_trials(raw: dict[str, Any], source: str, seeds: Sequence[int], out_dir: 
     scenario = _scenario_cached(raw, source)
     out = Path(out_dir)
     todo = [s for s in seeds if not (skip_existing and trial_path(out, s).exists())]
-    done = []
+    done: list[dict[str, Any]] = []
+    unreported: list[int] = []
+    reported_at = t0
     for res in run_batch(scenario, todo):
         write_trial_file(trial_path(out, res.seed), trial_arrays(scenario, res))
-        _report_trial(res.seed)
         t1 = time.perf_counter()
         done.append({"seed": res.seed, "seconds": t1 - t0})  # the first also carries the chunk's batched stages
         t0 = t1
+        unreported.append(res.seed)
+        if t1 - reported_at >= PROGRESS_INTERVAL_S or len(done) == len(todo):
+            _report_trials(unreported)
+            unreported, reported_at = [], t1
     return done
 
 
@@ -163,20 +168,24 @@ def write_trial_file(path: Path, arrays: dict[str, np.ndarray]) -> None:
     os.replace(tmp, path)
 
 
-#: The Dask event topic on which a worker reports each finished trial's seed, so that the
-#: campaign's progress bar counts trials, not chunks.
-PROGRESS_TOPIC = "relnav-montecarlo-trial"
+#: The Dask event topic on which a worker reports the seeds of its finished trials, so that
+#: the campaign's progress bar counts trials, not chunks; at most one event per
+#: ``PROGRESS_INTERVAL_S`` and one at the end of a chunk (an event per trial cost the
+#: client's process ~1.5 ms of CPU a trial: ``docs/montecarlo.md``).
+PROGRESS_TOPIC = "relnav-montecarlo-trials"
+PROGRESS_INTERVAL_S = 0.5
 
 
-def _report_trial(seed: int) -> None:
-    """Tell the client that trial ``seed`` is written (nothing outside a Dask worker)."""
+def _report_trials(seeds: Sequence[int]) -> None:
+    """Tell the client that the trials of ``seeds`` are written (nothing outside a Dask
+    worker)."""
     try:
         from distributed import get_worker
 
         worker = get_worker()
     except (ImportError, ValueError):
         return
-    worker.log_event(PROGRESS_TOPIC, int(seed))
+    worker.log_event(PROGRESS_TOPIC, [int(s) for s in seeds])
 
 
 #: Chunks per worker thread (:func:`chunk_seeds`): several, so that the last chunks spread
@@ -294,8 +303,8 @@ def run_on_cluster(client: Any, scenario: Scenario, out: Path, seeds: Sequence[i
                    workers: int = 1) -> None:
     """Run the trials of ``seeds`` on ``client``'s cluster, writing their files into
     ``out/trials``: :func:`run_trials` tasks of :func:`chunk_seeds` chunks, the progress bar
-    advanced per trial (the workers' :data:`PROGRESS_TOPIC` events; a finished chunk counts
-    all its trials, whatever events are still on the way). A trial's error is raised here.
+    advanced by trials (the seeds of the workers' :data:`PROGRESS_TOPIC` events; a finished
+    chunk counts all its trials, whatever events are still on the way). A trial's error is raised here.
     ``workers``: the chunk size's guess of the task threads when the cluster cannot tell.
     What ``relnav montecarlo`` runs, and what ``benchmarks/bench_pipeline.py`` times."""
     from dask.distributed import as_completed
@@ -310,7 +319,7 @@ def run_on_cluster(client: Any, scenario: Scenario, out: Path, seeds: Sequence[i
             counted.update(new)
         bar(len(new))
 
-    client.subscribe_topic(PROGRESS_TOPIC, lambda event: count([int(event[1])]))
+    client.subscribe_topic(PROGRESS_TOPIC, lambda event: count([int(v) for v in event[1]]))
     chunks = chunk_seeds(seeds, _worker_threads(client, workers))
     futures = [client.submit(run_trials, scenario.raw, scenario.source, c, str(Path(out).resolve()), pure=False,
                              key=f"trials-{c[0]}-{c[-1]}") for c in chunks]
