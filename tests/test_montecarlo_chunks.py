@@ -201,3 +201,17 @@ def test_the_covariance_floor_skips_only_blocks_far_above_it():
     changed = np.any(got != cov, axis=(1, 2)) & np.all(np.isfinite(cov), axis=(1, 2))
     assert np.array_equal(changed, np.any(want != cov, axis=(1, 2)) & np.all(np.isfinite(cov), axis=(1, 2)))
     assert 0 < changed.sum() < m
+
+
+def test_trial_rms_equals_metrics_rms_bit_for_bit():
+    from relnav.metrics import rms
+    from relnav.montecarlo import _rms_windows
+
+    rng = np.random.default_rng(3)
+    for nan_rows in (0, 1, 37):
+        v = rng.standard_normal((2001, 13)) * 10.0 ** rng.uniform(-6, 1, 13)
+        v[:nan_rows] = np.nan  # a filter that started late
+        sel = np.arange(2001) >= 500
+        steady, whole = _rms_windows(v, sel)
+        assert steady.tobytes() == rms(v[sel], axis=0).tobytes()
+        assert whole.tobytes() == rms(v, axis=0).tobytes()

@@ -158,7 +158,15 @@ def _rms_windows(values: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.nd
     """:func:`relnav.metrics.rms` over axis 0 of the rows ``sel`` and of all rows, the
     squares taken once (elementwise: the same numbers)."""
     sq = np.square(values)
-    return np.sqrt(np.nanmean(sq[sel], axis=0)), np.sqrt(np.nanmean(sq, axis=0))
+    return _nanmean0(sq[sel]), _nanmean0(sq)
+
+
+def _nanmean0(sq: np.ndarray) -> np.ndarray:
+    """``sqrt(np.nanmean(sq, axis=0))``; without a NaN, ``np.nanmean``'s own sum and count
+    (its zero-filled copy holds the same numbers: the same result) without the copy."""
+    if np.isnan(sq).any():
+        return np.sqrt(np.nanmean(sq, axis=0))
+    return np.sqrt(np.sum(sq, axis=0) / np.full(sq.shape[1:], sq.shape[0], dtype=np.intp))
 
 
 def write_trial_file(path: Path, arrays: dict[str, np.ndarray]) -> None:
