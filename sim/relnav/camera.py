@@ -436,14 +436,12 @@ def floor_covariance(cov: np.ndarray) -> np.ndarray:
     good = cov[rows_ok]
     for sl, floor in ((slice(0, 3), COV_FLOOR_POSITION_M**2), (slice(3, 6), COV_FLOOR_ATTITUDE_RAD**2)):
         blk = good[:, sl, sl]
-        sym = 0.5 * (blk + np.swapaxes(blk, 1, 2))
-        mag = np.abs(sym)
-        diag = np.diagonal(sym, axis1=1, axis2=2)
-        lowest = np.min(diag - (mag.sum(axis=2) - np.abs(diag)), axis=1)  # Gershgorin: every eigenvalue >= this
-        near = np.flatnonzero(~(lowest >= floor + _GERSHGORIN_MARGIN * mag.max(axis=(1, 2))))
+        lowest, largest = _gershgorin(blk)
+        near = np.flatnonzero(~(lowest >= floor + _GERSHGORIN_MARGIN * largest))
         if near.size == 0:
             continue
-        lam, vec = np.linalg.eigh(sym[near])
+        sym = 0.5 * (blk[near] + np.swapaxes(blk[near], 1, 2))
+        lam, vec = np.linalg.eigh(sym)
         low = lam < floor
         if not np.any(low):
             continue
@@ -453,6 +451,20 @@ def floor_covariance(cov: np.ndarray) -> np.ndarray:
         add = np.einsum("sij,sj,skj->sik", vec_r, np.maximum(floor - lam_r, 0.0), vec_r)
         out[rows, sl, sl] += 0.5 * (add + np.swapaxes(add, 1, 2))
     return out
+
+
+def _gershgorin(blk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For the symmetric part of each (3, 3) block (M,): a lower bound of its eigenvalues,
+    the lowest Gershgorin disc ``min_i (a_ii - sum_{j != i} |a_ij|)``, and its largest entry
+    in magnitude; written out per entry (numpy's reductions over axes of length 3 cost more
+    than the arithmetic)."""
+    o01 = np.abs(0.5 * (blk[:, 0, 1] + blk[:, 1, 0]))
+    o02 = np.abs(0.5 * (blk[:, 0, 2] + blk[:, 2, 0]))
+    o12 = np.abs(0.5 * (blk[:, 1, 2] + blk[:, 2, 1]))
+    d0, d1, d2 = blk[:, 0, 0], blk[:, 1, 1], blk[:, 2, 2]
+    lowest = np.minimum(np.minimum(d0 - o01 - o02, d1 - o01 - o12), d2 - o02 - o12)
+    largest = np.maximum(np.maximum(np.maximum(np.abs(d0), np.abs(d1)), np.maximum(np.abs(d2), o01)), np.maximum(o02, o12))
+    return lowest, largest
 
 
 #: How far above the floor, as a fraction of a block's largest entry, its Gershgorin bound
