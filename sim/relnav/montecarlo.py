@@ -178,8 +178,8 @@ def write_trial_file(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 #: The Dask event topic on which a worker reports the seeds of its finished trials, so that
 #: the campaign's progress bar counts trials, not chunks; at most one event per
-#: ``PROGRESS_INTERVAL_S`` and one at the end of a chunk (an event per trial cost the
-#: client's process ~1.5 ms of CPU a trial: ``docs/montecarlo.md``).
+#: ``PROGRESS_INTERVAL_S`` and one at the end of a chunk (an event per trial costs the
+#: client's process CPU the workers need: ``docs/montecarlo.md``, "Pipeline throughput").
 PROGRESS_TOPIC = "relnav-montecarlo-trials"
 PROGRESS_INTERVAL_S = 0.5
 
@@ -229,8 +229,8 @@ def tune_allocator() -> None:
     to 128 MiB of freed memory. Dask's nanny starts its workers with
     ``MALLOC_TRIM_THRESHOLD_=65536``, which also pins glibc's mmap threshold at 128 KiB:
     every array of a trial above that (the covariances, the rollout's states, the camera's
-    rows) was then mapped fresh and page-faulted in, ~7000 faults a trial (``docs/
-    montecarlo.md``, "Pipeline throughput"). Memory stays bounded (one chunk's arrays)."""
+    rows) is then mapped afresh and page-faulted in (``docs/montecarlo.md``, "Pipeline
+    throughput"). Memory stays bounded (one chunk's arrays)."""
     global _allocator_tuned
     if _allocator_tuned:
         return
@@ -353,10 +353,9 @@ class CampaignError(RuntimeError):
 #: Dask settings of the local cluster that ``--workers`` starts (its scheduler, nannies and
 #: workers read them when they start): the event-loop tick, the system and memory monitors
 #: at 1-2 s instead of 20 ms, 500 ms and 100 ms, and no statistical profiler of the tasks.
-#: They feed the dashboard, which this cluster does not have; at Dask's defaults they took
-#: ~80 ms of CPU a second in this process while the cluster was idle, ~17 ms with these
-#: (``docs/montecarlo.md``, "Pipeline throughput"). A worker's memory limit is still
-#: checked every second.
+#: They feed the dashboard, which this cluster does not have, and at Dask's defaults take
+#: CPU from the workers' two cores (``docs/montecarlo.md``, "Pipeline throughput"). A
+#: worker's memory limit is still checked every second.
 LOCAL_CLUSTER_CONFIG = {
     "distributed.admin.tick.interval": "1s",
     "distributed.admin.system-monitor.interval": "2s",
