@@ -177,3 +177,25 @@ def test_trial_rms_equals_metrics_rms_bit_for_bit():
         steady, whole = _rms_windows(v, sel)
         assert steady.tobytes() == rms(v[sel], axis=0).tobytes()
         assert whole.tobytes() == rms(v, axis=0).tobytes()
+
+
+def test_nees_and_sigma_on_the_kept_rows_equal_every_row_then_kept():
+    """trial_arrays computes NEES and sigma only on the rows a trial file keeps; each row
+    alone gives the same numbers as all rows computed and then every RECORD_EVERY-th kept,
+    also for a filter that starts late (NaN rows first)."""
+    from relnav.montecarlo import RECORD_EVERY
+
+    sc = relnav.load_scenario("configs/spin_x.toml", {**SHORT, "filter.init": "measurement"})
+    res = run_once(sc, seed=2)
+    rec = slice(0, None, RECORD_EVERY)
+    late = {**res.tracks}
+    for kind, tr in late.items():
+        states = tr.states.copy()
+        states[:7] = np.nan  # as if the first image had been dropped
+        late[kind] = type(tr)(tr.t_s, states, tr.covariances, tr.nis, tr.accepted, tr.updated, tr.reinit, tr.lost)
+    for r in (res, type(res)(res.scenario, res.seed, res.truth, res.meas, res.meas_step, res.prop, late)):
+        for kind, tr in r.tracks.items():
+            assert r.nees(kind, rec).tobytes() == r.nees(kind)[rec].tobytes()
+            assert np.isnan(r.nees(kind, rec)[0]) == bool(np.isnan(tr.states[0, 0]))
+            got = trial_arrays(sc, r)[f"{kind}_sig12"]
+            assert got.tobytes() == tr.sigma[rec].astype(np.float32).tobytes()
