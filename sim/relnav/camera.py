@@ -54,6 +54,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import cv2
 import numpy as np
 
+from relnav.cov_floor import COV_FLOOR_ATTITUDE_RAD, COV_FLOOR_POSITION_M, floor_covariance
 from relnav.fiducials import FiducialLayout, observe
 from relnav.quat import (
     attitude_error,
@@ -68,7 +69,7 @@ from relnav.quat import (
 )
 
 __all__ = ["Measurements", "simulate_measurements", "attitude_error", "image_indices", "project",
-           "pose_jacobian", "refine_pose", "COV_FLOOR_POSITION_M", "COV_FLOOR_ATTITUDE_RAD"]
+           "pose_jacobian", "refine_pose", "floor_covariance", "COV_FLOOR_POSITION_M", "COV_FLOOR_ATTITUDE_RAD"]
 
 if TYPE_CHECKING:
     from relnav.scenario import Camera, Scenario
@@ -87,15 +88,6 @@ CAMERA_STREAM = 0xCA3E7A
 STUDENT_T_STREAM = 4
 #: Image times must land on a truth sample to within this fraction of the image period.
 TIME_MATCH_TOL = 1e-9
-#: The reported covariance's floor, per block: every eigenvalue of the position block is at
-#: least ``COV_FLOOR_POSITION_M**2`` and of the attitude block ``COV_FLOOR_ATTITUDE_RAD**2``
-#: (10 um, 10 urad: far below what the camera resolves anywhere it sees the target; the
-#: ``euler`` law's roll sd ``range / 600`` reaches it only within 6 mm of the camera, where
-#: a range clamped to 1e-9 m once gave a roll variance of 1e-24 and an indefinite P).
-COV_FLOOR_POSITION_M = 1e-5
-COV_FLOOR_ATTITUDE_RAD = 1e-5
-
-
 class Truth(Protocol):
     """Anything with ``t`` (N,) in seconds and ``x`` (N, 13) = ``[r, v, q(w,x,y,z), omega_b]``."""
 
@@ -418,27 +410,6 @@ def simulate_measurements(scenario: "Scenario", truth: Truth, seed: int = 0) -> 
         model=cam.model,
         cov_frame="observer" if cam.covariance_frame == "observer" else "body",
     )
-
-
-def floor_covariance(cov: np.ndarray) -> np.ndarray:
-    """``cov`` (M, 6, 6) with every eigenvalue of its position block raised to at least
-    ``COV_FLOOR_POSITION_M**2`` and of its attitude block to ``COV_FLOOR_ATTITUDE_RAD**2``.
-
-    The raise is a positive semidefinite matrix added to each diagonal block, so the result
-    stays positive definite and no variance goes down. NaN rows stay NaN."""
-    out = cov.copy()
-    ok = np.all(np.isfinite(cov), axis=(1, 2))
-    for sl, floor in ((slice(0, 3), COV_FLOOR_POSITION_M**2), (slice(3, 6), COV_FLOOR_ATTITUDE_RAD**2)):
-        blk = cov[ok][:, sl, sl]
-        lam, vec = np.linalg.eigh(0.5 * (blk + np.swapaxes(blk, 1, 2)))
-        low = lam < floor
-        if not np.any(low):
-            continue
-        rows = np.flatnonzero(ok)[np.any(low, axis=1)]
-        lam_r, vec_r = lam[np.any(low, axis=1)], vec[np.any(low, axis=1)]
-        add = np.einsum("sij,sj,skj->sik", vec_r, np.maximum(floor - lam_r, 0.0), vec_r)
-        out[rows, sl, sl] += 0.5 * (add + np.swapaxes(add, 1, 2))
-    return out
 
 
 def _type1_scale(cam: "Camera", d: _Draws) -> tuple[np.ndarray, np.ndarray]:

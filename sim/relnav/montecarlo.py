@@ -32,6 +32,7 @@ import logging
 import os
 import signal
 import sys
+import threading
 import time
 import warnings
 from dataclasses import dataclass
@@ -41,7 +42,7 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 
 from relnav.metrics import (ERROR_NAMES, STATE_NAMES, chi2_band, error_state, mean_confidence, nis_window_test,
-                            paired_difference, rms, state_difference)
+                            paired_difference, state_difference)
 from relnav.dataset import ERROR_UNITS, campaign_dataset, dispersion_variable, write_campaign
 from relnav.dispersion import describe, zero_draws
 from relnav.results import json_default, machine_description
@@ -79,12 +80,44 @@ def _scenario_cached(raw: dict[str, Any], source: str) -> Scenario:
 
 
 def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict[str, Any]:
-    """Run one trial and write its file (the Dask task; arguments are plain data)."""
-    from relnav.runs import run_once
+    """Run one trial and write its file (arguments are plain data): :func:`run_trials` of
+    one seed."""
+    return run_trials(raw, source, [seed], out_dir, skip_existing=False)[0]
 
+
+def run_trials(raw: dict[str, Any], source: str, seeds: Sequence[int], out_dir: str, *,
+               skip_existing: bool = True) -> list[dict[str, Any]]:
+    """The Dask task: run the trials of ``seeds`` (a chunk, :func:`chunk_seeds`) and write
+    one trial file each, as it is done; returns ``{"seed", "seconds"}`` per trial run (the
+    arrays stay in the files). The chunk's truths come from one ``mujoco.rollout`` call
+    (:func:`relnav.runs.run_batch`); every file is bit for bit what a trial run alone
+    writes. ``skip_existing``: a seed whose file exists is not run again
+    (a chunk redone after its worker was killed: the files it wrote are whole, written
+    atomically). Each finished trial is reported to the client (:data:`PROGRESS_TOPIC`)."""
+    from relnav.runs import run_batch
+
+    tune_allocator()
     t0 = time.perf_counter()
     scenario = _scenario_cached(raw, source)
-    res = run_once(scenario, seed=seed)
+    out = Path(out_dir)
+    todo = [s for s in seeds if not (skip_existing and trial_path(out, s).exists())]
+    done: list[dict[str, Any]] = []
+    unreported: list[int] = []
+    reported_at = t0
+    for res in run_batch(scenario, todo):
+        write_trial_file(trial_path(out, res.seed), trial_arrays(scenario, res))
+        t1 = time.perf_counter()
+        done.append({"seed": res.seed, "seconds": t1 - t0})  # the first also carries the chunk's batched stages
+        t0 = t1
+        unreported.append(res.seed)
+        if t1 - reported_at >= PROGRESS_INTERVAL_S or len(done) == len(todo):
+            _report_trials(unreported)
+            unreported, reported_at = [], t1
+    return done
+
+
+def trial_arrays(scenario: Scenario, res: Any) -> dict[str, np.ndarray]:
+    """The arrays of a trial file (the module doc) from a run's :class:`relnav.runs.RunResult`."""
     t_conv = convergence_time_s(scenario)
     sel = res.t_s >= t_conv
     rec = slice(0, None, RECORD_EVERY)
@@ -94,21 +127,23 @@ def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict
     for kind, tr in res.tracks.items():
         e12 = res.errors(kind)
         d13 = state_difference(tr.states, res.truth.x)
-        arrays[f"{kind}_rms13"] = rms(d13[sel], axis=0)
-        arrays[f"{kind}_rms12"] = rms(e12[sel], axis=0)
-        arrays[f"{kind}_rms13_all"] = rms(d13, axis=0)
-        arrays[f"{kind}_rms12_all"] = rms(e12, axis=0)
+        steady13, all13 = _rms_windows(d13, sel)
+        steady12, all12 = _rms_windows(e12, sel)
+        arrays[f"{kind}_rms13"] = steady13  # in the files' order of keys
+        arrays[f"{kind}_rms12"] = steady12
+        arrays[f"{kind}_rms13_all"] = all13
+        arrays[f"{kind}_rms12_all"] = all12
         arrays[f"{kind}_err12"] = e12[rec].astype(np.float32)
-        arrays[f"{kind}_sig12"] = tr.sigma[rec].astype(np.float32)
-        arrays[f"{kind}_nees"] = res.nees(kind)[rec].astype(np.float32)
+        # sigma and NEES only where they are kept (each row is computed alone: the same numbers)
+        arrays[f"{kind}_sig12"] = np.sqrt(np.diagonal(tr.covariances[rec], axis1=1, axis2=2)).astype(np.float32)
+        arrays[f"{kind}_nees"] = res.nees(kind, rec).astype(np.float32)
         arrays[f"{kind}_nis"] = tr.nis[rec].astype(np.float32)
         refused = (np.asarray(tr.updated, bool) & ~np.asarray(tr.accepted, bool)).astype(np.int16)
         arrays[f"{kind}_gated"] = np.add.reduceat(refused, windows).astype(np.int8)
         arrays[f"{kind}_reinit"] = np.array(tr.reinit_count)
         arrays[f"{kind}_diverged"] = np.array(nis_window_test(res.t_s, tr.nis).diverged)
     e_prop = error_state(res.prop, res.truth.x)
-    arrays["prop_rms12"] = rms(e_prop[sel], axis=0)
-    arrays["prop_rms12_all"] = rms(e_prop, axis=0)
+    arrays["prop_rms12"], arrays["prop_rms12_all"] = _rms_windows(e_prop, sel)
     arrays["valid_images"] = np.array(int(np.sum(res.meas.valid)))
     arrays["outliers"] = np.array(int(np.sum(res.meas.outlier)))
     open_rows = np.r_[np.any(res.truth.thruster_on > 0, axis=1), False].astype(np.int16)
@@ -116,11 +151,100 @@ def run_trial(raw: dict[str, Any], source: str, seed: int, out_dir: str) -> dict
     draws = zero_draws(scenario.thrusters.geometry.count) | res.truth.dispersion
     for key, value in draws.items():
         arrays[dispersion_variable(key)] = np.asarray(value, dtype=float)
-    path = trial_path(Path(out_dir), seed)
+    return arrays
+
+
+def _rms_windows(values: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`relnav.metrics.rms` over axis 0 of the rows ``sel`` and of all rows, the
+    squares taken once (elementwise: the same numbers)."""
+    sq = np.square(values)
+    return _nanmean0(sq[sel]), _nanmean0(sq)
+
+
+def _nanmean0(sq: np.ndarray) -> np.ndarray:
+    """``sqrt(np.nanmean(sq, axis=0))``; without a NaN, ``np.nanmean``'s own sum and count
+    (its zero-filled copy holds the same numbers: the same result) without the copy."""
+    if np.isnan(sq).any():
+        return np.sqrt(np.nanmean(sq, axis=0))
+    return np.sqrt(np.sum(sq, axis=0) / np.full(sq.shape[1:], sq.shape[0], dtype=np.intp))
+
+
+def write_trial_file(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write a trial file once, atomically (a temporary renamed into place)."""
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
     np.savez(tmp, allow_pickle=False, **arrays)
     os.replace(tmp, path)
-    return {"seed": seed, "seconds": time.perf_counter() - t0}
+
+
+#: The Dask event topic on which a worker reports the seeds of its finished trials, so that
+#: the campaign's progress bar counts trials, not chunks; at most one event per
+#: ``PROGRESS_INTERVAL_S`` and one at the end of a chunk (an event per trial costs the
+#: client's process CPU the workers need: ``docs/montecarlo.md``, "Pipeline throughput").
+PROGRESS_TOPIC = "relnav-montecarlo-trials"
+PROGRESS_INTERVAL_S = 0.5
+
+
+def _report_trials(seeds: Sequence[int]) -> None:
+    """Tell the client that the trials of ``seeds`` are written (nothing outside a Dask
+    worker)."""
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return
+    worker.log_event(PROGRESS_TOPIC, [int(s) for s in seeds])
+
+
+#: Chunks per worker thread (:func:`chunk_seeds`): several, so that the last chunks spread
+#: over the workers and a killed worker loses little; and at most this many trials a chunk.
+CHUNKS_PER_WORKER = 4
+CHUNK_MAX_TRIALS = 16
+
+
+def chunk_seeds(seeds: Sequence[int], workers: int) -> list[list[int]]:
+    """``seeds`` cut into consecutive chunks of nearly equal size (sizes differ by at most
+    one): ``CHUNKS_PER_WORKER`` per worker thread, more if a chunk would hold more than
+    ``CHUNK_MAX_TRIALS`` trials, never an empty one."""
+    n = len(seeds)
+    if n == 0:
+        return []
+    k = min(n, max(CHUNKS_PER_WORKER * max(workers, 1), -(-n // CHUNK_MAX_TRIALS)))
+    size, extra = divmod(n, k)
+    chunks, at = [], 0
+    for i in range(k):
+        width = size + (1 if i < extra else 0)
+        chunks.append([int(s) for s in seeds[at:at + width]])
+        at += width
+    return chunks
+
+
+#: glibc's mallopt parameters (malloc.h): M_TRIM_THRESHOLD and M_MMAP_THRESHOLD.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_allocator_tuned = False
+
+
+def tune_allocator() -> None:
+    """Once per process, on glibc: serve allocations up to 32 MiB from the heap and keep up
+    to 128 MiB of freed memory. Dask's nanny starts its workers with
+    ``MALLOC_TRIM_THRESHOLD_=65536``, which also pins glibc's mmap threshold at 128 KiB:
+    every array of a trial above that (the covariances, the rollout's states, the camera's
+    rows) is then mapped afresh and page-faulted in (``docs/montecarlo.md``, "Pipeline
+    throughput"). Memory stays bounded (one chunk's arrays)."""
+    global _allocator_tuned
+    if _allocator_tuned:
+        return
+    _allocator_tuned = True
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20)
+        libc.mallopt(_M_TRIM_THRESHOLD, 128 << 20)
+    except (OSError, AttributeError):  # not glibc: its defaults stay
+        pass
 
 
 @dataclass(frozen=True)
@@ -160,8 +284,6 @@ def run_campaign(
     todo = _trials_to_run(out, scenario, seeds)
     t0 = time.perf_counter()
     if todo:
-        from dask.distributed import as_completed
-
         _stage(progress, f"connecting to the scheduler {scheduler}" if scheduler
                else f"starting a local cluster of {workers} worker process(es)")
         with _dask_client(scheduler, workers) as client:
@@ -169,15 +291,7 @@ def run_campaign(
                    f"{len(todo)} trial(s) to run, {trials - len(todo)} reused")
             (out / "trials").mkdir(parents=True, exist_ok=True)
             _check_same_scenario(out, scenario, write=True)
-            futures = [client.submit(run_trial, scenario.raw, scenario.source, s, str(out.resolve()), pure=False, key=f"trial-{s}")
-                       for s in todo]
-            bar = _progress(len(todo), progress, "trials")
-            try:
-                for fut in as_completed(futures):
-                    fut.result()  # re-raises a trial's error here, with its traceback in the worker log
-                    bar(1)
-            finally:
-                bar(0, close=True)
+            run_on_cluster(client, scenario, out, todo, progress=progress, workers=workers)
     seconds = time.perf_counter() - t0
     summary = aggregate(scenario, out, seeds, figures=figures, command=command, progress=progress)
     summary["campaign"] = {
@@ -193,6 +307,41 @@ def run_campaign(
     return CampaignResult(seeds, len(todo), trials - len(todo), seconds, summary)
 
 
+def run_on_cluster(client: Any, scenario: Scenario, out: Path, seeds: Sequence[int], *, progress: bool = False,
+                   workers: int = 1) -> None:
+    """Run the trials of ``seeds`` on ``client``'s cluster, writing their files into
+    ``out/trials``: :func:`run_trials` tasks of :func:`chunk_seeds` chunks, the progress bar
+    advanced by trials (the seeds of the workers' :data:`PROGRESS_TOPIC` events; a finished
+    chunk counts all its trials, whatever events are still on the way). A trial's error is raised here.
+    ``workers``: the chunk size's guess of the task threads when the cluster cannot tell.
+    What ``relnav montecarlo`` runs, and what ``benchmarks/bench_pipeline.py`` times."""
+    from dask.distributed import as_completed
+
+    bar = _progress(len(seeds), progress, "trials")
+    counted: set[int] = set()
+    lock = threading.Lock()
+
+    def count(seeds_done: Sequence[int]) -> None:
+        with lock:  # the event handler runs on the client's thread, the loop below on this one
+            new = set(seeds_done) - counted
+            counted.update(new)
+        bar(len(new))
+
+    client.subscribe_topic(PROGRESS_TOPIC, lambda event: count([int(v) for v in event[1]]))
+    chunks = chunk_seeds(seeds, _worker_threads(client, workers))
+    futures = [client.submit(run_trials, scenario.raw, scenario.source, c, str(Path(out).resolve()), pure=False,
+                             key=f"trials-{c[0]}-{c[-1]}") for c in chunks]
+    chunk_of = dict(zip(futures, chunks))
+    try:
+        for fut in as_completed(futures):
+            fut.result()  # re-raises a trial's error here, with its traceback in the worker log
+            count(chunk_of[fut])
+    finally:
+        with contextlib.suppress(Exception):
+            client.unsubscribe_topic(PROGRESS_TOPIC)
+        bar(0, close=True)
+
+
 #: How long to try to reach ``--scheduler`` before giving up, s.
 SCHEDULER_TIMEOUT_S = 5.0
 
@@ -201,11 +350,26 @@ class CampaignError(RuntimeError):
     """A campaign cannot run (its cluster cannot be reached or started); one line."""
 
 
+#: Dask settings of the local cluster that ``--workers`` starts (its scheduler, nannies and
+#: workers read them when they start): the event-loop tick, the system and memory monitors
+#: at 1-2 s instead of 20 ms, 500 ms and 100 ms, and no statistical profiler of the tasks.
+#: They feed the dashboard, which this cluster does not have, and at Dask's defaults take
+#: CPU from the workers' two cores (``docs/montecarlo.md``, "Pipeline throughput"). A
+#: worker's memory limit is still checked every second.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.worker.profile.enabled": False,
+}
+
+
 @contextlib.contextmanager
 def _dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
     """A client of ``scheduler``, or of a local cluster of ``workers`` processes that
     ignore SIGINT (Ctrl-C reaches the whole process group; only this process handles it,
     and it stops the workers, so none prints a traceback)."""
+    import dask
     from dask.distributed import Client, LocalCluster
 
     cluster = None
@@ -223,9 +387,10 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
             # shutting down (Ctrl-C) are no one's to act on
             # no dashboard; the scheduler's HTTP endpoint (health, metrics) on a free port,
             # not its default 8787, which another cluster on the machine may hold (a warning)
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
-                                   silence_logs=logging.CRITICAL)
+            with dask.config.set(LOCAL_CLUSTER_CONFIG):
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
+                                       silence_logs=logging.CRITICAL)
         finally:
             if previous is not None:
                 signal.signal(signal.SIGINT, previous)
@@ -241,9 +406,15 @@ def _dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
 
 
 def _main_thread() -> bool:
-    import threading
-
     return threading.current_thread() is threading.main_thread()
+
+
+def _worker_threads(client: Any, local_workers: int) -> int:
+    """Task threads of the cluster (the local cluster's ``workers`` if it cannot tell)."""
+    try:
+        return max(1, sum(int(n) for n in client.nthreads().values()))
+    except Exception:  # noqa: BLE001 - a hint for the chunk size only
+        return local_workers
 
 
 def _trial_problem(path: Path, scenario: Scenario) -> str | None:

@@ -30,7 +30,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -41,7 +41,7 @@ from relnav.latency import grid_publish_times
 from relnav.metrics import ERROR_NAMES, STATE_NAMES, error_state, nis_window_test, rms
 from relnav.scenario import Scenario
 from relnav.track import FilterTrack
-from relnav.truth import TruthRun, commanded_thrust, simulate_truth
+from relnav.truth import TruthRun, commanded_thrust, simulate_truth, simulate_truth_batch
 
 
 class RunError(RuntimeError):
@@ -80,18 +80,21 @@ class RunResult:
         """(N, 12) ``truth ⊟ estimate``."""
         return error_state(self.tracks[kind].states, self.truth.x)
 
-    def nees(self, kind: str) -> np.ndarray:
-        """(N,) NEES of ``kind`` against truth (NaN before initialisation)."""
+    def nees(self, kind: str, rows: slice | None = None) -> np.ndarray:
+        """(N,) NEES of ``kind`` against truth (NaN before initialisation); ``rows``: only
+        those rows (each row's NEES is computed alone, so the values are the same)."""
         tr = self.tracks[kind]
-        ok = np.all(np.isfinite(tr.states), axis=1)
+        sel = slice(None) if rows is None else rows
+        states, covs, truth = tr.states[sel], tr.covariances[sel], self.truth.x[sel]
+        ok = np.all(np.isfinite(states), axis=1)
         if np.all(ok):  # the usual case: no copies of the (N, 12, 12) covariances
-            return _relnav.nees(tr.states, tr.covariances, np.ascontiguousarray(self.truth.x))
-        out = np.full(len(self.t_s), np.nan)
+            return _relnav.nees(np.ascontiguousarray(states), np.ascontiguousarray(covs), np.ascontiguousarray(truth))
+        out = np.full(len(states), np.nan)
         if np.any(ok):
             out[ok] = _relnav.nees(
-                np.ascontiguousarray(tr.states[ok]),
-                np.ascontiguousarray(tr.covariances[ok]),
-                np.ascontiguousarray(self.truth.x[ok]),
+                np.ascontiguousarray(states[ok]),
+                np.ascontiguousarray(covs[ok]),
+                np.ascontiguousarray(truth[ok]),
             )
         return out
 
@@ -313,6 +316,22 @@ def run_once(scenario: Scenario, seed: int = 0, *, bus: Any = None, target: str 
     """One complete run (see the module doc). ``bus``: a ready :class:`relnav.bus.Bus`."""
     truth = simulate_truth(scenario, seed=seed)
     meas = simulate_measurements(scenario, truth, seed=seed)
+    return _run_from(scenario, seed, truth, meas, bus, target)
+
+
+def run_batch(scenario: Scenario, seeds: Sequence[int]) -> Iterator[RunResult]:
+    """:func:`run_once` (in-process) for each of ``seeds``, in order, each result equal to
+    ``run_once(scenario, seed)`` bit for bit: the truths of all seeds in one
+    ``mujoco.rollout`` call (:func:`relnav.truth.simulate_truth_batch`), then the camera and
+    the filters one run at a time (a generator: one run's arrays alive at a time; the
+    camera batched over the runs was measured no faster, its arrays then outgrow the
+    caches: ``docs/montecarlo.md``)."""
+    for seed, truth in zip(seeds, simulate_truth_batch(scenario, seeds)):
+        yield _run_from(scenario, seed, truth, simulate_measurements(scenario, truth, seed=seed), None, "")
+
+
+def _run_from(scenario: Scenario, seed: int, truth: TruthRun, meas: Measurements, bus: Any, target: str) -> RunResult:
+    """Stages 3 and 4 of the module doc on a run's truth and camera."""
     steps = image_steps(truth, meas)
     fi = filter_inputs(scenario, truth, meas, steps)
     status: dict[str, Any] = {}
