@@ -126,7 +126,8 @@ def test_estimator_killed_mid_run_is_replaced_and_the_run_reports_the_gap(tmp_pa
         assert same_bits(tr.covariances[after], rest["covariances"])
         assert tr.initialised[after][0] and not tr.initialised[after][1:].any(), f"{f}: re-initialised from pose {r} only"
     om = np.asarray(run.segments[1]["omega0_b_rad_s"])
-    assert np.allclose(om, run.tracks["mekf"].states[before][-1, 10:13]), "the rate prior is the last estimate before the gap"
+    mekf = run.tracks["mekf"]  # its own rows (a kill between one pose's MEKF and UKF answers leaves one more MEKF row)
+    assert np.allclose(om, mekf.states[mekf.seq < r][-1, 10:13]), "the rate prior: the newest MEKF estimate before the resume"
 
 
 def test_router_restart_mid_run_resumes_and_counts_what_was_lost(tmp_path):
