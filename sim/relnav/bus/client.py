@@ -510,7 +510,7 @@ class Bus:
 
         ``pace="flow"``: at most ``window`` poses per target without both estimates back
         (as fast as the estimator keeps up; nothing is dropped). ``pace="realtime"``: pose
-        ``k`` goes out at wall time ``(t_pub[k] - t_pub[0]) / speed`` after the start (or
+        ``k`` goes out at wall time ``(t_pub[k] - t_pub[0]) / speed`` after the first pose (or
         ``k / rate_hz`` if ``rate_hz`` is given), with no window. ``extra[target][k]``: payloads
         put right after pose ``k`` (bytes on the pose key, or ``("control", bytes)``), for
         bad-input tests. ``shutdown``: the last end-of-run asks the estimator to exit.
@@ -631,5 +631,9 @@ class Bus:
                 # behind real time instead of piling up payloads without bound).
                 self._wait(tr.collector, lambda: tr.outstanding(k) < max_in_flight, timeout_s, f"waiting for the estimator to catch up at pose {k}")
             self._put_pose(tr, k)
+            if pacer.i == 0:
+                # The schedule starts with the first pose actually sent: a delay before it
+                # (the GIL, a cold path) must not make the next poses go out early to catch up.
+                pacer.t0 = float(tr.sent_ns[k]) * 1e-9 - rel
             tr.next_k = k + 1
             pacer.i += 1
