@@ -430,3 +430,17 @@ def test_bad_log_through_the_real_command_line(tmp_path: Path):
     assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
     assert "line 9, column sigma_thy: -1 is not a positive standard deviation" in done.stderr
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("flag", ["--time-limit-h", "--timeout", "--recovery-timeout"])
+@pytest.mark.parametrize("value", ["nan", "-1", "inf"])
+def test_the_bus_replay_refuses_a_limit_that_is_not_a_finite_non_negative_number(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], flag: str, value: str):
+    """The same argument types as relnav's own command line: a NaN timeout would never expire."""
+    from relnav.bus.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["replay", "x.csv", "--connect", "tcp/127.0.0.1:1", "--out", str(tmp_path / "o"), flag, value])
+    assert e.value.code == 2
+    assert f"argument {flag}: {value}: expected" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -343,8 +343,8 @@ def _nonnegative(unit: str, note: str = "") -> Any:
     return parse
 
 
-_hours = _nonnegative("hours", " (0: no limit)")
-_seconds = _nonnegative("seconds")
+hours_arg = _nonnegative("hours", " (0: no limit)")
+seconds_arg = _nonnegative("seconds")
 
 
 def _common(p: argparse.ArgumentParser, *, top: bool = False) -> None:
@@ -357,7 +357,7 @@ def _common(p: argparse.ArgumentParser, *, top: bool = False) -> None:
 
 
 def _time_limit(sp: argparse.ArgumentParser) -> None:
-    sp.add_argument("--time-limit-h", type=_hours, default=DEFAULT_TIME_LIMIT_H, metavar="HOURS",
+    sp.add_argument("--time-limit-h", type=hours_arg, default=DEFAULT_TIME_LIMIT_H, metavar="HOURS",
                     help=f"refuse a run estimated to take longer (default {DEFAULT_TIME_LIMIT_H:g}; 0: no limit)")
 
 
@@ -430,7 +430,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("log", help="CSV or Parquet log (the replay format, docs/data-format.md)")
     sp.add_argument("--config", help="scenario TOML: body, filter and camera settings to start from (default: built-in)")
     sp.add_argument("--out", required=True, help="directory for tune.toml (a fragment to paste) and summary.json")
-    sp.add_argument("--burn-in-s", type=_seconds, default=2.0, metavar="S",
+    sp.add_argument("--burn-in-s", type=seconds_arg, default=2.0, metavar="S",
                     help="seconds at the start of the log left out of the likelihood (default 2)")
     sp.add_argument("--force", action="store_true", help="replace an earlier tuning in --out")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")

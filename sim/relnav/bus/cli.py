@@ -24,7 +24,7 @@ from typing import Sequence
 from relnav.bus.client import Bus
 from relnav.bus.common import PREFIX, BusError
 from relnav.bus.session import Router
-from relnav.cli import parse_set, run_command
+from relnav.cli import hours_arg, parse_set, run_command, seconds_arg
 from relnav.preflight import DEFAULT_TIME_LIMIT_H
 
 #: What the old ``--poses``/``--setup`` input gets.
@@ -121,7 +121,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     q.add_argument("--out", required=True, help="directory for run.parquet, summary.json, figures and bus.npz")
     q.add_argument("--force", action="store_true", help="replace the results of an earlier replay in --out")
     q.add_argument("--no-figures", action="store_true", help="skip the figures")
-    q.add_argument("--time-limit-h", type=float, default=DEFAULT_TIME_LIMIT_H, metavar="HOURS",
+    q.add_argument("--time-limit-h", type=hours_arg, default=DEFAULT_TIME_LIMIT_H, metavar="HOURS",
                    help=f"refuse a replay estimated to take longer (default {DEFAULT_TIME_LIMIT_H:g}; 0: no limit)")
     q.add_argument("--poses", help=argparse.SUPPRESS)  # the old .npz input: refused with a pointer
     q.add_argument("--setup", help=argparse.SUPPRESS)
@@ -133,11 +133,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     q.add_argument("--pace", default="flow", choices=("flow", "realtime"))
     q.add_argument("--window", type=int, default=16)
     q.add_argument("--speed", type=float, default=1.0)
-    q.add_argument("--timeout", type=float, default=30.0)
+    q.add_argument("--timeout", type=seconds_arg, default=30.0)
     q.add_argument("--shutdown", action="store_true", help="ask the estimator to exit at the end")
     q.add_argument("--on-estimator-loss", default="fail", choices=("fail", "wait"),
                    help="if the estimator's liveliness token goes mid-run: fail, or wait for it (or a replacement)")
-    q.add_argument("--recovery-timeout", type=float, default=30.0, help="longest wait (s) for the estimator to come back")
+    q.add_argument("--recovery-timeout", type=seconds_arg, default=30.0, help="longest wait (s) for the estimator to come back")
     q.set_defaults(func=_cmd_replay)
     args = p.parse_args(argv)
     return run_command("relnav.bus", lambda: args.func(args), _user_errors, catch_sigterm=args.command == "replay")
