@@ -171,8 +171,12 @@ fn a_full_queue_refuses_and_counts() {
     wait_for("the final status", || statuses(&outs_of(&rec, "t0")).iter().any(|s| s.phase == RunPhase::Finished));
     let st = *statuses(&outs_of(&rec, "t0")).last().unwrap();
     assert_eq!((st.received, st.missing), (100, 0));
-    assert_eq!(st.rejected_by_reason[Reason::QueueFull.code()], full);
-    assert_eq!(st.rejected, full);
+    // the end-of-run itself may meet the full queue on a slow machine (the run then closes on
+    // its timer): compare with every refusal counted, not only the poses'
+    let all = d.totals().queue_full;
+    assert!(all == full || all == full + 1, "{all} refused in all, {full} of them poses");
+    assert_eq!(st.rejected_by_reason[Reason::QueueFull.code()], all);
+    assert_eq!(st.rejected, all);
     d.finish(Duration::from_secs(5));
 }
 
