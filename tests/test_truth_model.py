@@ -112,3 +112,51 @@ def test_truth_run_is_frozen_and_documents_its_inputs(spheres):
     assert run.inertia_kg_m2.shape == (3, 3) and run.mass_kg == spheres.mass_kg
     np.testing.assert_array_equal(run.t, np.arange(n + 1) * 0.01)
     np.testing.assert_allclose(np.linalg.norm(run.x[:, 6:10], axis=1), 1.0, atol=1e-15)
+
+
+def _rollout_of_whole_model(sc, seed):
+    """The truth's states stepped with the whole model as ``relnav mjcf`` writes it (every
+    motor, MuJoCo's default stages), built here from the MJCF and MuJoCo's own API."""
+    from mujoco import rollout
+
+    from relnav.truth import _Plan, trial_scenario
+
+    tsc, _ = trial_scenario(sc, seed)
+    m = mujoco.MjModel.from_xml_string(mjcf.mjcf_xml(tsc))
+    on = _Plan(tsc).on
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.r_[tsc.initial.r_m, tsc.initial.q]
+    d.qvel[:] = np.r_[tsc.initial.v_m_s, tsc.initial.omega_b_rad_s]
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    s0 = np.empty(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, s0, spec)
+    cs = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_XFRC_APPLIED
+    u = np.zeros((sc.timing.steps, mujoco.mj_stateSize(m, cs)))
+    u[:, : m.nu] = on
+    at = m.nu + 6 * mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, mjcf.BODY_NAME)
+    u[:, at : at + 3], u[:, at + 3 : at + 6] = draft_wrench_obs(sc, seed)
+    state, _ = rollout.rollout(m, mujoco.MjData(m), s0, u[None], control_spec=cs)
+    s = state[0]
+    q0, v0 = 1, 1 + m.nq  # after the time
+    return np.concatenate([s[:, q0 : q0 + 3], s[:, v0 : v0 + 3], s[:, q0 + 3 : q0 + 7], s[:, v0 + 3 : v0 + 6]], axis=1), on
+
+
+@pytest.mark.parametrize("config", ["configs/spin_x.toml", "configs/thruster_manoeuvre.toml",
+                                    "configs/thruster_manoeuvre_dispersed.toml"])
+def test_truth_steps_a_lean_model_with_the_same_states_bit_for_bit(config):
+    """The rollout drops the motors of thrusters that never open and MuJoCo's constraint
+    stage (relnav.truth._Plan): the states must be those of the whole model exactly."""
+    from relnav.truth import _Plan
+
+    sc = relnav.load_scenario(config)
+    plan = _Plan(sc)
+    assert plan.rollout_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    assert not plan.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT, "the whole model stays as built"
+    for seed in (0, 3):
+        x_ref, on = _rollout_of_whole_model(sc, seed)
+        used = np.flatnonzero(np.any(on != 0, axis=0))
+        assert config.endswith("spin_x.toml") == (used.size == 0)
+        tr = relnav.simulate_truth(sc, seed)
+        assert np.array_equal(tr.x[1:], x_ref), f"{config} seed {seed}: max diff {np.abs(tr.x[1:] - x_ref).max()}"
+        batch = simulate_truth_batch(sc, [seed])[0]
+        assert np.array_equal(batch.x, tr.x)

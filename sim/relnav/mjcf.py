@@ -26,7 +26,7 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Sequence
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
@@ -56,23 +56,26 @@ def _vec(v: np.ndarray) -> str:
     return " ".join(_num(x) for x in np.ravel(v))
 
 
-def mjcf_xml(scenario: "Scenario") -> str:
-    """The MJCF text of ``scenario``'s target, thrusters and world."""
+def mjcf_xml(scenario: "Scenario", motors: "Sequence[int] | None" = None) -> str:
+    """The MJCF text of ``scenario``'s target, thrusters and world. ``motors``: the
+    thrusters that get a ``<motor>`` (default all; every thruster keeps its site)."""
     j = scenario.body.inertia_kg_m2
     init = scenario.initial
     geo = scenario.thrusters.geometry
     full = [j[0, 0], j[1, 1], j[2, 2], j[0, 1], j[0, 2], j[1, 2]]
-    sites, motors = [], []
+    sites, motor_lines = [], []
+    wanted = None if motors is None else {int(i) for i in motors}
     for i in range(geo.count):
         name = thruster_name(i)
         sites.append(
             f'      <site name="{name}" type="cylinder" size="0.006 0.008" rgba="0.9 0.5 0.1 1" '
             f'pos="{_vec(geo.positions_m[i])}" zaxis="{_vec(geo.directions[i])}"/>'
         )
-        motors.append(
-            f'    <motor name="{name}" site="{name}" gear="0 0 {_num(geo.force_n[i])} 0 0 0" '
-            f'ctrllimited="true" ctrlrange="0 1"/>'
-        )
+        if wanted is None or i in wanted:
+            motor_lines.append(
+                f'    <motor name="{name}" site="{name}" gear="0 0 {_num(geo.force_n[i])} 0 0 0" '
+                f'ctrllimited="true" ctrlrange="0 1"/>'
+            )
     qpos = np.concatenate([init.r_m, init.q])
     qvel = np.concatenate([init.v_m_s, init.omega_b_rad_s])
     description = quoteattr(f"relnav scenario {scenario.name} ({scenario.source})")
@@ -102,7 +105,7 @@ def mjcf_xml(scenario: "Scenario") -> str:
             "    </body>",
             "  </worldbody>",
             "  <actuator>",
-            *motors,
+            *motor_lines,
             "  </actuator>",
             "  <keyframe>",
             f'    <key name="initial" qpos="{_vec(qpos)}" qvel="{_vec(qvel)}"/>',
@@ -113,11 +116,11 @@ def mjcf_xml(scenario: "Scenario") -> str:
     )
 
 
-def build_model(scenario: "Scenario") -> "mujoco.MjModel":
-    """Compile ``scenario``'s MJCF into a MuJoCo model."""
+def build_model(scenario: "Scenario", motors: "Sequence[int] | None" = None) -> "mujoco.MjModel":
+    """Compile ``scenario``'s MJCF (:func:`mjcf_xml`, ``motors`` as there) into a MuJoCo model."""
     import mujoco
 
-    return mujoco.MjModel.from_xml_string(mjcf_xml(scenario))
+    return mujoco.MjModel.from_xml_string(mjcf_xml(scenario, motors))
 
 
 def write_mjcf(scenario: "Scenario", path: str | Path) -> Path:

@@ -27,6 +27,7 @@ What acted on the body is returned per step in two forms:
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, fields, replace
 from typing import Sequence
 
@@ -113,7 +114,14 @@ def draft_wrench_obs(scenario: Scenario, seed: int) -> tuple[np.ndarray, np.ndar
 
 
 class _Plan:
-    """Model, initial MuJoCo state and the open-loop controls of a scenario (seed-free part)."""
+    """Model, initial MuJoCo state and the open-loop controls of a scenario (seed-free part).
+
+    ``model`` is the scenario's whole model (every thruster); the rollout steps
+    ``rollout_model``, the same model with a motor only for the thrusters the schedule ever
+    opens (``motors``) and MuJoCo's constraint stage off (the model has no contact, joint
+    limit or equality to constrain). A closed valve's motor adds exactly 0 to the body's
+    forces, so the states are the same bit for bit (``tests/test_truth_model.py``); the 12
+    site transmissions of a coasting run were ~40 % of a step (``docs/montecarlo.md``)."""
 
     def __init__(self, scenario: Scenario) -> None:
         import mujoco
@@ -129,23 +137,27 @@ class _Plan:
         a = mjcf.thruster_wrench_matrix(m)
         self.thrust_force_body = self.on @ a[:3].T
         self.thrust_torque_body = self.on @ a[3:].T
-        data = mujoco.MjData(m)
+        self.motors = np.flatnonzero(np.any(self.on != 0, axis=0))
+        whole = self.motors.size == m.nu
+        r = self.rollout_model = copy.copy(m) if whole else mjcf.build_model(scenario, self.motors.tolist())
+        r.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
+        data = mujoco.MjData(r)
         ini = scenario.initial
         data.qpos[:] = np.concatenate([ini.r_m, ini.q])
         data.qvel[:] = np.concatenate([ini.v_m_s, ini.omega_b_rad_s])
         self.state_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        self.initial_state = np.empty(mujoco.mj_stateSize(m, self.state_spec))
-        mujoco.mj_getState(m, data, self.initial_state, self.state_spec)
-        self.qpos_at = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)
-        self.qvel_at = self.qpos_at + m.nq
+        self.initial_state = np.empty(mujoco.mj_stateSize(r, self.state_spec))
+        mujoco.mj_getState(r, data, self.initial_state, self.state_spec)
+        self.qpos_at = mujoco.mj_stateSize(r, mujoco.mjtState.mjSTATE_TIME)
+        self.qvel_at = self.qpos_at + r.nq
         self.control_spec = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_XFRC_APPLIED
-        self.ncontrol = mujoco.mj_stateSize(m, self.control_spec)
+        self.ncontrol = mujoco.mj_stateSize(r, self.control_spec)
         # xfrc_applied follows ctrl in the control vector, 6 numbers per body, world first
-        self.xfrc_at = m.nu + 6 * self.body_id
+        self.xfrc_at = r.nu + 6 * self.body_id
 
     def controls(self, force_obs: np.ndarray, torque_obs: np.ndarray) -> np.ndarray:
         u = np.zeros((self.on.shape[0], self.ncontrol))
-        u[:, : self.model.nu] = self.on
+        u[:, : self.rollout_model.nu] = self.on[:, self.motors]
         u[:, self.xfrc_at : self.xfrc_at + 3] = force_obs
         u[:, self.xfrc_at + 3 : self.xfrc_at + 6] = torque_obs
         return u
@@ -199,12 +211,13 @@ def _rollout(plan: _Plan, controls: np.ndarray, nthread: int) -> np.ndarray:
 
     if nthread <= 0:
         state, _ = rollout.rollout(
-            plan.model, mujoco.MjData(plan.model), plan.initial_state, controls, control_spec=plan.control_spec
+            plan.rollout_model, mujoco.MjData(plan.rollout_model), plan.initial_state, controls,
+            control_spec=plan.control_spec,
         )
         return state
     with rollout.Rollout(nthread=nthread) as pool:
-        datas = [mujoco.MjData(plan.model) for _ in range(nthread)]
-        state, _ = pool.rollout(plan.model, datas, plan.initial_state, controls, control_spec=plan.control_spec)
+        datas = [mujoco.MjData(plan.rollout_model) for _ in range(nthread)]
+        state, _ = pool.rollout(plan.rollout_model, datas, plan.initial_state, controls, control_spec=plan.control_spec)
     return state
 
 
