@@ -10,6 +10,11 @@ of seeds, progress events); that is repeated ``--rounds`` times, so that machine
 both worker counts alike. Reports the median trials/s per worker count and the 2-worker /
 1-worker ratio. Cluster start-up is excluded (it is paid once per campaign, ~2-3 s).
 
+The machine is shared: for each timed round the benchmark also reports the CPU that other
+processes took (the machine's busy time in ``/proc/stat`` minus this process and its
+children: the cluster) and the hypervisor's steal time, both in cores over the round; a
+round with others at a few tenths of a core or more is a disturbed round.
+
 In the same run, the per-trial compute floor: the MuJoCo rollout, the camera and both
 filters (and the propagator) of a trial, each timed alone in this process (median over
 ``--floor-trials`` seeds); ``2 / floor`` is what 2 workers could reach with no glue at all
@@ -23,20 +28,50 @@ of whole trials (where the rest goes).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
+import psutil
+
 import relnav
 from relnav.montecarlo import _dask_client, machine_description, run_on_cluster, run_trial, tune_allocator
 
 
-def timed_round(client, scenario, out: str, seeds: list[int]) -> float:
-    """Trials/s of ``seeds`` run as ``relnav montecarlo`` runs them (``run_on_cluster``)."""
+def _machine_cpu_s() -> tuple[float, float]:
+    """(busy, steal) CPU seconds of the whole machine since boot (``/proc/stat``)."""
+    f = [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    tick = os.sysconf("SC_CLK_TCK")
+    user, nice, system, _idle, _iowait, irq, softirq, steal = f[:8]
+    return (user + nice + system + irq + softirq) / tick, steal / tick
+
+
+def _own_cpu_s() -> float:
+    """CPU seconds of this process and its living children (the local cluster)."""
+    procs = [psutil.Process()]
+    procs += procs[0].children(recursive=True)
+    total = 0.0
+    for p in procs:
+        with contextlib.suppress(psutil.Error):
+            t = p.cpu_times()
+            total += t.user + t.system
+    return total
+
+
+def timed_round(client, scenario, out: str, seeds: list[int]) -> tuple[float, float, float]:
+    """Trials/s of ``seeds`` run as ``relnav montecarlo`` runs them (``run_on_cluster``),
+    and the cores that other processes and the hypervisor's steal took meanwhile."""
+    busy0, steal0 = _machine_cpu_s()
+    own0 = _own_cpu_s()
     t0 = time.perf_counter()
     run_on_cluster(client, scenario, Path(out), seeds)
-    return len(seeds) / (time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    busy1, steal1 = _machine_cpu_s()
+    others = max(0.0, (busy1 - busy0) - (_own_cpu_s() - own0))
+    return len(seeds) / wall, others / wall, (steal1 - steal0) / wall
 
 
 def compute_floor(sc, seeds: list[int]) -> dict[str, float]:
@@ -101,6 +136,7 @@ def main() -> None:
     if args.profile:
         profile_trials(sc, list(range(60_000, 60_011)))
     rates: dict[int, list[float]] = {1: [], 2: []}
+    noise: dict[int, list[tuple[float, float]]] = {1: [], 2: []}
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "trials").mkdir()
         seed = 10_000
@@ -110,13 +146,16 @@ def main() -> None:
                 with _dask_client(None, w) as client:
                     timed_round(client, sc, tmp, list(range(seed, seed + 2 * w)))  # warm-up: imports, model compile
                     seed += 2 * w
-                    rates[w].append(timed_round(client, sc, tmp, list(range(seed, seed + args.trials))))
+                    rate, others, steal = timed_round(client, sc, tmp, list(range(seed, seed + args.trials)))
+                    rates[w].append(rate)
+                    noise[w].append((others, steal))
                     seed += args.trials
     print(f"machine: {machine_description()}")
     print(f"scenario: {sc.name} ({sc.timing.steps} steps, camera {sc.camera.model}), {args.trials} trials x {args.rounds} rounds")
     med = {w: statistics.median(r) for w, r in rates.items()}
     for w in (1, 2):
-        print(f"  {w} worker(s): median {med[w]:.1f} trials/s  (rounds: {', '.join(f'{r:.1f}' for r in rates[w])})")
+        print(f"  {w} worker(s): median {med[w]:.1f} trials/s  (rounds: {', '.join(f'{r:.1f}' for r in rates[w])}); "
+              f"others / steal, cores: {', '.join(f'{o:.2f} / {st:.2f}' for o, st in noise[w])}")
     print(f"  2 workers / 1 worker: {med[2] / med[1]:.2f}x")
     compute = floor["mujoco"] + floor["camera"] + floor["filters"]
     print("per-trial compute, each stage alone in one process (median over "
