@@ -3,7 +3,9 @@
 For the paper's scenario (20 s at dt = 0.01: 2000 RK4 steps, default air drafts) it times,
 interleaved round by round so that machine noise hits every variant alike:
 
-- ``rollout raw``: ``mujoco.rollout`` alone on precomputed controls (the floor);
+- ``rollout raw``: ``mujoco.rollout`` alone on precomputed controls (the floor), of the
+  model the truth steps (``_Plan.rollout_model``: only the motors the schedule opens, no
+  visuals, no constraint stage) and of the whole model as ``relnav mjcf`` writes it;
 - ``simulate_truth``: the whole truth run (model compile, schedule, drafts, rollout, state
   conversion, body-axes wrenches);
 - ``mj_step loop``: the same run stepped from Python (what rollout saves);
@@ -56,23 +58,35 @@ def main() -> None:
     controls_1 = plan.controls(f_obs, tau_obs)[None]
     seeds = list(range(args.batch))
     controls_b = np.stack([plan.controls(*draft_wrench_obs(sc, s)) for s in seeds])
-    data = mujoco.MjData(plan.model)
+    lean = plan.rollout_model
+    data = mujoco.MjData(lean)
     pool = rollout.Rollout(nthread=args.threads) if args.threads > 0 else None
-    datas = [mujoco.MjData(plan.model) for _ in range(max(1, args.threads))]
+    datas = [mujoco.MjData(lean) for _ in range(max(1, args.threads))]
+    # the whole model: every motor, the visuals, MuJoCo's default stages
+    whole = plan.model
+    whole_data = mujoco.MjData(whole)  # its state (time, qpos, qvel; motors have no activation) is the lean one's
+    whole_controls = np.zeros((1, steps, mujoco.mj_stateSize(whole, plan.control_spec)))
+    whole_controls[0, :, : whole.nu] = plan.on
+    at = whole.nu + 6 * plan.body_id
+    whole_controls[0, :, at : at + 3], whole_controls[0, :, at + 3 : at + 6] = f_obs, tau_obs
 
     def raw(controls: np.ndarray) -> None:
         # one run on the calling thread, as simulate_truth does; batches on the pool if any
         if pool is None or controls.shape[0] == 1:
-            rollout.rollout(plan.model, data, plan.initial_state, controls, control_spec=plan.control_spec)
+            rollout.rollout(lean, data, plan.initial_state, controls, control_spec=plan.control_spec)
         else:
-            pool.rollout(plan.model, datas, plan.initial_state, controls, control_spec=plan.control_spec)
+            pool.rollout(lean, datas, plan.initial_state, controls, control_spec=plan.control_spec)
+
+    def raw_whole() -> None:
+        rollout.rollout(whole, whole_data, plan.initial_state, whole_controls, control_spec=plan.control_spec)
 
     def loop() -> None:
-        m, d = plan.model, mujoco.MjData(plan.model)
+        m, d = lean, mujoco.MjData(lean)
         mujoco.mj_setState(m, d, plan.initial_state, plan.state_spec)
         out = np.empty((steps, m.nq + m.nv))
+        lean_on = plan.on[:, plan.motors]
         for k in range(steps):
-            d.ctrl[:] = plan.on[k]
+            d.ctrl[:] = lean_on[k]
             d.xfrc_applied[plan.body_id, :3] = f_obs[k]
             d.xfrc_applied[plan.body_id, 3:] = tau_obs[k]
             mujoco.mj_step(m, d)
@@ -88,6 +102,7 @@ def main() -> None:
 
     variants: dict[str, tuple[Callable[[], object], int]] = {
         "1 run: rollout raw": (lambda: raw(controls_1), 1),
+        "1 run: rollout raw, whole model": (raw_whole, 1),
         "1 run: simulate_truth": (lambda: relnav.simulate_truth(sc, 0), 1),
         "1 run: mj_step loop (Python)": (loop, 1),
         "1 run: relnav.propagate (Rust)": (propagate, 1),
@@ -115,6 +130,8 @@ def main() -> None:
     loop_gain = med["1 run: mj_step loop (Python)"] / med["1 run: rollout raw"]
     print(f"overhead simulate_truth / raw rollout: 1 run {one:.2f}x, {args.batch} runs {many:.2f}x")
     print(f"raw rollout vs Python mj_step loop: {loop_gain:.2f}x faster")
+    print(f"the truth's model vs the whole model (raw rollout, 1 run): "
+          f"{med['1 run: rollout raw, whole model'] / med['1 run: rollout raw']:.2f}x faster")
 
 
 if __name__ == "__main__":

@@ -57,28 +57,44 @@ def _vec(v: np.ndarray) -> str:
 
 
 def mjcf_xml(scenario: "Scenario", motors: "Sequence[int] | None" = None) -> str:
-    """The MJCF text of ``scenario``'s target, thrusters and world. ``motors``: the
-    thrusters that get a ``<motor>`` (default all; every thruster keeps its site)."""
+    """The MJCF text of ``scenario``'s target, thrusters and world.
+
+    ``motors``: instead, the model a rollout steps (:mod:`relnav.truth`): only the thrusters
+    in ``motors`` (their sites and motors), without the visual geoms, the other sites and
+    the light, which add nothing to the dynamics (no mass: ``inertiafromgeom="false"``; no
+    contacts)."""
     j = scenario.body.inertia_kg_m2
     init = scenario.initial
     geo = scenario.thrusters.geometry
     full = [j[0, 0], j[1, 1], j[2, 2], j[0, 1], j[0, 2], j[1, 2]]
+    visual = motors is None
+    kept = range(geo.count) if motors is None else sorted({int(i) for i in motors})
     sites, motor_lines = [], []
-    wanted = None if motors is None else {int(i) for i in motors}
-    for i in range(geo.count):
+    for i in kept:
         name = thruster_name(i)
         sites.append(
             f'      <site name="{name}" type="cylinder" size="0.006 0.008" rgba="0.9 0.5 0.1 1" '
             f'pos="{_vec(geo.positions_m[i])}" zaxis="{_vec(geo.directions[i])}"/>'
         )
-        if wanted is None or i in wanted:
-            motor_lines.append(
-                f'    <motor name="{name}" site="{name}" gear="0 0 {_num(geo.force_n[i])} 0 0 0" '
-                f'ctrllimited="true" ctrlrange="0 1"/>'
-            )
+        motor_lines.append(
+            f'    <motor name="{name}" site="{name}" gear="0 0 {_num(geo.force_n[i])} 0 0 0" '
+            f'ctrllimited="true" ctrlrange="0 1"/>'
+        )
     qpos = np.concatenate([init.r_m, init.q])
     qvel = np.concatenate([init.v_m_s, init.omega_b_rad_s])
     description = quoteattr(f"relnav scenario {scenario.name} ({scenario.source})")
+    world = [
+        '    <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true"/>',
+        "    <!-- the observer, fixed at the origin of the world (observer) frame O -->",
+        '    <site name="observer" type="box" size="0.03 0.03 0.03" rgba="0.2 0.6 0.9 1"/>',
+    ]
+    shell = [
+        f'      <geom name="shell" type="sphere" size="{VISUAL_RADIUS_M}" rgba="0.8 0.8 0.8 0.35" '
+        'contype="0" conaffinity="0"/>',
+        '      <geom name="x_axis" type="capsule" fromto="0 0 0 0.15 0 0" size="0.004" rgba="1 0 0 1" contype="0" conaffinity="0"/>',
+        '      <geom name="y_axis" type="capsule" fromto="0 0 0 0 0.15 0" size="0.004" rgba="0 1 0 1" contype="0" conaffinity="0"/>',
+        '      <geom name="z_axis" type="capsule" fromto="0 0 0 0 0 0.15" size="0.004" rgba="0 0 1 1" contype="0" conaffinity="0"/>',
+    ]
     return "\n".join(
         [
             f"<mujoco model={description}>",
@@ -89,18 +105,12 @@ def mjcf_xml(scenario: "Scenario", motors: "Sequence[int] | None" = None) -> str
             "  </option>",
             "  <visual><global offwidth=\"1280\" offheight=\"960\"/></visual>",
             "  <worldbody>",
-            '    <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true"/>',
-            "    <!-- the observer, fixed at the origin of the world (observer) frame O -->",
-            '    <site name="observer" type="box" size="0.03 0.03 0.03" rgba="0.2 0.6 0.9 1"/>',
+            *(world if visual else []),
             f'    <body name="{BODY_NAME}" pos="{_vec(init.r_m)}" quat="{_vec(init.q)}">',
             f'      <freejoint name="{BODY_NAME}_free"/>',
             "      <!-- origin at the centre of mass; fullinertia takes the matrix elements -->",
             f'      <inertial pos="0 0 0" mass="{_num(scenario.body.mass_kg)}" fullinertia="{_vec(np.array(full))}"/>',
-            f'      <geom name="shell" type="sphere" size="{VISUAL_RADIUS_M}" rgba="0.8 0.8 0.8 0.35" '
-            'contype="0" conaffinity="0"/>',
-            '      <geom name="x_axis" type="capsule" fromto="0 0 0 0.15 0 0" size="0.004" rgba="1 0 0 1" contype="0" conaffinity="0"/>',
-            '      <geom name="y_axis" type="capsule" fromto="0 0 0 0 0.15 0" size="0.004" rgba="0 1 0 1" contype="0" conaffinity="0"/>',
-            '      <geom name="z_axis" type="capsule" fromto="0 0 0 0 0 0.15" size="0.004" rgba="0 0 1 1" contype="0" conaffinity="0"/>',
+            *(shell if visual else []),
             *sites,
             "    </body>",
             "  </worldbody>",

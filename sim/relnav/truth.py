@@ -27,7 +27,6 @@ What acted on the body is returned per step in two forms:
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field, fields, replace
 from typing import Sequence
 
@@ -116,12 +115,14 @@ def draft_wrench_obs(scenario: Scenario, seed: int) -> tuple[np.ndarray, np.ndar
 class _Plan:
     """Model, initial MuJoCo state and the open-loop controls of a scenario (seed-free part).
 
-    ``model`` is the scenario's whole model (every thruster); the rollout steps
-    ``rollout_model``, the same model with a motor only for the thrusters the schedule ever
-    opens (``motors``) and MuJoCo's constraint stage off (the model has no contact, joint
-    limit or equality to constrain). A closed valve's motor adds exactly 0 to the body's
-    forces, so the states are the same bit for bit (``tests/test_truth_model.py``); the 12
-    site transmissions of a coasting run were ~40 % of a step (``docs/montecarlo.md``)."""
+    ``model`` is the scenario's whole model (every thruster, the visuals); the rollout steps
+    ``rollout_model``: the body with only the thrusters the schedule ever opens
+    (``motors``), no visual geoms, sites or light (:func:`relnav.mjcf.mjcf_xml`), and
+    MuJoCo's constraint stage off (there is no contact, joint limit or equality to
+    constrain). A closed valve's motor adds exactly 0 to the body's forces and the visuals
+    nothing, so the states are those of the whole model bit for bit
+    (``tests/test_truth_model.py``); a coasting run's step takes about half the time
+    (``docs/montecarlo.md``)."""
 
     def __init__(self, scenario: Scenario) -> None:
         import mujoco
@@ -138,8 +139,7 @@ class _Plan:
         self.thrust_force_body = self.on @ a[:3].T
         self.thrust_torque_body = self.on @ a[3:].T
         self.motors = np.flatnonzero(np.any(self.on != 0, axis=0))
-        whole = self.motors.size == m.nu
-        r = self.rollout_model = copy.copy(m) if whole else mjcf.build_model(scenario, self.motors.tolist())
+        r = self.rollout_model = mjcf.build_model(scenario, self.motors.tolist())
         r.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
         data = mujoco.MjData(r)
         ini = scenario.initial
@@ -153,7 +153,7 @@ class _Plan:
         self.control_spec = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_XFRC_APPLIED
         self.ncontrol = mujoco.mj_stateSize(r, self.control_spec)
         # xfrc_applied follows ctrl in the control vector, 6 numbers per body, world first
-        self.xfrc_at = r.nu + 6 * self.body_id
+        self.xfrc_at = r.nu + 6 * mujoco.mj_name2id(r, mujoco.mjtObj.mjOBJ_BODY, mjcf.BODY_NAME)
 
     def controls(self, force_obs: np.ndarray, torque_obs: np.ndarray) -> np.ndarray:
         u = np.zeros((self.on.shape[0], self.ncontrol))
