@@ -13,7 +13,8 @@ both worker counts alike. Reports the median trials/s per worker count and the 2
 The machine is shared: for each timed round the benchmark also reports the CPU that other
 processes took (the machine's busy time in ``/proc/stat`` minus this process and its
 children: the cluster) and the hypervisor's steal time, both in cores over the round; a
-round with others at a few tenths of a core or more is a disturbed round.
+round with others and steal at ``QUIET_CORES`` (0.1) or more is a disturbed round, and the
+median of the undisturbed rounds is reported beside that of all rounds.
 
 In the same run, the per-trial compute floor: the MuJoCo rollout, the camera and both
 filters (and the propagator) of a trial, each timed alone in this process (median over
@@ -41,6 +42,11 @@ import relnav
 from relnav.montecarlo import _dask_client, machine_description, run_on_cluster, run_trial, tune_allocator
 
 
+#: A timed round in which other processes and steal took less than this many cores counts
+#: as undisturbed (the benchmark's own cluster is not counted).
+QUIET_CORES = 0.1
+
+
 def _machine_cpu_s() -> tuple[float, float]:
     """(busy, steal) CPU seconds of the whole machine since boot (``/proc/stat``)."""
     f = [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
@@ -61,17 +67,29 @@ def _own_cpu_s() -> float:
     return total
 
 
+class Meter:
+    """The cores that other processes and the hypervisor's steal took during a ``with``
+    block (``others``, ``steal``), and its wall time (``seconds``)."""
+
+    def __enter__(self) -> "Meter":
+        self._busy, self._steal = _machine_cpu_s()
+        self._own = _own_cpu_s()
+        self._t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.seconds = time.perf_counter() - self._t0
+        busy, steal = _machine_cpu_s()
+        self.others = max(0.0, (busy - self._busy) - (_own_cpu_s() - self._own)) / self.seconds
+        self.steal = (steal - self._steal) / self.seconds
+
+
 def timed_round(client, scenario, out: str, seeds: list[int]) -> tuple[float, float, float]:
     """Trials/s of ``seeds`` run as ``relnav montecarlo`` runs them (``run_on_cluster``),
     and the cores that other processes and the hypervisor's steal took meanwhile."""
-    busy0, steal0 = _machine_cpu_s()
-    own0 = _own_cpu_s()
-    t0 = time.perf_counter()
-    run_on_cluster(client, scenario, Path(out), seeds)
-    wall = time.perf_counter() - t0
-    busy1, steal1 = _machine_cpu_s()
-    others = max(0.0, (busy1 - busy0) - (_own_cpu_s() - own0))
-    return len(seeds) / wall, others / wall, (steal1 - steal0) / wall
+    with Meter() as m:
+        run_on_cluster(client, scenario, Path(out), seeds)
+    return len(seeds) / m.seconds, m.others, m.steal
 
 
 def compute_floor(sc, seeds: list[int]) -> dict[str, float]:
@@ -132,7 +150,8 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
     sc = relnav.load_scenario(args.config)
-    floor = compute_floor(sc, list(range(50_000, 50_000 + args.floor_trials)))
+    with Meter() as floor_noise:
+        floor = compute_floor(sc, list(range(50_000, 50_000 + args.floor_trials)))
     if args.profile:
         profile_trials(sc, list(range(60_000, 60_011)))
     rates: dict[int, list[float]] = {1: [], 2: []}
@@ -157,11 +176,16 @@ def main() -> None:
         print(f"  {w} worker(s): median {med[w]:.1f} trials/s  (rounds: {', '.join(f'{r:.1f}' for r in rates[w])}); "
               f"others / steal, cores: {', '.join(f'{o:.2f} / {st:.2f}' for o, st in noise[w])}")
     print(f"  2 workers / 1 worker: {med[2] / med[1]:.2f}x")
+    for w in (1, 2):
+        quiet = [r for r, (o, st) in zip(rates[w], noise[w]) if o + st < QUIET_CORES]
+        print(f"  {w} worker(s), undisturbed rounds only (others + steal < {QUIET_CORES} cores): "
+              + (f"median {statistics.median(quiet):.1f} trials/s over {len(quiet)} of {len(rates[w])}" if quiet else "none"))
     compute = floor["mujoco"] + floor["camera"] + floor["filters"]
     print("per-trial compute, each stage alone in one process (median over "
           f"{args.floor_trials} seeds): MuJoCo {1e3 * floor['mujoco']:.1f} ms, camera {1e3 * floor['camera']:.1f} ms, "
           f"filters {1e3 * floor['filters']:.1f} ms (propagator {1e3 * floor['propagator']:.1f} ms); "
-          f"whole run_trial {1e3 * floor['trial']:.1f} ms")
+          f"whole run_trial {1e3 * floor['trial']:.1f} ms; others / steal meanwhile {floor_noise.others:.2f} / "
+          f"{floor_noise.steal:.2f} cores")
     print(f"  compute floor {1e3 * compute:.1f} ms/trial -> {2 / compute:.1f} trials/s on 2 workers; "
           f"measured {med[2]:.1f} trials/s = {100 * med[2] * compute / 2:.0f} % of the floor")
     print(f"  glue in run_trial (statistics, trial file, propagator): {1e3 * (floor['trial'] - compute):.1f} ms/trial")
