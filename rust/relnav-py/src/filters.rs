@@ -115,6 +115,47 @@ pub(crate) fn config(
         .with_rmekf_noise(noise)?)
 }
 
+/// The filter settings the filter bindings (`Mekf`, `Ukf`, `Rmekf`, `run_filter`,
+/// `run_filter_late`) take, each field named as its Python argument so that a binding
+/// passes them on by name: the one place they become relnav-core's [`FilterConfig`].
+pub(crate) struct FilterSettings<'a, 'py> {
+    pub(crate) mass_kg: f64,
+    pub(crate) inertia_kg_m2: F64Like<'py>,
+    pub(crate) force_psd_n2_s: &'a Bound<'py, PyAny>,
+    pub(crate) torque_psd_n2m2_s: &'a Bound<'py, PyAny>,
+    pub(crate) gate_probability: Option<f64>,
+    pub(crate) max_dt_s: f64,
+    pub(crate) mekf_mean_propagation: &'a str,
+    pub(crate) rmekf_dof: f64,
+    pub(crate) rmekf_r_is_covariance: bool,
+    pub(crate) rmekf_max_iterations: i64,
+    pub(crate) rmekf_tolerance: f64,
+    pub(crate) rmekf_noise: &'a str,
+    pub(crate) rmekf_outlier_rate: f64,
+    pub(crate) rmekf_outlier_factor: f64,
+}
+
+impl FilterSettings<'_, '_> {
+    /// The validated configuration. The robust MEKF's settings are read first ([`student_t`],
+    /// [`rmekf_noise`]), then [`config`] checks the rest in its order, so that of several bad
+    /// arguments every binding names the same one.
+    pub(crate) fn config(self) -> BindingResult<FilterConfig> {
+        let t = student_t(self.rmekf_dof, self.rmekf_r_is_covariance, self.rmekf_max_iterations, self.rmekf_tolerance)?;
+        let noise = rmekf_noise(self.rmekf_noise, self.rmekf_outlier_rate, self.rmekf_outlier_factor)?;
+        config(
+            self.mass_kg,
+            &self.inertia_kg_m2,
+            self.force_psd_n2_s,
+            self.torque_psd_n2m2_s,
+            self.gate_probability,
+            self.max_dt_s,
+            self.mekf_mean_propagation,
+            t,
+            noise,
+        )
+    }
+}
+
 /// A state as a (13,) array.
 pub(crate) fn state_array<'py>(py: Python<'py>, s: &RigidState) -> Bound<'py, PyArray1<f64>> {
     Array1::from_iter(s.to_vector().iter().copied()).into_pyarray(py)
@@ -160,9 +201,7 @@ macro_rules! filter_class {
                 rmekf_outlier_rate: f64,
                 rmekf_outlier_factor: f64,
             ) -> BindingResult<Self> {
-                let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
-                let noise = self::rmekf_noise(rmekf_noise, rmekf_outlier_rate, rmekf_outlier_factor)?;
-                let cfg = config(mass_kg, &inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation, t, noise)?;
+                let cfg = FilterSettings { mass_kg, inertia_kg_m2, force_psd_n2_s, torque_psd_n2m2_s, gate_probability, max_dt_s, mekf_mean_propagation, rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance, rmekf_noise, rmekf_outlier_rate, rmekf_outlier_factor }.config()?;
                 let x: StateVector = vector::<STATE_DIM>("x0", &x0)?;
                 let p0 = square::<12>("P0", &P0)?;
                 Ok(Self { inner: AnyFilter::new_kind($kind, &cfg, &RigidState::from_vector(&x), &p0, t0_s)? })

@@ -13,7 +13,7 @@ use relnav_core::{Filter, FilterKind, Inputs, Track, TrackStart, TrackStep, ERRO
 
 use crate::convert::{rows3, square, vector, view1, view2, F64Like};
 use crate::error::{BindingError, BindingResult};
-use crate::filters::{self, config, cov_frame, student_t, DOF, ITERATIONS, OUTLIER_FACTOR, OUTLIER_RATE, TOLERANCE};
+use crate::filters::{cov_frame, FilterSettings, DOF, ITERATIONS, OUTLIER_FACTOR, OUTLIER_RATE, TOLERANCE};
 use crate::memory;
 use crate::run::measurements;
 
@@ -78,19 +78,23 @@ pub fn run_filter_late<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let kind: FilterKind = kind.parse().map_err(BindingError::from)?;
     let frame = cov_frame(attitude_cov_frame)?;
-    let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
-    let noise = filters::rmekf_noise(rmekf_noise, rmekf_outlier_rate, rmekf_outlier_factor)?;
-    let cfg = config(
+    let cfg = FilterSettings {
         mass_kg,
-        &inertia_kg_m2,
+        inertia_kg_m2,
         force_psd_n2_s,
         torque_psd_n2m2_s,
         gate_probability,
         max_dt_s,
         mekf_mean_propagation,
-        t,
-        noise,
-    )?;
+        rmekf_dof,
+        rmekf_r_is_covariance,
+        rmekf_max_iterations,
+        rmekf_tolerance,
+        rmekf_noise,
+        rmekf_outlier_rate,
+        rmekf_outlier_factor,
+    }
+    .config()?;
     let times = view1("t_s", &t_s, None)?;
     let n = times.len();
     if n == 0 {
