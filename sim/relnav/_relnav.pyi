@@ -15,7 +15,7 @@ An output that would not fit in the memory available is a ``MemoryError``, raise
 anything is allocated.
 """
 
-from typing import Any, Self, final
+from typing import Any, Self, final, type_check_only
 
 import numpy as np
 import numpy.typing as npt
@@ -158,247 +158,103 @@ def wire_field_offsets(kind: str) -> list[tuple[str, int, int]]:
 
 # --- filters (relnav-core filter/mekf/ukf/rmekf; docs/filters.md) -----------------------------
 
+# At run time the three filters are separate pyo3 classes with the same methods (one Rust
+# macro, `filter_class!`); this stub-only base writes them once. stubtest checks every
+# method of the run-time classes against it; that the base names no method a class lacks is
+# tests/test_stubs.py's `test_the_stub_only_filter_base_names_only_real_methods`.
+@type_check_only
+class _Filter:
+    def __new__(
+        cls,
+        x0: npt.ArrayLike,
+        P0: npt.ArrayLike,
+        mass_kg: float,
+        inertia_kg_m2: npt.ArrayLike,
+        force_psd_n2_s: npt.ArrayLike,
+        torque_psd_n2m2_s: npt.ArrayLike,
+        gate_probability: float | None = None,
+        max_dt_s: float = 0.01,
+        t0_s: float = 0.0,
+        mekf_mean_propagation: str = "rk4",
+        rmekf_dof: float = 20.0,
+        rmekf_r_is_covariance: bool = False,
+        rmekf_max_iterations: int = 10,
+        rmekf_tolerance: float = 0.001,
+        rmekf_noise: str = "student_t",
+        rmekf_outlier_rate: float = 0.05,
+        rmekf_outlier_factor: float = 5.0,
+    ) -> Self:
+        """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
+        Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
+        (``relnav.psd``); ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s."""
+    def predict(
+        self,
+        dt_s: float,
+        force_body_n: npt.ArrayLike | None = None,
+        torque_body_nm: npt.ArrayLike | None = None,
+    ) -> int:
+        """Predict by ``dt_s`` in substeps of at most ``max_dt_s``; returns the substep count."""
+    def predict_to(
+        self,
+        t_s: float,
+        force_body_n: npt.ArrayLike | None = None,
+        torque_body_nm: npt.ArrayLike | None = None,
+    ) -> int:
+        """Predict to the absolute time ``t_s``; returns the substep count."""
+    def update(
+        self,
+        r_m: npt.ArrayLike,
+        q: npt.ArrayLike,
+        R: npt.ArrayLike,
+        attitude_cov_frame: str = "body",
+    ) -> tuple[float, bool]:
+        """Update at the current time with ``r_m`` (3,), ``q`` (4,) [w,x,y,z], ``R`` (6, 6) on
+        ``[r (m), dtheta (rad)]``, its attitude block in ``attitude_cov_frame`` axes
+        (``"body"``: ``q_true = q_meas ⊗ exp(dθ)``; ``"observer"``: ``q_true = exp(dθ) ⊗ q_meas``,
+        rotated by the filter with its predicted attitude); returns ``(nis, accepted)``."""
+    def process(
+        self,
+        t_s: float,
+        r_m: npt.ArrayLike,
+        q: npt.ArrayLike,
+        R: npt.ArrayLike,
+        force_body_n: npt.ArrayLike | None = None,
+        torque_body_nm: npt.ArrayLike | None = None,
+        attitude_cov_frame: str = "body",
+    ) -> tuple[float, bool]:
+        """Predict to ``t_s`` with the inputs held, then update (``attitude_cov_frame`` as in
+        ``update``); returns ``(nis, accepted)``."""
+    def nees(self, x_true: npt.ArrayLike) -> float:
+        """NEES of the current estimate against ``x_true`` (13,)."""
+    @property
+    def state(self) -> npt.NDArray[np.float64]:
+        """The estimate (13,)."""
+    @property
+    def covariance(self) -> npt.NDArray[np.float64]:
+        """The error covariance (12, 12) on ``[dr, dv, dtheta, domega]``."""
+    @property
+    def time_s(self) -> float:
+        """Time of the estimate (s)."""
+    @property
+    def kind(self) -> str:
+        """``"mekf"``, ``"ukf"`` or ``"rmekf"``."""
+
 @final
-class Mekf:
+class Mekf(_Filter):
     """The multiplicative EKF of relnav-core (docs/filters.md)."""
 
-    def __new__(
-        cls,
-        x0: npt.ArrayLike,
-        P0: npt.ArrayLike,
-        mass_kg: float,
-        inertia_kg_m2: npt.ArrayLike,
-        force_psd_n2_s: npt.ArrayLike,
-        torque_psd_n2m2_s: npt.ArrayLike,
-        gate_probability: float | None = None,
-        max_dt_s: float = 0.01,
-        t0_s: float = 0.0,
-        mekf_mean_propagation: str = "rk4",
-        rmekf_dof: float = 20.0,
-        rmekf_r_is_covariance: bool = False,
-        rmekf_max_iterations: int = 10,
-        rmekf_tolerance: float = 0.001,
-        rmekf_noise: str = "student_t",
-        rmekf_outlier_rate: float = 0.05,
-        rmekf_outlier_factor: float = 5.0,
-    ) -> Self:
-        """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
-        Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
-        (``relnav.psd``); ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s."""
-    def predict(
-        self,
-        dt_s: float,
-        force_body_n: npt.ArrayLike | None = None,
-        torque_body_nm: npt.ArrayLike | None = None,
-    ) -> int:
-        """Predict by ``dt_s`` in substeps of at most ``max_dt_s``; returns the substep count."""
-    def predict_to(
-        self,
-        t_s: float,
-        force_body_n: npt.ArrayLike | None = None,
-        torque_body_nm: npt.ArrayLike | None = None,
-    ) -> int:
-        """Predict to the absolute time ``t_s``; returns the substep count."""
-    def update(
-        self,
-        r_m: npt.ArrayLike,
-        q: npt.ArrayLike,
-        R: npt.ArrayLike,
-        attitude_cov_frame: str = "body",
-    ) -> tuple[float, bool]:
-        """Update at the current time with ``r_m`` (3,), ``q`` (4,) [w,x,y,z], ``R`` (6, 6) on
-        ``[r (m), dtheta (rad)]``, its attitude block in ``attitude_cov_frame`` axes
-        (``"body"``: ``q_true = q_meas ⊗ exp(dθ)``; ``"observer"``: ``q_true = exp(dθ) ⊗ q_meas``,
-        rotated by the filter with its predicted attitude); returns ``(nis, accepted)``."""
-    def process(
-        self,
-        t_s: float,
-        r_m: npt.ArrayLike,
-        q: npt.ArrayLike,
-        R: npt.ArrayLike,
-        force_body_n: npt.ArrayLike | None = None,
-        torque_body_nm: npt.ArrayLike | None = None,
-        attitude_cov_frame: str = "body",
-    ) -> tuple[float, bool]:
-        """Predict to ``t_s`` with the inputs held, then update (``attitude_cov_frame`` as in
-        ``update``); returns ``(nis, accepted)``."""
-    def nees(self, x_true: npt.ArrayLike) -> float:
-        """NEES of the current estimate against ``x_true`` (13,)."""
-    @property
-    def state(self) -> npt.NDArray[np.float64]:
-        """The estimate (13,)."""
-    @property
-    def covariance(self) -> npt.NDArray[np.float64]:
-        """The error covariance (12, 12) on ``[dr, dv, dtheta, domega]``."""
-    @property
-    def time_s(self) -> float:
-        """Time of the estimate (s)."""
-    @property
-    def kind(self) -> str:
-        """``"mekf"``, ``"ukf"`` or ``"rmekf"``."""
-
 @final
-class Ukf:
+class Ukf(_Filter):
     """The multiplicative UKF (USQUE) of relnav-core (docs/filters.md)."""
 
-    def __new__(
-        cls,
-        x0: npt.ArrayLike,
-        P0: npt.ArrayLike,
-        mass_kg: float,
-        inertia_kg_m2: npt.ArrayLike,
-        force_psd_n2_s: npt.ArrayLike,
-        torque_psd_n2m2_s: npt.ArrayLike,
-        gate_probability: float | None = None,
-        max_dt_s: float = 0.01,
-        t0_s: float = 0.0,
-        mekf_mean_propagation: str = "rk4",
-        rmekf_dof: float = 20.0,
-        rmekf_r_is_covariance: bool = False,
-        rmekf_max_iterations: int = 10,
-        rmekf_tolerance: float = 0.001,
-        rmekf_noise: str = "student_t",
-        rmekf_outlier_rate: float = 0.05,
-        rmekf_outlier_factor: float = 5.0,
-    ) -> Self:
-        """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
-        Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
-        (``relnav.psd``); ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s."""
-    def predict(
-        self,
-        dt_s: float,
-        force_body_n: npt.ArrayLike | None = None,
-        torque_body_nm: npt.ArrayLike | None = None,
-    ) -> int:
-        """Predict by ``dt_s`` in substeps of at most ``max_dt_s``; returns the substep count."""
-    def predict_to(
-        self,
-        t_s: float,
-        force_body_n: npt.ArrayLike | None = None,
-        torque_body_nm: npt.ArrayLike | None = None,
-    ) -> int:
-        """Predict to the absolute time ``t_s``; returns the substep count."""
-    def update(
-        self,
-        r_m: npt.ArrayLike,
-        q: npt.ArrayLike,
-        R: npt.ArrayLike,
-        attitude_cov_frame: str = "body",
-    ) -> tuple[float, bool]:
-        """Update at the current time with ``r_m`` (3,), ``q`` (4,) [w,x,y,z], ``R`` (6, 6) on
-        ``[r (m), dtheta (rad)]``, its attitude block in ``attitude_cov_frame`` axes
-        (``"body"``: ``q_true = q_meas ⊗ exp(dθ)``; ``"observer"``: ``q_true = exp(dθ) ⊗ q_meas``,
-        rotated by the filter with its predicted attitude); returns ``(nis, accepted)``."""
-    def process(
-        self,
-        t_s: float,
-        r_m: npt.ArrayLike,
-        q: npt.ArrayLike,
-        R: npt.ArrayLike,
-        force_body_n: npt.ArrayLike | None = None,
-        torque_body_nm: npt.ArrayLike | None = None,
-        attitude_cov_frame: str = "body",
-    ) -> tuple[float, bool]:
-        """Predict to ``t_s`` with the inputs held, then update (``attitude_cov_frame`` as in
-        ``update``); returns ``(nis, accepted)``."""
-    def nees(self, x_true: npt.ArrayLike) -> float:
-        """NEES of the current estimate against ``x_true`` (13,)."""
-    @property
-    def state(self) -> npt.NDArray[np.float64]:
-        """The estimate (13,)."""
-    @property
-    def covariance(self) -> npt.NDArray[np.float64]:
-        """The error covariance (12, 12) on ``[dr, dv, dtheta, domega]``."""
-    @property
-    def time_s(self) -> float:
-        """Time of the estimate (s)."""
-    @property
-    def kind(self) -> str:
-        """``"mekf"``, ``"ukf"`` or ``"rmekf"``."""
-
 @final
-class Rmekf:
+class Rmekf(_Filter):
     """The robust MEKF of relnav-core (docs/filters.md): the MEKF's prediction and a
     variational-Bayes update for heavy-tailed noise, one noise scale per image:
     ``rmekf_noise = "student_t"`` (``rmekf_dof`` > 0, > 2 with ``rmekf_r_is_covariance``) or
     ``"mixture"`` (an outlier of ``rmekf_outlier_factor`` > 1 times the variance with prior
     probability ``rmekf_outlier_rate`` in [0, 1)); ``rmekf_max_iterations`` 1..100,
     ``rmekf_tolerance`` in (0, 1)."""
-
-    def __new__(
-        cls,
-        x0: npt.ArrayLike,
-        P0: npt.ArrayLike,
-        mass_kg: float,
-        inertia_kg_m2: npt.ArrayLike,
-        force_psd_n2_s: npt.ArrayLike,
-        torque_psd_n2m2_s: npt.ArrayLike,
-        gate_probability: float | None = None,
-        max_dt_s: float = 0.01,
-        t0_s: float = 0.0,
-        mekf_mean_propagation: str = "rk4",
-        rmekf_dof: float = 20.0,
-        rmekf_r_is_covariance: bool = False,
-        rmekf_max_iterations: int = 10,
-        rmekf_tolerance: float = 0.001,
-        rmekf_noise: str = "student_t",
-        rmekf_outlier_rate: float = 0.05,
-        rmekf_outlier_factor: float = 5.0,
-    ) -> Self:
-        """``x0`` (13,), ``P0`` (12, 12) on ``[dr, dv, dtheta, domega]``; PSDs (the paper's
-        Wc1 in N^2 s, observer axes; Wc2 in N^2 m^2 s, body axes) a number, (3,) or (3, 3)
-        (``relnav.psd``); ``max_dt_s`` (the longest prediction substep) defaults to 0.01 s."""
-    def predict(
-        self,
-        dt_s: float,
-        force_body_n: npt.ArrayLike | None = None,
-        torque_body_nm: npt.ArrayLike | None = None,
-    ) -> int:
-        """Predict by ``dt_s`` in substeps of at most ``max_dt_s``; returns the substep count."""
-    def predict_to(
-        self,
-        t_s: float,
-        force_body_n: npt.ArrayLike | None = None,
-        torque_body_nm: npt.ArrayLike | None = None,
-    ) -> int:
-        """Predict to the absolute time ``t_s``; returns the substep count."""
-    def update(
-        self,
-        r_m: npt.ArrayLike,
-        q: npt.ArrayLike,
-        R: npt.ArrayLike,
-        attitude_cov_frame: str = "body",
-    ) -> tuple[float, bool]:
-        """Update at the current time with ``r_m`` (3,), ``q`` (4,) [w,x,y,z], ``R`` (6, 6) on
-        ``[r (m), dtheta (rad)]``, its attitude block in ``attitude_cov_frame`` axes
-        (``"body"``: ``q_true = q_meas ⊗ exp(dθ)``; ``"observer"``: ``q_true = exp(dθ) ⊗ q_meas``,
-        rotated by the filter with its predicted attitude); returns ``(nis, accepted)``."""
-    def process(
-        self,
-        t_s: float,
-        r_m: npt.ArrayLike,
-        q: npt.ArrayLike,
-        R: npt.ArrayLike,
-        force_body_n: npt.ArrayLike | None = None,
-        torque_body_nm: npt.ArrayLike | None = None,
-        attitude_cov_frame: str = "body",
-    ) -> tuple[float, bool]:
-        """Predict to ``t_s`` with the inputs held, then update (``attitude_cov_frame`` as in
-        ``update``); returns ``(nis, accepted)``."""
-    def nees(self, x_true: npt.ArrayLike) -> float:
-        """NEES of the current estimate against ``x_true`` (13,)."""
-    @property
-    def state(self) -> npt.NDArray[np.float64]:
-        """The estimate (13,)."""
-    @property
-    def covariance(self) -> npt.NDArray[np.float64]:
-        """The error covariance (12, 12) on ``[dr, dv, dtheta, domega]``."""
-    @property
-    def time_s(self) -> float:
-        """Time of the estimate (s)."""
-    @property
-    def kind(self) -> str:
-        """``"mekf"``, ``"ukf"`` or ``"rmekf"``."""
 
 def run_filter(
     kind: str,
