@@ -15,7 +15,7 @@ use crate::convert::{rows3, square, vector, view1, view2, F64Like};
 use crate::error::{BindingError, BindingResult};
 use crate::filters::{cov_frame, FilterSettings, DOF, ITERATIONS, OUTLIER_FACTOR, OUTLIER_RATE, TOLERANCE};
 use crate::memory;
-use crate::run::measurements;
+use crate::run::{measurement_times, measurements};
 
 /// Run one filter over N measurements that arrive in the order `arrival` (GIL released).
 ///
@@ -95,11 +95,8 @@ pub fn run_filter_late<'py>(
         rmekf_outlier_factor,
     }
     .config()?;
-    let times = view1("t_s", &t_s, None)?;
+    let times = measurement_times(&t_s)?;
     let n = times.len();
-    if n == 0 {
-        return Err(BindingError::Argument("t_s must have at least one measurement time".into()).into());
-    }
     memory::check_size("run_filter_late's result", n as u128, ((2 * STATE_DIM + ERROR_DIM * ERROR_DIM + 36 + 8) * 8) as u128, 1)?;
     let ra = view2("r_m", &r_m, Some(n), 3)?;
     let qa = view2("q", &q, Some(n), 4)?;

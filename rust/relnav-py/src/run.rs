@@ -124,11 +124,8 @@ pub fn run_filter<'py>(
         rmekf_outlier_factor,
     }
     .config()?;
-    let times = view1("t_s", &t_s, None)?;
+    let times = measurement_times(&t_s)?;
     let n = times.len();
-    if n == 0 {
-        return Err(BindingError::Argument("t_s must have at least one measurement time".into()).into());
-    }
     // the outputs: states, covariances (and the per-row measurements) before any of them
     memory::check_size("run_filter's result", n as u128, ((STATE_DIM + ERROR_DIM * ERROR_DIM + 36 + 8) * 8) as u128, 1)?;
     let ra = view2("r_m", &r_m, Some(n), 3)?;
@@ -204,6 +201,15 @@ pub fn run_filter<'py>(
     d.set_item("lost", Array1::from_vec(out.lost).into_pyarray(py))?;
     d.set_item("reinit_count", reinit_count)?;
     Ok(d)
+}
+
+/// The measurement times `t_s` (N,) of `run_filter` and `run_filter_late`, N >= 1.
+pub(crate) fn measurement_times<'a>(t_s: &'a F64Like<'_>) -> BindingResult<numpy::ndarray::ArrayView1<'a, f64>> {
+    let times = view1("t_s", t_s, None)?;
+    if times.is_empty() {
+        return Err(BindingError::Argument("t_s must have at least one measurement time".into()));
+    }
+    Ok(times)
 }
 
 /// The measurements of the valid rows (invalid rows may hold anything, e.g. NaN), with
