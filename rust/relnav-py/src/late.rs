@@ -13,9 +13,9 @@ use relnav_core::{Filter, FilterKind, Inputs, Track, TrackStart, TrackStep, ERRO
 
 use crate::convert::{rows3, square, vector, view1, view2, F64Like};
 use crate::error::{BindingError, BindingResult};
-use crate::filters::{self, config, cov_frame, student_t, DOF, ITERATIONS, OUTLIER_FACTOR, OUTLIER_RATE, TOLERANCE};
+use crate::filters::{cov_frame, FilterSettings, DOF, ITERATIONS, OUTLIER_FACTOR, OUTLIER_RATE, TOLERANCE};
 use crate::memory;
-use crate::run::measurements;
+use crate::run::{measurement_times, measurements};
 
 /// Run one filter over N measurements that arrive in the order `arrival` (GIL released).
 ///
@@ -78,24 +78,25 @@ pub fn run_filter_late<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let kind: FilterKind = kind.parse().map_err(BindingError::from)?;
     let frame = cov_frame(attitude_cov_frame)?;
-    let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
-    let noise = filters::rmekf_noise(rmekf_noise, rmekf_outlier_rate, rmekf_outlier_factor)?;
-    let cfg = config(
+    let cfg = FilterSettings {
         mass_kg,
-        &inertia_kg_m2,
+        inertia_kg_m2,
         force_psd_n2_s,
         torque_psd_n2m2_s,
         gate_probability,
         max_dt_s,
         mekf_mean_propagation,
-        t,
-        noise,
-    )?;
-    let times = view1("t_s", &t_s, None)?;
-    let n = times.len();
-    if n == 0 {
-        return Err(BindingError::Argument("t_s must have at least one measurement time".into()).into());
+        rmekf_dof,
+        rmekf_r_is_covariance,
+        rmekf_max_iterations,
+        rmekf_tolerance,
+        rmekf_noise,
+        rmekf_outlier_rate,
+        rmekf_outlier_factor,
     }
+    .config()?;
+    let times = measurement_times(&t_s)?;
+    let n = times.len();
     memory::check_size("run_filter_late's result", n as u128, ((2 * STATE_DIM + ERROR_DIM * ERROR_DIM + 36 + 8) * 8) as u128, 1)?;
     let ra = view2("r_m", &r_m, Some(n), 3)?;
     let qa = view2("q", &q, Some(n), 4)?;

@@ -12,7 +12,7 @@ use relnav_core::{Track, TrackStart, TrackStep, ERROR_DIM, STATE_DIM};
 
 use crate::convert::{mask, rows3, square, vector, view1, view2, BoolLike, F64Like};
 use crate::error::{BindingError, BindingResult};
-use crate::filters::{self, config, cov_frame, student_t, DOF, ITERATIONS, OUTLIER_FACTOR, OUTLIER_RATE, TOLERANCE};
+use crate::filters::{config, cov_frame, FilterSettings, DOF, ITERATIONS, OUTLIER_FACTOR, OUTLIER_RATE, TOLERANCE};
 use crate::memory;
 
 /// Run one filter over N measurements (GIL released).
@@ -107,24 +107,25 @@ pub fn run_filter<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let kind: FilterKind = kind.parse().map_err(BindingError::from)?;
     let frame = cov_frame(attitude_cov_frame)?;
-    let t = student_t(rmekf_dof, rmekf_r_is_covariance, rmekf_max_iterations, rmekf_tolerance)?;
-    let noise = filters::rmekf_noise(rmekf_noise, rmekf_outlier_rate, rmekf_outlier_factor)?;
-    let cfg = config(
+    let cfg = FilterSettings {
         mass_kg,
-        &inertia_kg_m2,
+        inertia_kg_m2,
         force_psd_n2_s,
         torque_psd_n2m2_s,
         gate_probability,
         max_dt_s,
         mekf_mean_propagation,
-        t,
-        noise,
-    )?;
-    let times = view1("t_s", &t_s, None)?;
-    let n = times.len();
-    if n == 0 {
-        return Err(BindingError::Argument("t_s must have at least one measurement time".into()).into());
+        rmekf_dof,
+        rmekf_r_is_covariance,
+        rmekf_max_iterations,
+        rmekf_tolerance,
+        rmekf_noise,
+        rmekf_outlier_rate,
+        rmekf_outlier_factor,
     }
+    .config()?;
+    let times = measurement_times(&t_s)?;
+    let n = times.len();
     // the outputs: states, covariances (and the per-row measurements) before any of them
     memory::check_size("run_filter's result", n as u128, ((STATE_DIM + ERROR_DIM * ERROR_DIM + 36 + 8) * 8) as u128, 1)?;
     let ra = view2("r_m", &r_m, Some(n), 3)?;
@@ -200,6 +201,15 @@ pub fn run_filter<'py>(
     d.set_item("lost", Array1::from_vec(out.lost).into_pyarray(py))?;
     d.set_item("reinit_count", reinit_count)?;
     Ok(d)
+}
+
+/// The measurement times `t_s` (N,) of `run_filter` and `run_filter_late`, N >= 1.
+pub(crate) fn measurement_times<'a>(t_s: &'a F64Like<'_>) -> BindingResult<numpy::ndarray::ArrayView1<'a, f64>> {
+    let times = view1("t_s", t_s, None)?;
+    if times.is_empty() {
+        return Err(BindingError::Argument("t_s must have at least one measurement time".into()));
+    }
+    Ok(times)
 }
 
 /// The measurements of the valid rows (invalid rows may hold anything, e.g. NaN), with
