@@ -1,7 +1,9 @@
 //! What both filters carry besides their own workspace: the configuration, the process
 //! noise and the gate derived from it, the estimate `x̂`, its error covariance `P` and its
 //! time; with the validated construction and the steps of the time path that do not
-//! depend on the filter (the step length, committing a prediction, the shared update).
+//! depend on the filter (the step length, committing a prediction, the shared update), and
+//! the [`Filter`](crate::filter::Filter) accessors that only read them
+//! (`common_accessors!`).
 
 use crate::dynamics::{ErrorMatrix, RigidState, StateVector};
 use crate::error::FilterError;
@@ -107,3 +109,27 @@ impl Common {
         correct_shared(&mut self.state, &mut self.p, self.t_s, m, &mut self.gate, update)
     }
 }
+
+/// The four [`Filter`](crate::filter::Filter) accessors that read [`Common`] as it is
+/// (`state`, `covariance`, `time_s`, `config`), for a filter that keeps it in a field `c`;
+/// invoked inside each filter's `impl Filter` block, so the three filters write them one way.
+macro_rules! common_accessors {
+    () => {
+        fn state(&self) -> $crate::dynamics::RigidState {
+            self.c.state
+        }
+
+        fn covariance(&self) -> $crate::dynamics::ErrorMatrix {
+            self.c.p
+        }
+
+        fn time_s(&self) -> f64 {
+            self.c.t_s
+        }
+
+        fn config(&self) -> &$crate::filter::config::FilterConfig {
+            &self.c.config
+        }
+    };
+}
+pub(crate) use common_accessors;

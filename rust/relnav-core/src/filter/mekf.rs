@@ -61,7 +61,7 @@
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::error::FilterError;
-use crate::filter::common::Common;
+use crate::filter::common::{common_accessors, Common};
 use crate::filter::config::{FilterConfig, MeanPropagation};
 use crate::filter::discretize::transition_and_noise;
 use crate::filter::health::check_covariance;
@@ -126,21 +126,7 @@ impl Filter for Mekf {
         check_covariance("P after predict", &self.c.p)
     }
 
-    fn state(&self) -> RigidState {
-        self.c.state
-    }
-
-    fn covariance(&self) -> ErrorMatrix {
-        self.c.p
-    }
-
-    fn time_s(&self) -> f64 {
-        self.c.t_s
-    }
-
-    fn config(&self) -> &FilterConfig {
-        &self.c.config
-    }
+    common_accessors!();
 }
 
 #[cfg(test)]

@@ -89,7 +89,7 @@
 
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::error::FilterError;
-use crate::filter::common::Common;
+use crate::filter::common::{common_accessors, Common};
 use crate::filter::config::{FilterConfig, OutlierMixture, RmekfNoise, StudentT};
 use crate::filter::health::check_covariance;
 use crate::filter::measurement::{Matrix6, Measurement, Vector6, MEAS_DIM, POSE_ROWS};
@@ -250,21 +250,7 @@ impl Filter for Rmekf {
         check_covariance("P after predict", &self.c.p)
     }
 
-    fn state(&self) -> RigidState {
-        self.c.state
-    }
-
-    fn covariance(&self) -> ErrorMatrix {
-        self.c.p
-    }
-
-    fn time_s(&self) -> f64 {
-        self.c.t_s
-    }
-
-    fn config(&self) -> &FilterConfig {
-        &self.c.config
-    }
+    common_accessors!();
 }
 #[cfg(test)]
 mod tests {

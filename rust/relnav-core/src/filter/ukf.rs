@@ -60,7 +60,7 @@ use crate::attitude::{grp_from_quat, quat_conj, quat_from_grp, quat_mul, Quat};
 use crate::dynamics::{eidx, idx};
 use crate::dynamics::{ErrorMatrix, Inputs, RigidState, StateVector};
 use crate::error::FilterError;
-use crate::filter::common::Common;
+use crate::filter::common::{common_accessors, Common};
 use crate::filter::config::FilterConfig;
 use crate::filter::discretize::process_noise;
 use crate::filter::health::health_factor;
@@ -267,19 +267,5 @@ impl Filter for Ukf {
         Ok(())
     }
 
-    fn state(&self) -> RigidState {
-        self.c.state
-    }
-
-    fn covariance(&self) -> ErrorMatrix {
-        self.c.p
-    }
-
-    fn time_s(&self) -> f64 {
-        self.c.t_s
-    }
-
-    fn config(&self) -> &FilterConfig {
-        &self.c.config
-    }
+    common_accessors!();
 }
