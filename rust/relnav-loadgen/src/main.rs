@@ -720,26 +720,5 @@ fn main() -> ExitCode {
         // Before the first Zenoh call, while this is the only thread.
         std::env::set_var("ZENOH_RUNTIME", DEFAULT_ZENOH_RUNTIME);
     }
-    match run(&args) {
-        Ok(json) => {
-            let written = match &args.out {
-                Some(p) => write_atomically(p, format!("{json}\n").as_bytes()),
-                None => {
-                    println!("{json}");
-                    Ok(())
-                }
-            };
-            match written {
-                Ok(()) => ExitCode::SUCCESS,
-                Err(e) => {
-                    eprintln!("relnav-loadgen: error: {e}");
-                    ExitCode::from(1)
-                }
-            }
-        }
-        Err(e) => {
-            eprintln!("relnav-loadgen: error: {e}");
-            ExitCode::from(1)
-        }
-    }
+    tools::finish("relnav-loadgen", run(&args), args.out.as_deref(), write_atomically)
 }

@@ -1,7 +1,9 @@
 //! What the load generator and the attacker share: the bus arguments, the client session
-//! they open and the SPHERES configuration they send.
+//! they open, the SPHERES configuration they send and the end of their `main` (the JSON
+//! result out, the exit code).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use relnav_wire::{Configure, InitMode, MeanPropagation, RmekfNoise, TargetId};
@@ -101,5 +103,30 @@ pub fn configure(target: TargetId, run_id: u64, x0: [f64; 13], p0_diag: [f64; 12
         history_len: 0,
         rmekf_outlier_rate: relnav_core::filter::config::DEFAULT_OUTLIER_RATE,
         rmekf_outlier_factor: relnav_core::filter::config::DEFAULT_OUTLIER_FACTOR,
+    }
+}
+
+/// The end of both binaries' `main`: the run's JSON `result` written by `write` to `out`
+/// (each binary's own way of writing a file), or printed to stdout without `out`; exit 0,
+/// or 1 after `{program}: error: {e}` on stderr when the run or the write failed.
+pub fn finish(
+    program: &str,
+    result: Result<String, String>,
+    out: Option<&Path>,
+    write: impl FnOnce(&Path, &[u8]) -> Result<(), String>,
+) -> ExitCode {
+    let written = result.and_then(|json| match out {
+        Some(p) => write(p, format!("{json}\n").as_bytes()),
+        None => {
+            println!("{json}");
+            Ok(())
+        }
+    });
+    match written {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{program}: error: {e}");
+            ExitCode::from(1)
+        }
     }
 }

@@ -251,26 +251,7 @@ fn main() -> ExitCode {
         eprintln!("relnav-attacker: error: give --connect ENDPOINT or --zenoh-config FILE");
         return ExitCode::from(2);
     }
-    match run(&args) {
-        Ok(json) => {
-            let written = match &args.out {
-                Some(p) => std::fs::write(p, format!("{json}\n")).map_err(|e| format!("cannot write {}: {e}", p.display())),
-                None => {
-                    println!("{json}");
-                    Ok(())
-                }
-            };
-            match written {
-                Ok(()) => ExitCode::SUCCESS,
-                Err(e) => {
-                    eprintln!("relnav-attacker: error: {e}");
-                    ExitCode::from(1)
-                }
-            }
-        }
-        Err(e) => {
-            eprintln!("relnav-attacker: error: {e}");
-            ExitCode::from(1)
-        }
-    }
+    tools::finish("relnav-attacker", run(&args), args.out.as_deref(), |p, bytes| {
+        std::fs::write(p, bytes).map_err(|e| format!("cannot write {}: {e}", p.display()))
+    })
 }
