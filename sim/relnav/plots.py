@@ -50,6 +50,15 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
+def _save_stack(fig: Figure, axes: Sequence[Axes], title: str, path: Path, *, legend_cols: int) -> Path:
+    """A group's panels stacked over one time axis: the legend on the top panel, the time
+    label under the bottom one, ``title`` over them; saved to ``path`` (:func:`_save`)."""
+    axes[0].legend(loc="best", fontsize=8, ncol=legend_cols)
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
 def tracking(table: Mapping[str, np.ndarray], out_dir: Path, *, has_truth: bool = True) -> list[Path]:
     """Figures 7–10: each state of a group against time."""
     t = np.asarray(table["t_s"])
@@ -67,10 +76,7 @@ def tracking(table: Mapping[str, np.ndarray], out_dir: Path, *, has_truth: bool 
                 ax.plot(t, table[f"{f}_{s}"], ls=LINESTYLES[f], lw=1.0, color=COLORS[f], label=f.upper())
             ax.set_ylabel(f"{s}\n{ylabel}")
             ax.grid(alpha=0.3)
-        axes[0].legend(loc="best", fontsize=8, ncol=4)
-        axes[-1].set_xlabel("time (s)")
-        fig.suptitle(f"{group}: tracking")
-        paths.append(_save(fig, out_dir / f"tracking_{group}.png"))
+        paths.append(_save_stack(fig, axes, f"{group}: tracking", out_dir / f"tracking_{group}.png", legend_cols=4))
     return paths
 
 
@@ -92,10 +98,8 @@ def errors(table: Mapping[str, np.ndarray], out_dir: Path) -> list[Path]:
             ax.set_ylim(-lim, lim)
             ax.set_ylabel(f"{e}\n{ylabel}")
             ax.grid(alpha=0.3)
-        axes[0].legend(loc="best", fontsize=8, ncol=2)
-        axes[-1].set_xlabel("time (s)")
-        fig.suptitle(f"{group}: estimation error and ±3σ")
-        paths.append(_save(fig, out_dir / f"errors_{group}.png"))
+        paths.append(_save_stack(fig, axes, f"{group}: estimation error and ±3σ", out_dir / f"errors_{group}.png",
+                                 legend_cols=2))
     return paths
 
 
