@@ -160,3 +160,10 @@ def test_truth_steps_a_lean_model_with_the_same_states_bit_for_bit(config):
         assert np.array_equal(tr.x[1:], x_ref), f"{config} seed {seed}: max diff {np.abs(tr.x[1:] - x_ref).max()}"
         batch = simulate_truth_batch(sc, [seed])[0]
         assert np.array_equal(batch.x, tr.x)
+
+
+@pytest.mark.parametrize("motors", [[12], [-1], [0, 99]])
+def test_a_rollout_model_of_thrusters_the_scenario_lacks_is_refused(motors):
+    sc = relnav.load_scenario("configs/spin_x.toml")
+    with pytest.raises(ValueError, match=r"motors \[.*\]: the scenario has thrusters 0\.\.11"):
+        mjcf.mjcf_xml(sc, motors)

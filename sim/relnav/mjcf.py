@@ -60,15 +60,19 @@ def mjcf_xml(scenario: "Scenario", motors: "Sequence[int] | None" = None) -> str
     """The MJCF text of ``scenario``'s target, thrusters and world.
 
     ``motors``: instead, the model a rollout steps (:mod:`relnav.truth`): only the thrusters
-    in ``motors`` (their sites and motors), without the visual geoms, the other sites and
-    the light, which add nothing to the dynamics (no mass: ``inertiafromgeom="false"``; no
-    contacts)."""
+    in ``motors`` (their sites and motors; indices into the scenario's thrusters), without
+    the visual geoms, the other sites and the light, which add nothing to the dynamics (no
+    mass: ``inertiafromgeom="false"``; no contacts), and with MuJoCo's constraint stage off
+    (there is no contact, joint limit or equality to constrain)."""
     j = scenario.body.inertia_kg_m2
     init = scenario.initial
     geo = scenario.thrusters.geometry
     full = [j[0, 0], j[1, 1], j[2, 2], j[0, 1], j[0, 2], j[1, 2]]
     visual = motors is None
     kept = range(geo.count) if motors is None else sorted({int(i) for i in motors})
+    bad = [i for i in kept if not 0 <= i < geo.count]
+    if bad:
+        raise ValueError(f"motors {bad}: the scenario has thrusters 0..{geo.count - 1}")
     sites, motor_lines = [], []
     for i in kept:
         name = thruster_name(i)
@@ -101,7 +105,7 @@ def mjcf_xml(scenario: "Scenario", motors: "Sequence[int] | None" = None) -> str
             '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
             f'  <option timestep="{_num(scenario.timing.dt_s)}" gravity="0 0 0" integrator="RK4" '
             'density="0" viscosity="0">',
-            '    <flag contact="disable"/>',
+            '    <flag contact="disable"/>' if visual else '    <flag contact="disable" constraint="disable"/>',
             "  </option>",
             "  <visual><global offwidth=\"1280\" offheight=\"960\"/></visual>",
             "  <worldbody>",

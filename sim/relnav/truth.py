@@ -117,9 +117,8 @@ class _Plan:
 
     ``model`` is the scenario's whole model (every thruster, the visuals); the rollout steps
     ``rollout_model``: the body with only the thrusters the schedule ever opens
-    (``motors``), no visual geoms, sites or light (:func:`relnav.mjcf.mjcf_xml`), and
-    MuJoCo's constraint stage off (there is no contact, joint limit or equality to
-    constrain). A closed valve's motor adds exactly 0 to the body's forces and the visuals
+    (``motors``), no visual geoms, sites or light, MuJoCo's constraint stage off
+    (:func:`relnav.mjcf.mjcf_xml`). A closed valve's motor adds exactly 0 to the body's forces and the visuals
     nothing, so the states are those of the whole model bit for bit
     (``tests/test_truth_model.py``); a coasting run's step takes about half the time
     (``docs/montecarlo.md``)."""
@@ -140,7 +139,6 @@ class _Plan:
         self.thrust_torque_body = self.on @ a[3:].T
         self.motors = np.flatnonzero(np.any(self.on != 0, axis=0))
         r = self.rollout_model = mjcf.build_model(scenario, self.motors.tolist())
-        r.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
         data = mujoco.MjData(r)
         ini = scenario.initial
         data.qpos[:] = np.concatenate([ini.r_m, ini.q])
